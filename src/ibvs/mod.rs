@@ -1,0 +1,26 @@
+//! Pure visual-servoing math: camera model, point features, interaction
+//! matrix, control law, gains, frame changes, 4-DOF reduction, depth and
+//! output mapping. Depends on nalgebra only, so it can be tested and reused
+//! without ROS, OpenCV or ONNX Runtime.
+
+pub mod camera;
+
+use thiserror::Error;
+
+/// Everything that can go wrong in the servo math. Each variant names the
+/// offending input so that a caller can log it and fall back to hover.
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum IbvsError {
+    #[error("invalid camera intrinsics: {0}")]
+    InvalidCamera(String),
+    #[error("non-finite value in {0}")]
+    NonFinite(&'static str),
+    #[error("depth must be finite and > 0, got {0}")]
+    InvalidDepth(f64),
+    #[error("degenerate corners: {0}")]
+    DegenerateCorners(String),
+    #[error("interaction matrix is rank deficient (cond = {0})")]
+    Singular(f64),
+    #[error("invalid parameter: {0}")]
+    InvalidParameter(String),
+}
