@@ -3,8 +3,6 @@
 //! output mapping. Depends on nalgebra only, so it can be tested and reused
 //! without ROS, OpenCV or ONNX Runtime.
 
-pub mod camera;
-
 use thiserror::Error;
 
 /// Everything that can go wrong in the servo math. Each variant names the
@@ -24,3 +22,21 @@ pub enum IbvsError {
     #[error("invalid parameter: {0}")]
     InvalidParameter(String),
 }
+
+pub mod camera;
+pub mod depth;
+pub mod features;
+pub mod frames;
+pub mod gain;
+pub mod interaction;
+pub mod law;
+pub mod linalg;
+pub mod output;
+
+pub use camera::{CameraMount, PinholeCamera};
+pub use depth::DepthMode;
+pub use features::Corners;
+pub use gain::Gain;
+pub use interaction::InteractionKind;
+pub use law::{LawConfig, Reduction, ServoInput, ServoOutput};
+pub use output::{BebopScaling, OutputConvention, Saturation};
