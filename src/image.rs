@@ -14,7 +14,11 @@ pub struct RgbImage {
 impl RgbImage {
     /// A black image.
     pub fn new(width: u32, height: u32) -> Self {
-        Self { width, height, data: vec![0; width as usize * height as usize * 3] }
+        Self {
+            width,
+            height,
+            data: vec![0; width as usize * height as usize * 3],
+        }
     }
 
     /// Bytes per row.
@@ -42,6 +46,12 @@ impl RgbImage {
 
     /// Writes the image as a PNG file.
     pub fn save_png(&self, path: &Path) -> Result<(), image::ImageError> {
-        image::save_buffer(path, &self.data, self.width, self.height, image::ColorType::Rgb8)
+        image::save_buffer(
+            path,
+            &self.data,
+            self.width,
+            self.height,
+            image::ColorType::Rgb8,
+        )
     }
 }

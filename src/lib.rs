@@ -11,3 +11,6 @@
 pub mod ibvs;
 pub mod image;
 pub mod plant;
+pub mod perception;
+pub mod sim;
+pub mod cli;

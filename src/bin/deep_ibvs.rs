@@ -1,1 +1,62 @@
-fn main(){}
+//! The `deep_ibvs` command: the closed-loop experiment and the servo law
+//! for scripting. Thin: the work is in `deep_ibvs::cli`.
+
+use std::io::{BufRead, Write};
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+use deep_ibvs::cli::sim::SimArgs;
+
+#[derive(Parser)]
+#[command(
+    name = "deep_ibvs",
+    version,
+    about = "Image-based visual servoing of a Parrot Bebop 2"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Fly the paper's experiment (or a sweep of random starts) in simulation.
+    Sim(SimArgs),
+    /// Read JSON lines of corners on stdin, print the servo law's twists.
+    Law,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let stdout = std::io::stdout();
+    let mut out = stdout.lock();
+    match cli.command {
+        Command::Sim(args) => match deep_ibvs::cli::sim::main(&args, &mut out) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("deep_ibvs sim: {e}");
+                ExitCode::FAILURE
+            }
+        },
+        Command::Law => {
+            let stdin = std::io::stdin();
+            for (i, line) in stdin.lock().lines().enumerate() {
+                let line = match line {
+                    Ok(l) => l,
+                    Err(e) => {
+                        eprintln!("deep_ibvs law: reading stdin: {e}");
+                        return ExitCode::FAILURE;
+                    }
+                };
+                if line.trim().is_empty() {
+                    continue;
+                }
+                let reply = deep_ibvs::cli::law::process_line(&line, i + 1);
+                if writeln!(out, "{reply}").and_then(|_| out.flush()).is_err() {
+                    return ExitCode::SUCCESS; // stdout closed (e.g. piped into head)
+                }
+            }
+            ExitCode::SUCCESS
+        }
+    }
+}

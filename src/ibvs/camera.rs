@@ -4,9 +4,7 @@
 //! `x = (u - cx) / fx`, `y = (v - cy) / fy` (DESIGN section 3), so the
 //! intrinsics are needed only at the boundary with pixels.
 
-use nalgebra::{
-    Isometry3, Matrix3, Point2, Point3, Rotation3, Translation3, UnitQuaternion, Vector3,
-};
+use nalgebra::{Isometry3, Matrix3, Point2, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
 use super::IbvsError;
@@ -44,14 +42,7 @@ impl PinholeCamera {
     }
 
     /// Builds a camera after checking that the intrinsics can be inverted.
-    pub fn new(
-        width: u32,
-        height: u32,
-        fx: f64,
-        fy: f64,
-        cx: f64,
-        cy: f64,
-    ) -> Result<Self, IbvsError> {
+    pub fn new(width: u32, height: u32, fx: f64, fy: f64, cx: f64, cy: f64) -> Result<Self, IbvsError> {
         let cam = Self {
             width,
             height,
@@ -66,9 +57,7 @@ impl PinholeCamera {
 
     /// Rejects intrinsics that would produce NaN or infinite features.
     pub fn validate(&self) -> Result<(), IbvsError> {
-        let finite = [self.fx, self.fy, self.cx, self.cy]
-            .iter()
-            .all(|v| v.is_finite());
+        let finite = [self.fx, self.fy, self.cx, self.cy].iter().all(|v| v.is_finite());
         if !finite || self.fx <= 0.0 || self.fy <= 0.0 {
             return Err(IbvsError::InvalidCamera(format!(
                 "fx={} fy={} cx={} cy={} (focal lengths must be finite and > 0)",
@@ -90,10 +79,7 @@ impl PinholeCamera {
 
     /// Normalized (x, y) -> pixel (u, v).
     pub fn normalized_to_pixel(&self, normalized: Point2<f64>) -> Point2<f64> {
-        Point2::new(
-            normalized.x * self.fx + self.cx,
-            normalized.y * self.fy + self.cy,
-        )
+        Point2::new(normalized.x * self.fx + self.cx, normalized.y * self.fy + self.cy)
     }
 
     /// Projects a point given in the camera optical frame to normalized
@@ -160,11 +146,7 @@ impl CameraMount {
         let extra = UnitQuaternion::from_euler_angles(self.rpy[0], self.rpy[1], self.rpy[2]);
         let rotation = extra * UnitQuaternion::from_rotation_matrix(&optical_to_flu_rotation());
         Isometry3::from_parts(
-            Translation3::new(
-                self.translation[0],
-                self.translation[1],
-                self.translation[2],
-            ),
+            Translation3::new(self.translation[0], self.translation[1], self.translation[2]),
             rotation,
         )
     }

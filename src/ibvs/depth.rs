@@ -2,9 +2,7 @@
 //! target from its four imaged corners (homography + orthonormalisation), in
 //! pure Rust.
 
-use nalgebra::{
-    Isometry3, Matrix3, Point3, Rotation3, SMatrix, SVector, Translation3, UnitQuaternion, Vector3,
-};
+use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, SMatrix, SVector, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
 use super::features::Corners;
@@ -19,11 +17,7 @@ pub enum DepthMode {
     Fixed { depth: f64 },
     /// From the planar pose of a target of known size (metres); falls back to
     /// `fallback` when the pose cannot be recovered.
-    TargetSize {
-        width: f64,
-        height: f64,
-        fallback: f64,
-    },
+    TargetSize { width: f64, height: f64, fallback: f64 },
 }
 
 /// Corners of a `width` x `height` planar target in its own frame (origin at
@@ -49,55 +43,30 @@ fn homography(model: &[Point3<f64>; 4], image: &Corners) -> Result<Matrix3<f64>,
         let (u, v) = (image[i].x, image[i].y);
         a.set_row(
             2 * i,
-            &nalgebra::RowSVector::<f64, 8>::from_row_slice(&[
-                xm,
-                ym,
-                1.0,
-                0.0,
-                0.0,
-                0.0,
-                -u * xm,
-                -u * ym,
-            ]),
+            &nalgebra::RowSVector::<f64, 8>::from_row_slice(&[xm, ym, 1.0, 0.0, 0.0, 0.0, -u * xm, -u * ym]),
         );
         a.set_row(
             2 * i + 1,
-            &nalgebra::RowSVector::<f64, 8>::from_row_slice(&[
-                0.0,
-                0.0,
-                0.0,
-                xm,
-                ym,
-                1.0,
-                -v * xm,
-                -v * ym,
-            ]),
+            &nalgebra::RowSVector::<f64, 8>::from_row_slice(&[0.0, 0.0, 0.0, xm, ym, 1.0, -v * xm, -v * ym]),
         );
         b[2 * i] = u;
         b[2 * i + 1] = v;
     }
-    let h = a.lu().solve(&b).ok_or_else(|| {
-        IbvsError::DegenerateCorners("no homography maps the target onto these corners".into())
-    })?;
+    let h = a
+        .lu()
+        .solve(&b)
+        .ok_or_else(|| IbvsError::DegenerateCorners("no homography maps the target onto these corners".into()))?;
     if !h.iter().all(|v| v.is_finite()) {
         return Err(IbvsError::NonFinite("homography"));
     }
-    Ok(Matrix3::new(
-        h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], 1.0,
-    ))
+    Ok(Matrix3::new(h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], 1.0))
 }
 
 /// Pose cT_t of a planar target of known size from its four corners in
 /// normalized image coordinates (target frame as in [`target_model_points`]).
-pub fn planar_target_pose(
-    normalized: &Corners,
-    width: f64,
-    height: f64,
-) -> Result<Isometry3<f64>, IbvsError> {
+pub fn planar_target_pose(normalized: &Corners, width: f64, height: f64) -> Result<Isometry3<f64>, IbvsError> {
     if !(width.is_finite() && height.is_finite() && width > 0.0 && height > 0.0) {
-        return Err(IbvsError::InvalidParameter(format!(
-            "target size {width} x {height} m"
-        )));
+        return Err(IbvsError::InvalidParameter(format!("target size {width} x {height} m")));
     }
     let model = target_model_points(width, height);
     let h = homography(&model, normalized)?;
@@ -107,9 +76,7 @@ pub fn planar_target_pose(
     let h3: Vector3<f64> = h.column(2).into();
     let norm = 0.5 * (h1.norm() + h2.norm());
     if norm <= 1e-12 {
-        return Err(IbvsError::DegenerateCorners(
-            "homography has no scale".into(),
-        ));
+        return Err(IbvsError::DegenerateCorners("homography has no scale".into()));
     }
     // The target must lie in front of the camera: t.z > 0.
     let sign = if h3.z >= 0.0 { 1.0 } else { -1.0 };
@@ -220,10 +187,7 @@ mod tests {
     fn fixed_depth_is_validated() {
         let c = [Point2::origin(); 4];
         assert!(corner_depths(&c, &DepthMode::Fixed { depth: -1.0 }).is_err());
-        assert_eq!(
-            corner_depths(&c, &DepthMode::Fixed { depth: 0.7 }).unwrap(),
-            [0.7; 4]
-        );
+        assert_eq!(corner_depths(&c, &DepthMode::Fixed { depth: 0.7 }).unwrap(), [0.7; 4]);
     }
 
     #[test]

@@ -134,9 +134,6 @@ mod tests {
     fn nan_corners_are_rejected() {
         let mut c = square();
         c[3].x = f64::NAN;
-        assert_eq!(
-            validate_corners(&c, 1e-9),
-            Err(IbvsError::NonFinite("corners"))
-        );
+        assert_eq!(validate_corners(&c, 1e-9), Err(IbvsError::NonFinite("corners")));
     }
 }

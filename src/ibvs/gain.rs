@@ -29,13 +29,13 @@ impl Default for Gain {
 }
 
 impl Gain {
-    /// Adaptive gain tuned for the simulated Bebop 2: about 1.2 near the goal,
-    /// 0.4 far from it. Chosen by running the paper's experiment (see README).
+    /// Adaptive gain tuned for the simulated Bebop 2: about 2.0 near the goal,
+    /// 0.5 far from it. Chosen by running the paper's experiment (see README).
     pub fn adaptive_default() -> Self {
         Gain::Adaptive {
-            at_zero: 1.2,
-            at_infinity: 0.4,
-            slope_at_zero: 20.0,
+            at_zero: 2.0,
+            at_infinity: 0.5,
+            slope_at_zero: 30.0,
         }
     }
 
@@ -43,16 +43,13 @@ impl Gain {
     pub fn validate(&self) -> Result<(), IbvsError> {
         match *self {
             Gain::Constant { lambda } if lambda.is_finite() && lambda > 0.0 => Ok(()),
-            Gain::Constant { lambda } => Err(IbvsError::InvalidParameter(format!(
-                "gain {lambda} must be > 0"
-            ))),
+            Gain::Constant { lambda } => Err(IbvsError::InvalidParameter(format!("gain {lambda} must be > 0"))),
             Gain::Adaptive {
                 at_zero,
                 at_infinity,
                 slope_at_zero,
             } => {
-                let finite =
-                    at_zero.is_finite() && at_infinity.is_finite() && slope_at_zero.is_finite();
+                let finite = at_zero.is_finite() && at_infinity.is_finite() && slope_at_zero.is_finite();
                 if !finite || at_infinity <= 0.0 || at_zero < at_infinity || slope_at_zero <= 0.0 {
                     return Err(IbvsError::InvalidParameter(format!(
                         "adaptive gain needs at_zero >= at_infinity > 0 and slope > 0, got {at_zero}, {at_infinity}, {slope_at_zero}"

@@ -59,10 +59,7 @@ pub fn point_interaction(x: f64, y: f64, z: f64) -> Result<SMatrix<f64, 2, 6>, I
 }
 
 /// The 8x6 interaction matrix of four points with a depth each.
-pub fn interaction_matrix(
-    points: &Corners,
-    depths: &[f64; 4],
-) -> Result<InteractionMatrix, IbvsError> {
+pub fn interaction_matrix(points: &Corners, depths: &[f64; 4]) -> Result<InteractionMatrix, IbvsError> {
     let mut l = InteractionMatrix::zeros();
     for (i, (p, &z)) in points.iter().zip(depths.iter()).enumerate() {
         l.fixed_view_mut::<2, 6>(2 * i, 0)
@@ -80,17 +77,14 @@ pub fn interaction_of_kind(
     match kind {
         InteractionKind::Current => interaction_matrix(current.0, current.1),
         InteractionKind::Desired => interaction_matrix(desired.0, desired.1),
-        InteractionKind::Mean => Ok((interaction_matrix(current.0, current.1)?
-            + interaction_matrix(desired.0, desired.1)?)
-            * 0.5),
+        InteractionKind::Mean => {
+            Ok((interaction_matrix(current.0, current.1)? + interaction_matrix(desired.0, desired.1)?) * 0.5)
+        }
     }
 }
 
 /// The image velocity of the point features under a camera twist.
-pub fn feature_velocity(
-    l: &InteractionMatrix,
-    camera_twist: &Vector6<f64>,
-) -> nalgebra::SVector<f64, 8> {
+pub fn feature_velocity(l: &InteractionMatrix, camera_twist: &Vector6<f64>) -> nalgebra::SVector<f64, 8> {
     l * camera_twist
 }
 
@@ -137,10 +131,7 @@ mod tests {
 
     #[test]
     fn bad_depth_is_rejected() {
-        assert_eq!(
-            point_interaction(0.0, 0.0, 0.0),
-            Err(IbvsError::InvalidDepth(0.0))
-        );
+        assert_eq!(point_interaction(0.0, 0.0, 0.0), Err(IbvsError::InvalidDepth(0.0)));
         assert!(point_interaction(0.0, 0.0, -1.0).is_err());
         assert!(point_interaction(0.0, 0.0, f64::NAN).is_err());
     }

@@ -2,8 +2,7 @@
 //! quadrotor's commandable twist (vx, vy, vz, wz).
 
 use nalgebra::{
-    DMatrix, Isometry3, Point2, Rotation3, SMatrix, Translation3, UnitQuaternion, Vector3, Vector4,
-    Vector6,
+    DMatrix, Isometry3, Point2, Rotation3, SMatrix, Translation3, UnitQuaternion, Vector3, Vector4, Vector6,
 };
 use serde::{Deserialize, Serialize};
 
@@ -109,11 +108,7 @@ fn selector() -> SMatrix<f64, 6, 4> {
 
 /// Rotates normalized points (and their depths) seen by a camera into those a
 /// camera with rotation `v_r_c` relative to it, at the same centre, sees.
-fn rotate_view(
-    points: &Corners,
-    depths: &[f64; 4],
-    v_r_c: &Rotation3<f64>,
-) -> Result<(Corners, [f64; 4]), IbvsError> {
+fn rotate_view(points: &Corners, depths: &[f64; 4], v_r_c: &Rotation3<f64>) -> Result<(Corners, [f64; 4]), IbvsError> {
     let mut out_points = [Point2::origin(); 4];
     let mut out_depths = [0.0; 4];
     for i in 0..4 {
@@ -156,11 +151,7 @@ impl LawConfig {
     pub fn compute(&self, input: &ServoInput) -> Result<ServoOutput, IbvsError> {
         validate_corners(&input.current, 1e-8)?;
         validate_corners(&input.desired, 1e-8)?;
-        for &z in input
-            .current_depths
-            .iter()
-            .chain(input.desired_depths.iter())
-        {
+        for &z in input.current_depths.iter().chain(input.desired_depths.iter()) {
             if !(z.is_finite() && z > 0.0) {
                 return Err(IbvsError::InvalidDepth(z));
             }
@@ -179,11 +170,7 @@ impl LawConfig {
                 let h_r_b = UnitQuaternion::from_euler_angles(input.roll, input.pitch, 0.0);
                 // Virtual camera: the real one with the tilt removed, same centre.
                 let v_r_c = b_t_c.rotation.inverse() * h_r_b * b_t_c.rotation;
-                let (p, z) = rotate_view(
-                    &input.current,
-                    &input.current_depths,
-                    &v_r_c.to_rotation_matrix(),
-                )?;
+                let (p, z) = rotate_view(&input.current, &input.current_depths, &v_r_c.to_rotation_matrix())?;
                 let centre = h_r_b * b_t_c.translation.vector;
                 let h_t_v = Isometry3::from_parts(Translation3::from(centre), b_t_c.rotation);
                 (p, z, h_t_v)
@@ -215,8 +202,7 @@ impl LawConfig {
         let q = &l4_pinv.matrix * &e_dyn * lambda;
         let body_twist = Vector4::new(q[0], q[1], q[2], q[3]);
 
-        if !(body_twist.iter().all(|v| v.is_finite()) && camera_twist.iter().all(|v| v.is_finite()))
-        {
+        if !(body_twist.iter().all(|v| v.is_finite()) && camera_twist.iter().all(|v| v.is_finite())) {
             return Err(IbvsError::NonFinite("control output"));
         }
         Ok(ServoOutput {
@@ -339,11 +325,7 @@ mod tests {
         let ls = LawConfig::default().compute(&input).unwrap();
         assert!(virt.error_norm < 1e-9, "virtual error {}", virt.error_norm);
         assert!(virt.body_twist.norm() < 1e-9);
-        assert!(
-            ls.error_norm > 0.01,
-            "the real camera sees the tilt: {}",
-            ls.error_norm
-        );
+        assert!(ls.error_norm > 0.01, "the real camera sees the tilt: {}", ls.error_norm);
     }
 
     #[test]
@@ -366,10 +348,7 @@ mod tests {
         assert!(law.compute(&bad).is_err());
         let mut bad = ok;
         bad.current = [s[0]; 4];
-        assert!(matches!(
-            law.compute(&bad),
-            Err(IbvsError::DegenerateCorners(_))
-        ));
+        assert!(matches!(law.compute(&bad), Err(IbvsError::DegenerateCorners(_))));
         let mut bad = ok;
         bad.roll = f64::INFINITY;
         assert!(law.compute(&bad).is_err());

@@ -44,10 +44,7 @@ fn condition_from_singular_values(sv: &[f64]) -> f64 {
 
 /// Moore-Penrose pseudo-inverse by SVD, zeroing singular values below
 /// `relative_threshold * sigma_max`.
-pub fn pseudo_inverse(
-    m: &DMatrix<f64>,
-    relative_threshold: f64,
-) -> Result<PseudoInverse, IbvsError> {
+pub fn pseudo_inverse(m: &DMatrix<f64>, relative_threshold: f64) -> Result<PseudoInverse, IbvsError> {
     if !m.iter().all(|v| v.is_finite()) {
         return Err(IbvsError::NonFinite("matrix to invert"));
     }
@@ -96,8 +93,7 @@ mod tests {
     use proptest::prelude::*;
 
     fn matrix_strategy(rows: usize, cols: usize) -> impl Strategy<Value = DMatrix<f64>> {
-        proptest::collection::vec(-3.0..3.0f64, rows * cols)
-            .prop_map(move |v| DMatrix::from_row_slice(rows, cols, &v))
+        proptest::collection::vec(-3.0..3.0f64, rows * cols).prop_map(move |v| DMatrix::from_row_slice(rows, cols, &v))
     }
 
     proptest! {

@@ -56,11 +56,7 @@ impl Default for Saturation {
 
 impl Saturation {
     pub fn validate(&self) -> Result<(), IbvsError> {
-        let all = [
-            self.max_horizontal_speed,
-            self.max_vertical_speed,
-            self.max_yaw_rate,
-        ];
+        let all = [self.max_horizontal_speed, self.max_vertical_speed, self.max_yaw_rate];
         if all.iter().all(|v| v.is_finite() && *v > 0.0) {
             Ok(())
         } else {
@@ -102,26 +98,42 @@ pub struct BebopScaling {
     pub max_vertical_speed: f64,
     /// The driver's max rotation speed (SpeedSettingsMaxRotationSpeedCurrent), rad/s.
     pub max_yaw_rate: f64,
+    /// Feedback gain on the measured horizontal velocity. linear.x/y are
+    /// tilt (attitude) setpoints, so without feedback the speed follows a
+    /// command only through drag, with a time constant m / drag (1.6 s on
+    /// the Bebop 2) that makes the servo overshoot; with a measured
+    /// velocity (odometry) the fraction becomes
+    /// `(v + k (v - v_measured)) / speed_at_full_tilt`, which shortens that
+    /// time constant by 1 + k.
+    pub velocity_feedback: f64,
 }
 
 impl Default for BebopScaling {
-    /// Matches the simulated Bebop's onboard limits (plant::controller).
+    /// Matches the simulated Bebop 2 (plant): a 20 deg max tilt settles at
+    /// m g tan(20 deg) / drag = 0.399 * 9.81 * 0.364 / 0.25 = 5.7 m/s; max
+    /// vertical speed 1 m/s; max rotation speed 100 deg/s; velocity feedback
+    /// 6 (the 1.6 s lag becomes about 0.25 s). On a real drone, measure the
+    /// speed at full tilt for the configured max tilt.
     fn default() -> Self {
         Self {
-            speed_at_full_tilt: 2.0,
+            speed_at_full_tilt: 5.7,
             max_vertical_speed: 1.0,
             max_yaw_rate: 100f64.to_radians(),
+            velocity_feedback: 6.0,
         }
     }
 }
 
 /// Maps a saturated body twist to the four cmd_vel fields (linear.x, linear.y,
 /// linear.z, angular.z) in the chosen convention; the `bebop` fields are
-/// clamped to [-1, 1]. Non-finite input yields the zero twist (hover).
+/// clamped to [-1, 1]. `measured` is the drone's measured horizontal velocity
+/// in the heading frame (vx, vy), used by the `bebop` convention's velocity
+/// feedback when present. Non-finite input yields the zero twist (hover).
 pub fn to_command(
     twist: &Vector4<f64>,
     convention: OutputConvention,
     scaling: &BebopScaling,
+    measured: Option<[f64; 2]>,
 ) -> [f64; 4] {
     if !twist.iter().all(|v| v.is_finite()) {
         return [0.0; 4];
@@ -129,16 +141,21 @@ pub fn to_command(
     match convention {
         OutputConvention::Velocity => [twist[0], twist[1], twist[2], twist[3]],
         OutputConvention::Bebop => {
-            let f = |v: f64, max: f64| {
-                if max > 0.0 {
-                    (v / max).clamp(-1.0, 1.0)
-                } else {
-                    0.0
+            if twist.iter().all(|v| *v == 0.0) {
+                // The driver's hover request: the drone brakes by itself.
+                return [0.0; 4];
+            }
+            let f = |v: f64, max: f64| if max > 0.0 { (v / max).clamp(-1.0, 1.0) } else { 0.0 };
+            let k = scaling.velocity_feedback;
+            let (vx, vy) = match measured {
+                Some([mx, my]) if mx.is_finite() && my.is_finite() && k.is_finite() && k > 0.0 => {
+                    (twist[0] + k * (twist[0] - mx), twist[1] + k * (twist[1] - my))
                 }
+                _ => (twist[0], twist[1]),
             };
             [
-                f(twist[0], scaling.speed_at_full_tilt),
-                f(twist[1], scaling.speed_at_full_tilt),
+                f(vx, scaling.speed_at_full_tilt),
+                f(vy, scaling.speed_at_full_tilt),
                 f(twist[2], scaling.max_vertical_speed),
                 f(twist[3], scaling.max_yaw_rate),
             ]
@@ -170,7 +187,7 @@ mod tests {
 
         #[test]
         fn bebop_fields_stay_in_unit_range(v in proptest::array::uniform4(-50.0..50.0f64)) {
-            let c = to_command(&Vector4::from_row_slice(&v), OutputConvention::Bebop, &BebopScaling::default());
+            let c = to_command(&Vector4::from_row_slice(&v), OutputConvention::Bebop, &BebopScaling::default(), Some([v[1], v[0]]));
             prop_assert!(c.iter().all(|x| (-1.0..=1.0).contains(x)));
         }
     }
@@ -180,16 +197,29 @@ mod tests {
         let t = Vector4::new(f64::NAN, 0.0, 0.0, 0.0);
         assert_eq!(Saturation::default().apply(&t), Vector4::zeros());
         assert_eq!(
-            to_command(&t, OutputConvention::Bebop, &BebopScaling::default()),
+            to_command(&t, OutputConvention::Bebop, &BebopScaling::default(), None),
             [0.0; 4]
         );
+    }
+
+    #[test]
+    fn velocity_feedback_pushes_against_a_lagging_drone() {
+        let s = BebopScaling::default();
+        let t = Vector4::new(0.3, 0.0, 0.0, 0.0);
+        let slow = to_command(&t, OutputConvention::Bebop, &s, Some([0.0, 0.0]));
+        let fast = to_command(&t, OutputConvention::Bebop, &s, Some([0.6, 0.0]));
+        let open = to_command(&t, OutputConvention::Bebop, &s, None);
+        assert!(slow[0] > open[0] && open[0] > 0.0 && fast[0] < 0.0);
+        // At the commanded speed the feedback adds nothing.
+        let matched = to_command(&t, OutputConvention::Bebop, &s, Some([0.3, 0.0]));
+        assert!((matched[0] - open[0]).abs() < 1e-12);
     }
 
     #[test]
     fn small_twist_is_untouched() {
         let t = Vector4::new(0.1, -0.1, 0.05, 0.1);
         assert_eq!(Saturation::default().apply(&t), t);
-        let c = to_command(&t, OutputConvention::Bebop, &BebopScaling::default());
-        assert!((c[0] - 0.05).abs() < 1e-12 && (c[2] - 0.05).abs() < 1e-12);
+        let c = to_command(&t, OutputConvention::Bebop, &BebopScaling::default(), None);
+        assert!((c[0] - 0.1 / 5.7).abs() < 1e-12 && (c[2] - 0.05).abs() < 1e-12);
     }
 }

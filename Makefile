@@ -1,0 +1,35 @@
+# deep_ibvs: the two set-up commands are `make sim` (the main job) and
+# `make test` (every test). Both install what they need first.
+
+CARGO ?= cargo
+OUT ?= out
+WORLD ?= ideal
+
+.PHONY: setup build sim test lint bench clean
+
+setup:
+	bash scripts/setup.sh
+
+build: setup
+	$(CARGO) build --release --locked
+
+# The paper's experiment in the ideal world: lambda = 0.1 (the paper's) and
+# the adaptive gain, each writing a CSV, a summary and the paper-style plots.
+sim: build
+	./.target/release/deep_ibvs sim --world $(WORLD) --gain constant --out $(OUT)/$(WORLD)_constant
+	./.target/release/deep_ibvs sim --world $(WORLD) --gain adaptive --out $(OUT)/$(WORLD)_adaptive
+	./.target/release/deep_ibvs sim --sweep 50 --seed 1 --world $(WORLD) --gain adaptive
+
+lint: setup
+	$(CARGO) fmt --all -- --check
+	$(CARGO) clippy --all-targets --locked -- -D warnings
+
+test: lint
+	$(CARGO) test --all-targets --locked
+	$(CARGO) test --doc --locked
+
+bench: setup
+	$(CARGO) bench --locked --bench core --bench render
+
+clean:
+	rm -rf .target $(OUT)

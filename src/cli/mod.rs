@@ -1,0 +1,5 @@
+//! Library side of the `deep_ibvs` command: everything testable without
+//! spawning the binary.
+
+pub mod law;
+pub mod sim;

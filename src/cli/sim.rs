@@ -1,0 +1,289 @@
+//! `deep_ibvs sim`: argument parsing into a [`SimConfig`] and the run or
+//! sweep it asks for.
+
+use std::io::Write;
+use std::path::PathBuf;
+
+use clap::{Args, ValueEnum};
+use serde_json::json;
+
+use crate::ibvs::{DepthMode, Gain, InteractionKind, OutputConvention, Reduction};
+use crate::perception::truth::TruthDetector;
+use crate::perception::CornerDetector;
+use crate::plant::world::WorldKind;
+use crate::sim::plots::write_plots;
+use crate::sim::sweep::{sweep, StartDistribution};
+use crate::sim::{run, write_csv, Pose4, SimConfig, SimError};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum GainKind {
+    Constant,
+    Adaptive,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum DetectorKind {
+    /// The true projected corners (no image processing).
+    Truth,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum DepthKind {
+    /// From the target's known size (planar pose).
+    TargetSize,
+    /// The desired depth for every corner.
+    Fixed,
+}
+
+/// Options of `deep_ibvs sim`.
+#[derive(Debug, Clone, Args)]
+pub struct SimArgs {
+    /// World: ideal, occlusion, illumination, markers, clutter, background
+    /// (a sweep without --world flies every world).
+    #[arg(long)]
+    pub world: Option<WorldKind>,
+    #[arg(long, value_enum, default_value_t = DetectorKind::Truth)]
+    pub detector: DetectorKind,
+    #[arg(long, value_enum, default_value_t = GainKind::Constant)]
+    pub gain: GainKind,
+    /// Constant gain (the paper: 0.1).
+    #[arg(long, default_value_t = 0.1)]
+    pub lambda: f64,
+    /// Adaptive gain near zero error.
+    #[arg(long, default_value_t = 2.0)]
+    pub gain_at_zero: f64,
+    /// Adaptive gain for large errors.
+    #[arg(long, default_value_t = 0.5)]
+    pub gain_at_infinity: f64,
+    /// Adaptive gain slope at zero error.
+    #[arg(long, default_value_t = 30.0)]
+    pub gain_slope: f64,
+    #[arg(long, default_value = "current")]
+    pub interaction: InteractionKind,
+    #[arg(long, default_value = "least_squares")]
+    pub reduction: Reduction,
+    #[arg(long, value_enum, default_value_t = DepthKind::TargetSize)]
+    pub depth: DepthKind,
+    /// cmd_vel convention the plant receives: velocity or bebop.
+    #[arg(long, default_value = "velocity")]
+    pub convention: OutputConvention,
+    /// Perception delay, ms (frame capture to command at the drone).
+    #[arg(long, default_value_t = 33.3)]
+    pub delay_ms: f64,
+    /// Simulated seconds (default: 90, enough for lambda = 0.1).
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Start pose "x,y,z,yaw_deg" (default: the paper's).
+    #[arg(long)]
+    pub start: Option<String>,
+    /// Gaussian pixel noise on the truth detector's corners (std, px).
+    #[arg(long, default_value_t = 0.0)]
+    pub noise_px: f64,
+    /// Output folder for the CSV and the plots.
+    #[arg(long, default_value = "out/sim")]
+    pub out: PathBuf,
+    /// Skip the plots (CSV and summary only).
+    #[arg(long)]
+    pub no_plots: bool,
+    /// Print the summary as one JSON object.
+    #[arg(long)]
+    pub json: bool,
+    /// Fly N seeded random starts per world instead of one run.
+    #[arg(long)]
+    pub sweep: Option<usize>,
+    /// First seed of the sweep (runs use seed, seed+1, ...).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+}
+
+fn parse_start(s: &str) -> Result<Pose4, SimError> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|x| x.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|e| SimError::Config(format!("--start '{s}': {e} (expected x,y,z,yaw_deg)")))?;
+    match v.as_slice() {
+        [x, y, z, yaw] if v.iter().all(|a| a.is_finite()) => Ok(Pose4 {
+            position: [*x, *y, *z],
+            yaw: yaw.to_radians(),
+        }),
+        _ => Err(SimError::Config(format!(
+            "--start '{s}': expected four finite numbers x,y,z,yaw_deg"
+        ))),
+    }
+}
+
+impl SimArgs {
+    /// The configuration these arguments describe, for one world.
+    pub fn config(&self, world: WorldKind) -> Result<SimConfig, SimError> {
+        let mut config = SimConfig {
+            world,
+            ..SimConfig::default()
+        };
+        config.law.gain = match self.gain {
+            GainKind::Constant => Gain::Constant { lambda: self.lambda },
+            GainKind::Adaptive => Gain::Adaptive {
+                at_zero: self.gain_at_zero,
+                at_infinity: self.gain_at_infinity,
+                slope_at_zero: self.gain_slope,
+            },
+        };
+        config.law.interaction = self.interaction;
+        config.law.reduction = self.reduction;
+        let goal_depth = config.goal.position[1].abs() - config.law.camera_mount.translation[0];
+        config.depth = match self.depth {
+            DepthKind::TargetSize => DepthMode::TargetSize {
+                width: 0.30,
+                height: 0.20,
+                fallback: goal_depth,
+            },
+            DepthKind::Fixed => DepthMode::Fixed { depth: goal_depth },
+        };
+        config.convention = self.convention;
+        if !(self.delay_ms.is_finite() && self.delay_ms >= 0.0) {
+            return Err(SimError::Config(format!("--delay-ms {} must be >= 0", self.delay_ms)));
+        }
+        config.perception_delay = self.delay_ms / 1000.0;
+        config.duration = self.duration.unwrap_or(match self.gain {
+            GainKind::Constant => 90.0,
+            GainKind::Adaptive => 30.0,
+        });
+        if let Some(s) = &self.start {
+            config.start = parse_start(s)?;
+        }
+        config.law.validate()?;
+        Ok(config)
+    }
+
+    fn detector(&self, seed: u64) -> Box<dyn CornerDetector> {
+        match self.detector {
+            DetectorKind::Truth => Box::new(TruthDetector::new(self.noise_px, false, seed)),
+        }
+    }
+}
+
+/// Runs `deep_ibvs sim` and writes to `stdout`.
+pub fn main(args: &SimArgs, stdout: &mut dyn Write) -> Result<(), SimError> {
+    match args.sweep {
+        Some(n) => run_sweep(args, n, stdout),
+        None => run_single(args, stdout),
+    }
+}
+
+fn run_single(args: &SimArgs, stdout: &mut dyn Write) -> Result<(), SimError> {
+    let world = args.world.unwrap_or(WorldKind::Ideal);
+    let config = args.config(world)?;
+    let mut detector = args.detector(args.seed);
+    let result = run(&config, detector.as_mut())?;
+    std::fs::create_dir_all(&args.out)?;
+    let csv = args.out.join("run.csv");
+    write_csv(&result.records, &csv)?;
+    let mut plots = Vec::new();
+    if !args.no_plots {
+        let title = format!(
+            "deep_ibvs sim: world {world}, detector {}, gain {:?}",
+            detector.name(),
+            config.law.gain
+        );
+        plots = write_plots(&result.records, &args.out, &title)?;
+    }
+    let s = &result.summary;
+    std::fs::write(
+        args.out.join("summary.json"),
+        serde_json::to_string_pretty(s).unwrap_or_default(),
+    )?;
+    if args.json {
+        writeln!(stdout, "{}", serde_json::to_string(s).unwrap_or_default())?;
+    } else {
+        writeln!(stdout, "world {}  detector {}  gain {}", s.world, s.detector, s.gain)?;
+        match s.convergence_time_s {
+            Some(t) => writeln!(stdout, "converged: yes, ||e|| < 0.01 from t = {t:.2} s")?,
+            None => writeln!(stdout, "converged: no")?,
+        }
+        writeln!(
+            stdout,
+            "final ||e|| {:.5}   initial ||e|| {:.4}",
+            s.final_error_norm, s.initial_error_norm
+        )?;
+        writeln!(
+            stdout,
+            "final position error {:.4} m   min wall distance {:.3} m   crashed {}",
+            s.final_position_error_m, s.min_wall_distance_m, s.crashed
+        )?;
+        writeln!(
+            stdout,
+            "frames {} (lost {})   {:.1} s simulated in {:.2} s ({:.0}x real time)",
+            s.frames, s.frames_lost, s.simulated_s, s.wall_clock_s, s.real_time_factor
+        )?;
+        writeln!(stdout, "wrote {}", csv.display())?;
+        for p in plots {
+            writeln!(stdout, "wrote {}", p.display())?;
+        }
+    }
+    Ok(())
+}
+
+fn run_sweep(args: &SimArgs, runs: usize, stdout: &mut dyn Write) -> Result<(), SimError> {
+    let worlds: Vec<WorldKind> = match args.world {
+        Some(w) => vec![w],
+        None => WorldKind::ALL.to_vec(),
+    };
+    let mut total_runs = 0;
+    let mut total_ok = 0;
+    let mut failures = Vec::new();
+    let mut per_world = Vec::new();
+    for world in worlds {
+        let config = args.config(world)?;
+        let make = |seed: u64| args.detector(seed);
+        let (summary, _) = sweep(&config, &StartDistribution::default(), runs, args.seed, &make)?;
+        total_runs += summary.runs;
+        total_ok += summary.successes;
+        failures.extend(
+            summary
+                .failed_seeds
+                .iter()
+                .map(|s| json!({"world": world.to_string(), "seed": s})),
+        );
+        if args.json {
+            writeln!(stdout, "{}", serde_json::to_string(&summary).unwrap_or_default())?;
+        } else {
+            writeln!(
+                stdout,
+                "{:<13} {}/{} succeeded ({:.1}%), crashes {}, median convergence {}, failed seeds {:?}",
+                summary.world,
+                summary.successes,
+                summary.runs,
+                100.0 * summary.success_rate,
+                summary.crashes,
+                summary
+                    .median_convergence_time_s
+                    .map_or("-".to_string(), |t| format!("{t:.1} s")),
+                summary.failed_seeds
+            )?;
+        }
+        per_world.push(summary);
+    }
+    let rate = if total_runs == 0 {
+        0.0
+    } else {
+        total_ok as f64 / total_runs as f64
+    };
+    if args.json {
+        let line = json!({
+            "success_rate": rate,
+            "runs": total_runs,
+            "successes": total_ok,
+            "failures": failures,
+            "failed_seeds": per_world.iter().flat_map(|w| w.failed_seeds.clone()).collect::<Vec<_>>(),
+            "seed": args.seed,
+        });
+        writeln!(stdout, "{line}")?;
+    } else {
+        writeln!(
+            stdout,
+            "overall: {total_ok}/{total_runs} succeeded ({:.1}%)",
+            100.0 * rate
+        )?;
+    }
+    Ok(())
+}
