@@ -5,9 +5,9 @@ use std::f64::consts::FRAC_PI_2;
 use std::hint::black_box;
 
 use criterion::{criterion_group, criterion_main, Criterion};
+use deep_ibvs::ibvs::camera::{CameraMount, PinholeCamera};
 use deep_ibvs::image::RgbImage;
 use deep_ibvs::plant::{render, QuadState, World, WorldKind};
-use deep_ibvs::ibvs::camera::{CameraMount, PinholeCamera};
 use nalgebra::{Isometry3, Translation3, Vector3};
 
 fn camera_pose(position: Vector3<f64>) -> Isometry3<f64> {

@@ -46,12 +46,6 @@ impl RgbImage {
 
     /// Writes the image as a PNG file.
     pub fn save_png(&self, path: &Path) -> Result<(), image::ImageError> {
-        image::save_buffer(
-            path,
-            &self.data,
-            self.width,
-            self.height,
-            image::ColorType::Rgb8,
-        )
+        image::save_buffer(path, &self.data, self.width, self.height, image::ColorType::Rgb8)
     }
 }

@@ -8,9 +8,9 @@
 //! - [`perception`]: the detector trait and its implementations;
 //! - [`sim`]: the closed-loop experiment that ties them together.
 
+pub mod cli;
 pub mod ibvs;
 pub mod image;
-pub mod plant;
 pub mod perception;
+pub mod plant;
 pub mod sim;
-pub mod cli;

@@ -72,9 +72,9 @@ fn cases(n: usize) -> Vec<Value> {
 #[test]
 fn agrees_with_an_independent_numpy_implementation() {
     let input: String = cases(60).iter().map(|c| format!("{c}\n")).collect();
-    let ours = run_with_stdin(&mut Command::new(env!("CARGO_BIN_EXE_deep_ibvs")).arg("law"), &input);
+    let ours = run_with_stdin(Command::new(env!("CARGO_BIN_EXE_deep_ibvs")).arg("law"), &input);
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/law_crosscheck.py");
-    let theirs = run_with_stdin(&mut Command::new("/usr/bin/python3").arg(script), &input);
+    let theirs = run_with_stdin(Command::new("/usr/bin/python3").arg(script), &input);
     let ours: Vec<Value> = ours.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
     let theirs: Vec<Value> = theirs.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
     assert_eq!(ours.len(), 60);
@@ -110,7 +110,7 @@ fn bad_lines_get_error_lines_and_the_command_goes_on() {
     let mut negative = cases(1)[0].clone();
     negative["depth"] = json!(-0.5);
     let input = format!("{good}\nthis is not json\n{nan_depth}\n{negative}\n{{\"corners\": 3}}\n{good}\n");
-    let out = run_with_stdin(&mut Command::new(env!("CARGO_BIN_EXE_deep_ibvs")).arg("law"), &input);
+    let out = run_with_stdin(Command::new(env!("CARGO_BIN_EXE_deep_ibvs")).arg("law"), &input);
     let lines: Vec<Value> = out.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
     assert_eq!(lines.len(), 6, "{out}");
     assert!(lines[0].get("body_twist").is_some());

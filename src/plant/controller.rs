@@ -68,7 +68,12 @@ pub struct BodyCommand {
 
 impl BodyCommand {
     /// The all-zero twist: hover.
-    pub const HOVER: Self = Self { vx: 0.0, vy: 0.0, vz: 0.0, wz: 0.0 };
+    pub const HOVER: Self = Self {
+        vx: 0.0,
+        vy: 0.0,
+        vz: 0.0,
+        wz: 0.0,
+    };
 
     pub fn new(vx: f64, vy: f64, vz: f64, wz: f64) -> Self {
         Self { vx, vy, vz, wz }
@@ -166,12 +171,20 @@ pub enum Setpoint {
     /// Heading-frame velocity (m/s) and yaw rate (rad/s).
     Velocity { velocity: Vector3<f64>, yaw_rate: f64 },
     /// Roll and pitch (rad), vertical speed (m/s) and yaw rate (rad/s).
-    Attitude { roll: f64, pitch: f64, vertical_speed: f64, yaw_rate: f64 },
+    Attitude {
+        roll: f64,
+        pitch: f64,
+        vertical_speed: f64,
+        yaw_rate: f64,
+    },
 }
 
 impl Setpoint {
     /// Zero-velocity hold.
-    pub const HOVER: Self = Self::Velocity { velocity: Vector3::new(0.0, 0.0, 0.0), yaw_rate: 0.0 };
+    pub const HOVER: Self = Self::Velocity {
+        velocity: Vector3::new(0.0, 0.0, 0.0),
+        yaw_rate: 0.0,
+    };
 }
 
 /// The last command received, with the plant time it arrived at.
@@ -200,12 +213,23 @@ impl OnboardController {
     }
 
     pub fn with_gains(params: QuadParams, limits: OnboardLimits, gains: ControllerGains) -> Self {
-        Self { params, limits, gains, integral_xy: Vector2::zeros(), integral_z: 0.0, last: None }
+        Self {
+            params,
+            limits,
+            gains,
+            integral_xy: Vector2::zeros(),
+            integral_z: 0.0,
+            last: None,
+        }
     }
 
     /// Records a command received at plant time `stamp`.
     pub fn set_command(&mut self, command: BodyCommand, convention: CommandConvention, stamp: f64) {
-        self.last = Some(StampedCommand { command, convention, stamp });
+        self.last = Some(StampedCommand {
+            command,
+            convention,
+            stamp,
+        });
     }
 
     /// The last command received, if any.
@@ -271,7 +295,11 @@ impl OnboardController {
         let setpoint = self.setpoint(time);
         let (vz_des, yaw_rate_des) = match setpoint {
             Setpoint::Velocity { velocity, yaw_rate } => (velocity.z, yaw_rate),
-            Setpoint::Attitude { vertical_speed, yaw_rate, .. } => (vertical_speed, yaw_rate),
+            Setpoint::Attitude {
+                vertical_speed,
+                yaw_rate,
+                ..
+            } => (vertical_speed, yaw_rate),
         };
 
         // Vertical loop: PI + drag feed-forward -> vertical acceleration.
@@ -279,8 +307,7 @@ impl OnboardController {
         let az_unsat = k.vertical_p * ez + self.integral_z + p.drag.z / p.mass * v.z;
         let az = az_unsat.clamp(-0.7 * g, 0.7 * g);
         if az == az_unsat {
-            self.integral_z = (self.integral_z + k.vertical_i * ez * dt)
-                .clamp(-k.integral_limit, k.integral_limit);
+            self.integral_z = (self.integral_z + k.vertical_i * ez * dt).clamp(-k.integral_limit, k.integral_limit);
         }
 
         // Horizontal loop -> desired roll and pitch (heading frame).
@@ -341,8 +368,14 @@ mod tests {
 
     #[test]
     fn convention_parses_and_prints() {
-        assert_eq!("velocity".parse::<CommandConvention>().ok(), Some(CommandConvention::Velocity));
-        assert_eq!("Bebop".parse::<CommandConvention>().ok(), Some(CommandConvention::Bebop));
+        assert_eq!(
+            "velocity".parse::<CommandConvention>().ok(),
+            Some(CommandConvention::Velocity)
+        );
+        assert_eq!(
+            "Bebop".parse::<CommandConvention>().ok(),
+            Some(CommandConvention::Bebop)
+        );
         assert!("twist".parse::<CommandConvention>().is_err());
         assert_eq!(CommandConvention::Bebop.to_string(), "bebop");
         let json = serde_json::to_string(&CommandConvention::Velocity).unwrap_or_default();
@@ -356,7 +389,11 @@ mod tests {
         c.set_command(BodyCommand::new(0.5, 0.0, 0.0, 0.0), CommandConvention::Velocity, 1.0);
         assert_ne!(c.setpoint(1.1), Setpoint::HOVER);
         assert_eq!(c.setpoint(1.25), Setpoint::HOVER);
-        c.set_command(BodyCommand::new(f64::NAN, 0.0, 0.0, 0.0), CommandConvention::Velocity, 2.0);
+        c.set_command(
+            BodyCommand::new(f64::NAN, 0.0, 0.0, 0.0),
+            CommandConvention::Velocity,
+            2.0,
+        );
         assert_eq!(c.setpoint(2.0), Setpoint::HOVER);
         c.set_command(BodyCommand::HOVER, CommandConvention::Bebop, 3.0);
         assert_eq!(c.setpoint(3.0), Setpoint::HOVER);
@@ -368,7 +405,12 @@ mod tests {
         let mut c = OnboardController::new(QuadParams::default(), l);
         c.set_command(BodyCommand::new(2.0, -0.5, 0.5, -1.0), CommandConvention::Bebop, 0.0);
         match c.setpoint(0.0) {
-            Setpoint::Attitude { roll, pitch, vertical_speed, yaw_rate } => {
+            Setpoint::Attitude {
+                roll,
+                pitch,
+                vertical_speed,
+                yaw_rate,
+            } => {
                 assert!((pitch - l.max_tilt).abs() < 1e-12);
                 assert!((roll - 0.5 * l.max_tilt).abs() < 1e-12);
                 assert!((vertical_speed - 0.5 * l.max_vertical_speed).abs() < 1e-12);

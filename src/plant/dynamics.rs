@@ -166,7 +166,12 @@ fn derivative(params: &QuadParams, s: &RawState, thrust: f64, torque: &Vector3<f
 }
 
 fn advance(s: &RawState, d: &Deriv, h: f64) -> RawState {
-    RawState { p: s.p + d.dp * h, v: s.v + d.dv * h, q: s.q + d.dq * h, w: s.w + d.dw * h }
+    RawState {
+        p: s.p + d.dp * h,
+        v: s.v + d.dv * h,
+        q: s.q + d.dq * h,
+        w: s.w + d.dw * h,
+    }
 }
 
 /// One classical RK4 step of length `dt` with thrust (N, along body +z) and
@@ -174,13 +179,7 @@ fn advance(s: &RawState, d: &Deriv, h: f64) -> RawState {
 /// renormalized at the end. Inputs are clamped to the airframe's limits, and
 /// non-finite inputs are replaced by hover thrust / zero torque so that a
 /// bad command can never put NaN into the state.
-pub fn rk4_step(
-    params: &QuadParams,
-    state: &QuadState,
-    thrust: f64,
-    torque: Vector3<f64>,
-    dt: f64,
-) -> QuadState {
+pub fn rk4_step(params: &QuadParams, state: &QuadState, thrust: f64, torque: Vector3<f64>, dt: f64) -> QuadState {
     if !(dt.is_finite() && dt > 0.0) {
         return *state;
     }
@@ -243,7 +242,10 @@ mod tests {
 
     #[test]
     fn free_fall_matches_gravity_without_drag() {
-        let params = QuadParams { drag: Vector3::zeros(), ..QuadParams::default() };
+        let params = QuadParams {
+            drag: Vector3::zeros(),
+            ..QuadParams::default()
+        };
         let mut s = QuadState::hovering_at(Vector3::new(0.0, 0.0, 10.0), 0.0);
         for _ in 0..100 {
             s = rk4_step(&params, &s, 0.0, Vector3::zeros(), 0.01);

@@ -65,7 +65,11 @@ pub(crate) mod serde_na {
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum PlantError {
     #[error("unknown {what} '{name}' (expected one of: {expected})")]
-    UnknownName { what: &'static str, name: String, expected: &'static str },
+    UnknownName {
+        what: &'static str,
+        name: String,
+        expected: &'static str,
+    },
     #[error("invalid camera: {0}")]
     InvalidCamera(String),
     #[error("image size: {0}")]
@@ -299,22 +303,51 @@ mod tests {
     #[test]
     fn large_step_saturates_at_max_tilt() {
         let mut p = plant_at(0.0, -20.0, 1.5);
-        let max_tilt = fly(&mut p, BodyCommand::new(2.0, 0.0, 0.0, 0.0), CommandConvention::Velocity, 2.0);
+        let max_tilt = fly(
+            &mut p,
+            BodyCommand::new(2.0, 0.0, 0.0, 0.0),
+            CommandConvention::Velocity,
+            2.0,
+        );
         let lim = OnboardLimits::default().max_tilt;
-        assert!(max_tilt <= lim * 1.05, "{} > {}", max_tilt.to_degrees(), lim.to_degrees());
+        assert!(
+            max_tilt <= lim * 1.05,
+            "{} > {}",
+            max_tilt.to_degrees(),
+            lim.to_degrees()
+        );
         assert!(max_tilt > lim * 0.9);
     }
 
     #[test]
     fn vertical_and_yaw_commands() {
         let mut p = plant_at(0.0, -2.0, 1.5);
-        fly(&mut p, BodyCommand::new(0.0, 0.0, 0.4, 0.0), CommandConvention::Velocity, 1.5);
+        fly(
+            &mut p,
+            BodyCommand::new(0.0, 0.0, 0.4, 0.0),
+            CommandConvention::Velocity,
+            1.5,
+        );
         assert!((p.state().velocity.z - 0.4).abs() < 0.04);
         let mut p = plant_at(0.0, -2.0, 1.5);
         let yaw0 = p.state().yaw();
-        fly(&mut p, BodyCommand::new(0.0, 0.0, 0.0, 0.5), CommandConvention::Velocity, 0.3);
-        assert!((p.state().angular_velocity.z - 0.5).abs() < 0.05, "w = {}", p.state().angular_velocity.z);
-        fly(&mut p, BodyCommand::new(0.0, 0.0, 0.0, 0.5), CommandConvention::Velocity, 1.7);
+        fly(
+            &mut p,
+            BodyCommand::new(0.0, 0.0, 0.0, 0.5),
+            CommandConvention::Velocity,
+            0.3,
+        );
+        assert!(
+            (p.state().angular_velocity.z - 0.5).abs() < 0.05,
+            "w = {}",
+            p.state().angular_velocity.z
+        );
+        fly(
+            &mut p,
+            BodyCommand::new(0.0, 0.0, 0.0, 0.5),
+            CommandConvention::Velocity,
+            1.7,
+        );
         let turned = p.state().yaw() - yaw0;
         assert!((turned - 1.0).abs() < 0.1, "turned {turned}");
     }
@@ -322,7 +355,12 @@ mod tests {
     #[test]
     fn bebop_convention_sets_attitude() {
         let mut p = plant_at(0.0, -10.0, 1.5);
-        fly(&mut p, BodyCommand::new(0.5, 0.0, 0.0, 0.0), CommandConvention::Bebop, 0.5);
+        fly(
+            &mut p,
+            BodyCommand::new(0.5, 0.0, 0.0, 0.0),
+            CommandConvention::Bebop,
+            0.5,
+        );
         let [roll, pitch, _] = p.state().euler();
         let want = 0.5 * OnboardLimits::default().max_tilt;
         assert!((pitch - want).abs() < 0.02, "pitch {} want {}", pitch, want);
@@ -330,7 +368,12 @@ mod tests {
         assert!(p.state().velocity.y > 0.5, "accelerating forward (+y)");
         // Full yaw rate is max_yaw_rate.
         let mut p = plant_at(0.0, -2.0, 1.5);
-        fly(&mut p, BodyCommand::new(0.0, 0.0, 0.0, -1.0), CommandConvention::Bebop, 0.6);
+        fly(
+            &mut p,
+            BodyCommand::new(0.0, 0.0, 0.0, -1.0),
+            CommandConvention::Bebop,
+            0.6,
+        );
         let r = p.state().angular_velocity.z;
         assert!((r + OnboardLimits::default().max_yaw_rate).abs() < 0.1, "r = {r}");
     }
@@ -338,7 +381,12 @@ mod tests {
     #[test]
     fn brakes_to_hover_after_command_timeout() {
         let mut p = plant_at(-1.0, -3.0, 1.5);
-        fly(&mut p, BodyCommand::new(0.5, 0.2, 0.0, 0.0), CommandConvention::Velocity, 2.0);
+        fly(
+            &mut p,
+            BodyCommand::new(0.5, 0.2, 0.0, 0.0),
+            CommandConvention::Velocity,
+            2.0,
+        );
         assert!(p.state().velocity.norm() > 0.4);
         // No more commands: after 0.2 s the autopilot hovers.
         for _ in 0..60 {
@@ -351,8 +399,18 @@ mod tests {
     fn nan_command_is_hover() {
         let mut p = plant_at(0.0, -2.0, 1.5);
         let start = p.state().position;
-        fly(&mut p, BodyCommand::new(f64::NAN, f64::INFINITY, 0.0, f64::NEG_INFINITY), CommandConvention::Velocity, 1.0);
-        fly(&mut p, BodyCommand::new(f64::NAN, 0.0, 0.0, 0.0), CommandConvention::Bebop, 1.0);
+        fly(
+            &mut p,
+            BodyCommand::new(f64::NAN, f64::INFINITY, 0.0, f64::NEG_INFINITY),
+            CommandConvention::Velocity,
+            1.0,
+        );
+        fly(
+            &mut p,
+            BodyCommand::new(f64::NAN, 0.0, 0.0, 0.0),
+            CommandConvention::Bebop,
+            1.0,
+        );
         assert!(p.state().is_finite());
         assert!((p.state().position - start).norm() < 1e-6);
         assert_eq!(p.step(f64::NAN), StepOutcome::Ok);

@@ -145,30 +145,33 @@ impl<'a> Frame<'a> {
         }
     }
 
-    /// Diffuse + ambient light factor at `p` with surface normal `n`.
-    #[inline]
+    /// Diffuse + ambient light factor at `p` with surface normal `n`
+    /// (computed in f32: it only scales a colour).
+    #[inline(always)]
     fn light_factor(&self, p: &Point3<f64>, n: &Vector3<f64>) -> f32 {
-        let l = self.light - p;
-        let d2 = l.norm_squared();
-        let ndotl = (n.dot(&l) / d2.sqrt().max(1e-9)).max(0.0) as f32;
+        let lx = (self.light.x - p.x) as f32;
+        let ly = (self.light.y - p.y) as f32;
+        let lz = (self.light.z - p.z) as f32;
+        let d2 = lx * lx + ly * ly + lz * lz;
+        let ndotl = (n.x as f32 * lx + n.y as f32 * ly + n.z as f32 * lz).max(0.0);
         let lt = &self.world.lighting;
-        lt.ambient + lt.diffuse * ndotl / (1.0 + lt.attenuation * d2 as f32)
+        lt.ambient + lt.diffuse * ndotl / (d2.sqrt().max(1e-6) * (1.0 + lt.attenuation * d2))
     }
 
     /// log2 of the pixel footprint (m) at ray parameter `t` on a surface
     /// whose normal has |cos| = `cos_n` * |d| with the ray.
-    #[inline]
+    #[inline(always)]
     fn lod_base(&self, t: f64, d_norm2: f64, d_n: f64) -> f32 {
         if !self.config.mipmaps {
             return f32::NEG_INFINITY;
         }
-        let footprint = t * d_norm2 * self.inv_focal / d_n.abs().max(1e-9);
-        fast_log2(footprint as f32)
+        let footprint = (t * d_norm2 * self.inv_focal) as f32 / (d_n.abs() as f32).max(1e-9);
+        fast_log2(footprint)
     }
 
     /// The colour seen along world direction `d` (not normalized; its
     /// camera-frame z is 1, so `t` is the depth).
-    #[inline]
+    #[inline(always)]
     fn trace(&self, d: &Vector3<f64>) -> [f32; 3] {
         let o = &self.origin;
         let world = self.world;
@@ -203,7 +206,13 @@ impl<'a> Frame<'a> {
             if let Some((t, n)) = ray_box(o, d, lo, hi) {
                 if t < best {
                     best = t;
-                    let axis = if n.x != 0.0 { 0 } else if n.y != 0.0 { 1 } else { 2 };
+                    let axis = if n.x != 0.0 {
+                        0
+                    } else if n.y != 0.0 {
+                        1
+                    } else {
+                        2
+                    };
                     hit = Hit::Box(axis, n[axis]);
                 }
             }
@@ -269,7 +278,11 @@ impl<'a> Frame<'a> {
             Hit::None => {
                 let up = (d.z / d.norm().max(1e-12)).clamp(0.0, 1.0) as f32;
                 let [h, z] = world.backdrop;
-                [h[0] + (z[0] - h[0]) * up, h[1] + (z[1] - h[1]) * up, h[2] + (z[2] - h[2]) * up]
+                [
+                    h[0] + (z[0] - h[0]) * up,
+                    h[1] + (z[1] - h[1]) * up,
+                    h[2] + (z[2] - h[2]) * up,
+                ]
             }
         }
     }
@@ -306,14 +319,28 @@ impl Renderer {
     /// Renders the world as seen by a camera at wT_c = `w_t_c` (optical
     /// frame) at world time `time` into `out`, resizing it to the camera's
     /// size if needed.
-    pub fn render(&self, world: &World, w_t_c: &Isometry3<f64>, time: f64, out: &mut RgbImage) -> Result<(), PlantError> {
+    pub fn render(
+        &self,
+        world: &World,
+        w_t_c: &Isometry3<f64>,
+        time: f64,
+        out: &mut RgbImage,
+    ) -> Result<(), PlantError> {
         let cfg = &self.config;
         let cam = &cfg.camera;
         cam.validate().map_err(|e| PlantError::InvalidCamera(e.to_string()))?;
         if cam.width == 0 || cam.height == 0 || cam.width > 16384 || cam.height > 16384 {
-            return Err(PlantError::ImageSize(format!("camera size {}x{} is not renderable", cam.width, cam.height)));
+            return Err(PlantError::ImageSize(format!(
+                "camera size {}x{} is not renderable",
+                cam.width, cam.height
+            )));
         }
-        let pose_ok = w_t_c.translation.vector.iter().chain(w_t_c.rotation.coords.iter()).all(|v| v.is_finite());
+        let pose_ok = w_t_c
+            .translation
+            .vector
+            .iter()
+            .chain(w_t_c.rotation.coords.iter())
+            .all(|v| v.is_finite());
         if !pose_ok {
             return Err(PlantError::NonFinite("camera pose"));
         }
@@ -321,7 +348,10 @@ impl Renderer {
             return Err(PlantError::NonFinite("render time"));
         }
         if !(1..=8).contains(&cfg.supersampling) {
-            return Err(PlantError::InvalidParameter(format!("supersampling {} not in 1..=8", cfg.supersampling)));
+            return Err(PlantError::InvalidParameter(format!(
+                "supersampling {} not in 1..=8",
+                cfg.supersampling
+            )));
         }
         fit_image(out, cam.width, cam.height);
 
@@ -335,18 +365,35 @@ impl Renderer {
         let ss = cfg.supersampling.max(1);
         let width = cam.width as usize;
         if ss == 1 {
-            for (row, line) in out.data.chunks_exact_mut(width * 3).enumerate() {
-                let yn = (row as f64 - cam.cy) * inv_fy;
-                let base = c2 + c1 * yn;
-                let x_first = -cam.cx * inv_fx;
-                for (col, px) in line.chunks_exact_mut(3).enumerate() {
-                    let xn = x_first + col as f64 * inv_fx;
-                    let d = base + c0 * xn;
-                    let rgb = frame.trace(&d);
-                    px[0] = quantize(rgb[0]);
-                    px[1] = quantize(rgb[1]);
-                    px[2] = quantize(rgb[2]);
+            // Rows are independent: split them over the cores (the frame
+            // period is 33 ms and a single core needs about 18 ms here).
+            let threads = render_threads(cam.height as usize);
+            let rows_per_chunk = (cam.height as usize).div_ceil(threads);
+            let frame = &frame;
+            let shade_rows = |first_row: usize, lines: &mut [u8]| {
+                for (i, line) in lines.chunks_exact_mut(width * 3).enumerate() {
+                    let yn = ((first_row + i) as f64 - cam.cy) * inv_fy;
+                    let base = c2 + c1 * yn;
+                    let x_first = -cam.cx * inv_fx;
+                    for (col, px) in line.chunks_exact_mut(3).enumerate() {
+                        let xn = x_first + col as f64 * inv_fx;
+                        let d = base + c0 * xn;
+                        let rgb = frame.trace(&d);
+                        px[0] = quantize(rgb[0]);
+                        px[1] = quantize(rgb[1]);
+                        px[2] = quantize(rgb[2]);
+                    }
                 }
+            };
+            if threads <= 1 {
+                shade_rows(0, &mut out.data);
+            } else {
+                std::thread::scope(|scope| {
+                    for (k, chunk) in out.data.chunks_mut(rows_per_chunk * width * 3).enumerate() {
+                        let shade_rows = &shade_rows;
+                        scope.spawn(move || shade_rows(k * rows_per_chunk, chunk));
+                    }
+                });
             }
         } else {
             let n = ss as f64;
@@ -378,9 +425,31 @@ impl Renderer {
     }
 }
 
+/// How many threads to shade with: the cores available (overridable with
+/// `DEEP_IBVS_RENDER_THREADS`, e.g. 1 when sweeps already use every core),
+/// at most one per 32 rows.
+fn render_threads(rows: usize) -> usize {
+    let available = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let wanted = std::env::var("DEEP_IBVS_RENDER_THREADS")
+        .ok()
+        .and_then(|v| v.parse::<usize>().ok())
+        .unwrap_or(available);
+    wanted.clamp(1, (rows / 32).max(1))
+}
+
 /// Renders one frame with the default configuration for `camera`.
-pub fn render(world: &World, camera: &PinholeCamera, w_t_c: &Isometry3<f64>, time: f64, out: &mut RgbImage) -> Result<(), PlantError> {
-    Renderer::new(RenderConfig { camera: *camera, ..RenderConfig::default() }).render(world, w_t_c, time, out)
+pub fn render(
+    world: &World,
+    camera: &PinholeCamera,
+    w_t_c: &Isometry3<f64>,
+    time: f64,
+    out: &mut RgbImage,
+) -> Result<(), PlantError> {
+    Renderer::new(RenderConfig {
+        camera: *camera,
+        ..RenderConfig::default()
+    })
+    .render(world, w_t_c, time, out)
 }
 
 /// The camera-side post-processing of a world (exposure, contrast,
@@ -393,7 +462,8 @@ pub fn apply_image_effects(effects: &ImageEffects, time: f64, image: &mut RgbIma
     let mut lut = [0u8; 256];
     for (i, v) in lut.iter_mut().enumerate() {
         let x = i as f32;
-        let y = (effects.contrast_pivot + effects.contrast * (x - effects.contrast_pivot)) * exposure + effects.brightness;
+        let y =
+            (effects.contrast_pivot + effects.contrast * (x - effects.contrast_pivot)) * exposure + effects.brightness;
         *v = quantize(y);
     }
     for b in image.data.iter_mut() {
@@ -410,7 +480,10 @@ mod tests {
     use std::f64::consts::PI;
 
     fn camera_at(x: f64, y: f64, z: f64, yaw: f64) -> Isometry3<f64> {
-        let w_t_b = Isometry3::from_parts(Translation3::new(x, y, z), UnitQuaternion::from_euler_angles(0.0, 0.0, yaw));
+        let w_t_b = Isometry3::from_parts(
+            Translation3::new(x, y, z),
+            UnitQuaternion::from_euler_angles(0.0, 0.0, yaw),
+        );
         w_t_b * CameraMount::default().body_from_camera()
     }
 
@@ -434,10 +507,17 @@ mod tests {
     fn projected_corners_land_on_rendered_corners() {
         let cam = PinholeCamera::paper();
         let world = World::new(WorldKind::Ideal);
-        for pose in [goal(), start(), camera_at(0.3, -1.2, 1.2, PI / 2.0 + 0.3)] {
+        for (k, pose) in [goal(), start(), camera_at(0.3, -1.2, 1.2, PI / 2.0 + 0.3)]
+            .iter()
+            .enumerate()
+        {
             let mut img = RgbImage::new(1, 1);
-            render(&world, &cam, &pose, 0.0, &mut img).unwrap_or_else(|e| panic!("{e}"));
-            let corners: Vec<_> = world.target_corners_in_camera(&pose).iter().filter_map(|p| cam.project(p)).collect();
+            render(&world, &cam, pose, 0.0, &mut img).unwrap_or_else(|e| panic!("{e}"));
+            let corners: Vec<_> = world
+                .target_corners_in_camera(pose)
+                .iter()
+                .filter_map(|p| cam.project(p))
+                .collect();
             assert_eq!(corners.len(), 4);
             let cx = corners.iter().map(|p| p.x).sum::<f64>() / 4.0;
             let cy = corners.iter().map(|p| p.y).sum::<f64>() / 4.0;
@@ -446,9 +526,14 @@ mod tests {
                 let inside = Point2::from(c.coords + dir * 2.5);
                 let outside = Point2::from(c.coords - dir * 2.5);
                 // Just inside: the dark border / navy corner block of the
-                // print; just outside: the light wall.
-                assert!(lum(px(&img, inside)) < 330, "inside {:?} = {:?}", inside, px(&img, inside));
-                assert!(lum(px(&img, outside)) > 480, "outside {:?} = {:?}", outside, px(&img, outside));
+                // print (at the goal it is 6 px wide; from afar mip blur
+                // mixes in the label); just outside: the light wall.
+                let (i, o) = (lum(px(&img, inside)), lum(px(&img, outside)));
+                assert!(o > 480, "pose {k}: outside {outside:?} = {o}");
+                assert!(o > i + 200, "pose {k}: inside {inside:?} = {i}, outside {o}");
+                if k == 0 {
+                    assert!(i < 300, "goal: inside {inside:?} = {i}");
+                }
             }
         }
     }
@@ -473,7 +558,12 @@ mod tests {
         for kind in WorldKind::ALL.into_iter().filter(|k| *k != WorldKind::Ideal) {
             let mut img = RgbImage::new(640, 480);
             render(&World::new(kind), &cam, &goal(), 0.0, &mut img).unwrap_or_else(|e| panic!("{e}"));
-            let changed = img.data.chunks_exact(3).zip(ideal.data.chunks_exact(3)).filter(|(a, b)| a != b).count();
+            let changed = img
+                .data
+                .chunks_exact(3)
+                .zip(ideal.data.chunks_exact(3))
+                .filter(|(a, b)| a != b)
+                .count();
             assert!(changed > 2000, "{kind}: only {changed} pixels differ from ideal");
         }
     }
@@ -491,7 +581,11 @@ mod tests {
         assert!(render(&world, &cam, &goal(), 0.0, &mut img).is_err());
         // Odd poses (behind the wall, looking up or down) still render.
         let cam = PinholeCamera::paper();
-        for pose in [camera_at(0.0, 0.5, 1.0, PI / 2.0), camera_at(0.0, -1.0, 1.0, -PI / 2.0), camera_at(0.0, -1.0, -0.5, 0.0)] {
+        for pose in [
+            camera_at(0.0, 0.5, 1.0, PI / 2.0),
+            camera_at(0.0, -1.0, 1.0, -PI / 2.0),
+            camera_at(0.0, -1.0, -0.5, 0.0),
+        ] {
             assert!(render(&world, &cam, &pose, 0.0, &mut img).is_ok());
         }
     }
@@ -499,12 +593,29 @@ mod tests {
     #[test]
     fn supersampling_renders_close_to_single_sample() {
         let world = World::new(WorldKind::Ideal);
-        let cfg = RenderConfig { camera: PinholeCamera::new(160, 120, 115.5, 115.5, 80.0, 60.0).unwrap_or_default(), supersampling: 2, ..RenderConfig::default() };
+        let cfg = RenderConfig {
+            camera: PinholeCamera::new(160, 120, 115.5, 115.5, 80.0, 60.0).unwrap_or_default(),
+            supersampling: 2,
+            ..RenderConfig::default()
+        };
         let mut a = RgbImage::new(1, 1);
         let mut b = RgbImage::new(1, 1);
-        Renderer::new(cfg).render(&world, &goal(), 0.0, &mut a).unwrap_or_else(|e| panic!("{e}"));
-        Renderer::new(RenderConfig { supersampling: 1, ..cfg }).render(&world, &goal(), 0.0, &mut b).unwrap_or_else(|e| panic!("{e}"));
-        let mean_diff: f64 = a.data.iter().zip(&b.data).map(|(x, y)| (*x as f64 - *y as f64).abs()).sum::<f64>() / a.data.len() as f64;
+        Renderer::new(cfg)
+            .render(&world, &goal(), 0.0, &mut a)
+            .unwrap_or_else(|e| panic!("{e}"));
+        Renderer::new(RenderConfig {
+            supersampling: 1,
+            ..cfg
+        })
+        .render(&world, &goal(), 0.0, &mut b)
+        .unwrap_or_else(|e| panic!("{e}"));
+        let mean_diff: f64 = a
+            .data
+            .iter()
+            .zip(&b.data)
+            .map(|(x, y)| (*x as f64 - *y as f64).abs())
+            .sum::<f64>()
+            / a.data.len() as f64;
         assert!(mean_diff < 12.0, "mean diff {mean_diff}");
     }
 
@@ -519,11 +630,18 @@ mod tests {
         let mut img = RgbImage::new(640, 480);
         for kind in WorldKind::ALL {
             let world = World::new(kind);
-            for (name, pose) in [("start", start()), ("goal", goal())] {
+            for (name, pose) in [
+                ("start", start()),
+                ("goal", goal()),
+                ("low", camera_at(0.6, -2.2, 0.5, PI / 2.0 - 0.3)),
+            ] {
                 render(&world, &cam, &pose, 4.0, &mut img).unwrap_or_else(|e| panic!("{e}"));
-                img.save_png(&dir.join(format!("{kind}_{name}.png"))).unwrap_or_else(|e| panic!("{e}"));
+                img.save_png(&dir.join(format!("{kind}_{name}.png")))
+                    .unwrap_or_else(|e| panic!("{e}"));
             }
         }
-        crate::plant::texture::target_texture().save_png(&dir.join("target_texture.png")).unwrap_or_else(|e| panic!("{e}"));
+        crate::plant::texture::target_texture()
+            .save_png(&dir.join("target_texture.png"))
+            .unwrap_or_else(|e| panic!("{e}"));
     }
 }

@@ -78,7 +78,11 @@ fn clamp_u8(v: f32) -> u8 {
 }
 
 fn shade(rgb: [u8; 3], k: f32) -> [u8; 3] {
-    [clamp_u8(rgb[0] as f32 * k), clamp_u8(rgb[1] as f32 * k), clamp_u8(rgb[2] as f32 * k)]
+    [
+        clamp_u8(rgb[0] as f32 * k),
+        clamp_u8(rgb[1] as f32 * k),
+        clamp_u8(rgb[2] as f32 * k),
+    ]
 }
 
 impl Canvas {
@@ -238,7 +242,14 @@ fn leaf_emblem(c: &mut Canvas, cx: f32, cy: f32, r: f32) {
     c.ring(cx, cy, r * 0.86, r * 0.95, TEA_GREEN);
     c.ellipse(cx - r * 0.22, cy + r * 0.05, r * 0.48, r * 0.2, -0.8, [46, 140, 60]);
     c.ellipse(cx + r * 0.25, cy - r * 0.05, r * 0.42, r * 0.17, 0.6, [30, 110, 50]);
-    c.line(cx - r * 0.55, cy + r * 0.45, cx + r * 0.1, cy - r * 0.1, r * 0.05, TEA_GREEN);
+    c.line(
+        cx - r * 0.55,
+        cy + r * 0.45,
+        cx + r * 0.1,
+        cy - r * 0.1,
+        r * 0.05,
+        TEA_GREEN,
+    );
 }
 
 /// The teabag-like target print, 600 x 400 px, its top-left at pixel (0, 0).
@@ -323,9 +334,18 @@ pub fn generate_poster_texture(index: u32) -> RgbImage {
             let mut c = Canvas::new(w as u32, h as u32, PAPER_WHITE);
             c.rect(20, 20, w - 20, h - 20, [110, 170, 225]);
             c.circle(wf * 0.75, hf * 0.3, 40.0, [250, 220, 90]);
-            c.triangle([(20.0, hf - 20.0), (wf * 0.35, hf * 0.3), (wf * 0.65, hf - 20.0)], [70, 90, 110]);
-            c.triangle([(wf * 0.4, hf - 20.0), (wf * 0.7, hf * 0.45), (wf - 20.0, hf - 20.0)], [50, 110, 70]);
-            c.triangle([(wf * 0.30, hf * 0.42), (wf * 0.35, hf * 0.3), (wf * 0.40, hf * 0.42)], PAPER_WHITE);
+            c.triangle(
+                [(20.0, hf - 20.0), (wf * 0.35, hf * 0.3), (wf * 0.65, hf - 20.0)],
+                [70, 90, 110],
+            );
+            c.triangle(
+                [(wf * 0.4, hf - 20.0), (wf * 0.7, hf * 0.45), (wf - 20.0, hf - 20.0)],
+                [50, 110, 70],
+            );
+            c.triangle(
+                [(wf * 0.30, hf * 0.42), (wf * 0.35, hf * 0.3), (wf * 0.40, hf * 0.42)],
+                PAPER_WHITE,
+            );
             c.grain(0.03, 41);
             c.img
         }
@@ -464,10 +484,16 @@ pub fn generate_plain_wall_texture() -> RgbImage {
     for y in 0..n {
         for x in 0..n {
             let (fx, fy) = (x as f32, y as f32);
-            let blotch = value_noise(fx, fy, 32.0, (n / 32) as i32, 3) - 0.5;
+            // Two octaves of smooth noise hide the lattice of either one.
+            let blotch = 0.6 * (value_noise(fx, fy, 64.0, (n / 64) as i32, 3) - 0.5)
+                + 0.4 * (value_noise(fx + 17.0, fy + 29.0, 16.0, (n / 16) as i32, 5) - 0.5);
             let grain = value_noise(fx, fy, 2.0, (n / 2) as i32, 4) - 0.5;
-            let k = 1.0 + 0.06 * blotch + 0.03 * grain;
-            img.put(x, y, [clamp_u8(base[0] * k), clamp_u8(base[1] * k), clamp_u8(base[2] * k)]);
+            let k = 1.0 + 0.05 * blotch + 0.03 * grain;
+            img.put(
+                x,
+                y,
+                [clamp_u8(base[0] * k), clamp_u8(base[1] * k), clamp_u8(base[2] * k)],
+            );
         }
     }
     img
@@ -537,8 +563,16 @@ struct Level {
 
 impl Level {
     fn from_image(img: &RgbImage) -> Self {
-        let texels = img.data.chunks_exact(3).map(|p| p[0] as u32 | (p[1] as u32) << 8 | (p[2] as u32) << 16).collect();
-        Self { width: img.width as i32, height: img.height as i32, texels }
+        let texels = img
+            .data
+            .chunks_exact(3)
+            .map(|p| p[0] as u32 | (p[1] as u32) << 8 | (p[2] as u32) << 16)
+            .collect();
+        Self {
+            width: img.width as i32,
+            height: img.height as i32,
+            texels,
+        }
     }
 }
 
@@ -589,11 +623,19 @@ fn downsample(img: &RgbImage) -> RgbImage {
                 let xx = (2 * x + dx).min(sx);
                 let yy = (2 * y + dy).min(sy);
                 let i = (yy as usize * img.width as usize + xx as usize) * 3;
-                for c in 0..3 {
-                    acc[c] += img.data[i + c] as u32;
+                for (a, v) in acc.iter_mut().zip(&img.data[i..i + 3]) {
+                    *a += *v as u32;
                 }
             }
-            out.put(x, y, [((acc[0] + 2) / 4) as u8, ((acc[1] + 2) / 4) as u8, ((acc[2] + 2) / 4) as u8]);
+            out.put(
+                x,
+                y,
+                [
+                    ((acc[0] + 2) / 4) as u8,
+                    ((acc[1] + 2) / 4) as u8,
+                    ((acc[2] + 2) / 4) as u8,
+                ],
+            );
         }
     }
     out
@@ -604,7 +646,8 @@ impl Texture {
     /// image gives a single mid-grey texel (so sampling never indexes out of
     /// bounds).
     pub fn new(image: RgbImage, wrap: Wrap) -> Self {
-        let base = if image.width == 0 || image.height == 0 || image.data.len() != image.step() * image.height as usize {
+        let base = if image.width == 0 || image.height == 0 || image.data.len() != image.step() * image.height as usize
+        {
             let mut g = RgbImage::new(1, 1);
             g.put(0, 0, [128, 128, 128]);
             g
@@ -646,9 +689,13 @@ impl Texture {
     /// Samples at texture coordinates (u right, v down, both in [0, 1] over
     /// the image) with `lod` = log2 of the pixel footprint in level-0
     /// texels (<= 0: full resolution). Returns RGB in 0..255.
-    #[inline]
+    #[inline(always)]
     pub fn sample(&self, u: f32, v: f32, lod: f32, filter: Filter) -> [f32; 3] {
-        let li = if lod > 0.5 { ((lod + 0.5) as usize).min(self.levels.len() - 1) } else { 0 };
+        let li = if lod > 0.5 {
+            ((lod + 0.5) as usize).min(self.levels.len() - 1)
+        } else {
+            0
+        };
         let lv = &self.levels[li];
         let (w, h) = (lv.width, lv.height);
         let x = u * w as f32 - 0.5;
@@ -708,7 +755,7 @@ pub fn fast_floor(x: f32) -> i32 {
 /// pick a mip level. Returns a large negative number for x <= 0.
 #[inline]
 pub fn fast_log2(x: f32) -> f32 {
-    if !(x > 0.0) {
+    if x.is_nan() || x <= 0.0 {
         return -128.0;
     }
     let bits = x.to_bits();
@@ -744,7 +791,11 @@ mod tests {
         for y in 0..h {
             for x in 0..w {
                 let a = t.get(x, y).unwrap_or_default();
-                let d = |b: [u8; 3]| (0..3).map(|i| (a[i] as i32 - b[i] as i32).unsigned_abs() as u64).sum::<u64>();
+                let d = |b: [u8; 3]| {
+                    (0..3)
+                        .map(|i| (a[i] as i32 - b[i] as i32).unsigned_abs() as u64)
+                        .sum::<u64>()
+                };
                 diff_rot += d(t.get(w - 1 - x, h - 1 - y).unwrap_or_default());
                 diff_hflip += d(t.get(w - 1 - x, y).unwrap_or_default());
                 diff_vflip += d(t.get(x, h - 1 - y).unwrap_or_default());
@@ -755,7 +806,11 @@ mod tests {
             assert!(d / n > 30, "mean abs difference {} too small", d / n);
         }
         // The top-left block is dark, the other three corners are not.
-        let lum = |x: u32, y: u32| t.get(x, y).map(|p| p.iter().map(|&c| c as u32).sum::<u32>()).unwrap_or(0);
+        let lum = |x: u32, y: u32| {
+            t.get(x, y)
+                .map(|p| p.iter().map(|&c| c as u32).sum::<u32>())
+                .unwrap_or(0)
+        };
         assert!(lum(60, 130) < 200);
         assert!(lum(w - 60, 40) > 300);
         assert!(lum(60, h - 40) > 300);
@@ -770,7 +825,9 @@ mod tests {
                 .map(|y| {
                     let p = t.get(a, y).unwrap_or_default();
                     let q = t.get(b, y).unwrap_or_default();
-                    (0..3).map(|i| (p[i] as i32 - q[i] as i32).unsigned_abs() as u64).sum::<u64>()
+                    (0..3)
+                        .map(|i| (p[i] as i32 - q[i] as i32).unsigned_abs() as u64)
+                        .sum::<u64>()
                 })
                 .sum()
         };

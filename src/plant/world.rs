@@ -74,11 +74,14 @@ impl FromStr for WorldKind {
     type Err = PlantError;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         let s = s.trim().to_ascii_lowercase();
-        WorldKind::ALL.into_iter().find(|k| k.as_str() == s).ok_or(PlantError::UnknownName {
-            what: "world",
-            name: s,
-            expected: "ideal, occlusion, illumination, markers, clutter, background",
-        })
+        WorldKind::ALL
+            .into_iter()
+            .find(|k| k.as_str() == s)
+            .ok_or(PlantError::UnknownName {
+                what: "world",
+                name: s,
+                expected: "ideal, occlusion, illumination, markers, clutter, background",
+            })
     }
 }
 
@@ -95,7 +98,11 @@ pub struct TargetGeometry {
 impl Default for TargetGeometry {
     /// DESIGN section 2: 0.30 m x 0.20 m, centred at (0, 0, 1.0).
     fn default() -> Self {
-        Self { center: Point3::new(0.0, 0.0, 1.0), width: 0.30, height: 0.20 }
+        Self {
+            center: Point3::new(0.0, 0.0, 1.0),
+            width: 0.30,
+            height: 0.20,
+        }
     }
 }
 
@@ -205,7 +212,11 @@ pub struct Occluder {
 impl Occluder {
     /// Centre of the box at time `t` (s).
     pub fn center_at(&self, t: f64) -> Point3<f64> {
-        let period = if self.period.is_finite() && self.period > 0.0 { self.period } else { 1.0 };
+        let period = if self.period.is_finite() && self.period > 0.0 {
+            self.period
+        } else {
+            1.0
+        };
         let t = if t.is_finite() { t } else { 0.0 };
         let a = 2.0 * PI * t / period + self.phase;
         self.base_center + Vector3::new(self.amplitude[0] * a.sin(), 0.0, self.amplitude[1] * a.cos())
@@ -369,7 +380,11 @@ pub struct World {
     pub backdrop: [[f32; 3]; 2],
 }
 
-fn cached_texture(cell: &'static OnceLock<Arc<Texture>>, make: fn() -> crate::image::RgbImage, wrap: Wrap) -> Arc<Texture> {
+fn cached_texture(
+    cell: &'static OnceLock<Arc<Texture>>,
+    make: fn() -> crate::image::RgbImage,
+    wrap: Wrap,
+) -> Arc<Texture> {
     Texture::cached(cell, || Texture::new(make(), wrap))
 }
 
@@ -434,9 +449,14 @@ impl World {
     }
 
     fn build(kind: WorldKind, seed: Option<u64>) -> Self {
-        let mut j = Jitter(seed.map(|s| ChaCha8Rng::seed_from_u64(s ^ (kind as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15))));
+        let mut j =
+            Jitter(seed.map(|s| ChaCha8Rng::seed_from_u64(s ^ (kind as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15))));
         let target = TargetGeometry::default();
-        let wall_tint = [j.f(1.0, 0.9, 1.08) as f32, j.f(1.0, 0.9, 1.08) as f32, j.f(1.0, 0.9, 1.08) as f32];
+        let wall_tint = [
+            j.f(1.0, 0.9, 1.08) as f32,
+            j.f(1.0, 0.9, 1.08) as f32,
+            j.f(1.0, 0.9, 1.08) as f32,
+        ];
         let (finish, wall_texture, tile) = if kind == WorldKind::Background {
             (WallFinish::Brick, brick_tex(), texture::BRICK_TILE_METRES)
         } else {
@@ -454,9 +474,15 @@ impl World {
             half_width: 4.0,
             height: 3.0,
         };
-        let floor = FloorSurface { texture: floor_tex(), tile_metres: texture::FLOOR_TILE_METRES, tint: [1.0; 3] };
-        let mut lighting = Lighting::default();
-        lighting.ambient = j.f(0.65, 0.5, 0.75) as f32;
+        let floor = FloorSurface {
+            texture: floor_tex(),
+            tile_metres: texture::FLOOR_TILE_METRES,
+            tint: [1.0; 3],
+        };
+        let mut lighting = Lighting {
+            ambient: j.f(0.65, 0.5, 0.75) as f32,
+            ..Lighting::default()
+        };
         lighting.light_position += Vector3::new(j.f(0.0, -1.0, 1.0), j.f(0.0, -0.8, 0.8), j.f(0.0, -0.5, 0.3));
 
         let mut decals = vec![Decal {
@@ -488,13 +514,17 @@ impl World {
                 // a specular hotspot on or near the target along the whole
                 // flight, drifting with a 30 s period; the camera is
                 // over-exposed with a washed-out (low) contrast.
-                lighting.diffuse = 0.9;
+                lighting.ambient = j.f(0.45, 0.35, 0.55) as f32;
+                lighting.diffuse = 0.7;
                 lighting.light_position = Point3::new(j.f(0.4, 0.1, 0.6), j.f(-1.5, -2.0, -1.0), j.f(1.3, 1.0, 1.6));
                 lighting.light_drift = Vector3::new(0.25, 0.0, 0.1);
                 lighting.drift_period = 30.0;
-                lighting.specular = Some(Specular { intensity: j.f(170.0, 120.0, 220.0) as f32, sigma: j.f(0.07, 0.05, 0.1) });
+                lighting.specular = Some(Specular {
+                    intensity: j.f(200.0, 140.0, 240.0) as f32,
+                    sigma: j.f(0.07, 0.05, 0.1),
+                });
                 effects = ImageEffects {
-                    exposure: j.f(1.35, 1.2, 1.6) as f32,
+                    exposure: j.f(1.25, 1.15, 1.45) as f32,
                     exposure_wobble: 0.08,
                     wobble_period: 17.0,
                     contrast: j.f(0.6, 0.45, 0.75) as f32,
@@ -505,7 +535,14 @@ impl World {
             WorldKind::Markers => {
                 // Six markers framing the target, like the authors' earlier
                 // marker-based setup; all visible from the goal pose.
-                let slots = [(-0.31, 1.13), (0.31, 1.13), (-0.31, 0.87), (0.31, 0.87), (-0.05, 1.22), (0.10, 0.78)];
+                let slots = [
+                    (-0.31, 1.13),
+                    (0.31, 1.13),
+                    (-0.31, 0.87),
+                    (0.31, 0.87),
+                    (-0.05, 1.22),
+                    (0.10, 0.78),
+                ];
                 for (i, (x, z)) in slots.iter().enumerate() {
                     let id = j.index(i as u32 + 1, 1000);
                     let d = Decal {

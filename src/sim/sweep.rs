@@ -147,7 +147,7 @@ pub fn sweep(
         },
         failed_seeds: runs_done
             .iter()
-            .filter(|r| !(r.summary.converged && !r.summary.crashed))
+            .filter(|r| !r.summary.converged || r.summary.crashed)
             .map(|r| r.seed)
             .collect(),
         median_convergence_time_s: times.get(times.len() / 2).copied(),
