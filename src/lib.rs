@@ -9,6 +9,7 @@
 //! - [`sim`]: the closed-loop experiment that ties them together.
 
 pub mod cli;
+pub mod dataset;
 pub mod ibvs;
 pub mod image;
 pub mod perception;

@@ -24,6 +24,8 @@ enum Command {
     Sim(SimArgs),
     /// Read JSON lines of corners on stdin, print the servo law's twists.
     Law,
+    /// Render labelled synthetic images (domain-randomized) for training and evaluation.
+    Dataset(deep_ibvs::cli::dataset::DatasetArgs),
 }
 
 fn main() -> ExitCode {
@@ -35,6 +37,13 @@ fn main() -> ExitCode {
             Ok(()) => ExitCode::SUCCESS,
             Err(e) => {
                 eprintln!("deep_ibvs sim: {e}");
+                ExitCode::FAILURE
+            }
+        },
+        Command::Dataset(args) => match deep_ibvs::cli::dataset::main(&args, &mut out) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("deep_ibvs dataset: {e}");
                 ExitCode::FAILURE
             }
         },
