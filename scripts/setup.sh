@@ -7,8 +7,10 @@ set -euo pipefail
 # Debian packages:
 #  - fonts-dejavu-core: the font the plots are labelled with;
 #  - python3-numpy: the independent implementation the law is cross-checked
-#    against (tests/law_crosscheck.py, run with Debian's /usr/bin/python3).
-APT_PACKAGES=(fonts-dejavu-core python3 python3-numpy)
+#    against (tests/law_crosscheck.py, run with Debian's /usr/bin/python3);
+#  - libopencv-dev (4.6), clang, libclang-dev: the opencv crate and its
+#    binding generator.
+APT_PACKAGES=(fonts-dejavu-core python3 python3-numpy python3-venv libopencv-dev clang libclang-dev pkg-config)
 
 missing=()
 for pkg in "${APT_PACKAGES[@]}"; do
@@ -25,6 +27,19 @@ if [ ${#missing[@]} -gt 0 ]; then
   DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${missing[@]}"
 else
   echo "setup: Debian packages present"
+fi
+
+# ONNX Runtime: the shared library inside the onnxruntime==1.31.1 wheel, in
+# a virtual environment of the project (.venv, git-ignored); ort loads it at
+# run time (src/perception/cnn.rs finds it there, or at $ORT_DYLIB_PATH).
+ORT_VERSION=1.31.1
+if ! ls .venv/lib/python3*/site-packages/onnxruntime/capi/libonnxruntime.so.$ORT_VERSION >/dev/null 2>&1; then
+  echo "setup: installing onnxruntime==$ORT_VERSION into .venv"
+  PY=python3
+  if ! $PY -m venv .venv 2>/dev/null; then PY=/usr/bin/python3; $PY -m venv .venv; fi
+  .venv/bin/pip install -q --disable-pip-version-check "onnxruntime==$ORT_VERSION"
+else
+  echo "setup: onnxruntime $ORT_VERSION present in .venv"
 fi
 
 if ! command -v cargo >/dev/null; then

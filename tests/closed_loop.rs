@@ -91,8 +91,8 @@ fn random_starts_succeed_in_the_ideal_world() {
         },
         ..paper()
     };
-    let make = |seed: u64| -> Box<dyn deep_ibvs::perception::CornerDetector> {
-        Box::new(TruthDetector::new(0.0, false, seed))
+    let make = |seed: u64| -> Result<Box<dyn CornerDetector>, deep_ibvs::sim::SimError> {
+        Ok(Box::new(TruthDetector::new(0.0, false, seed)))
     };
     let (summary, runs) = sweep(&config, &StartDistribution::default(), 50, 1, &make).unwrap();
     assert_eq!(summary.runs, 50);

@@ -26,6 +26,12 @@ enum Command {
     Law,
     /// Render labelled synthetic images (domain-randomized) for training and evaluation.
     Dataset(deep_ibvs::cli::dataset::DatasetArgs),
+    /// Find the target's corners in image files (one JSON line per image).
+    Detect(deep_ibvs::cli::detect::DetectArgs),
+    /// Corner accuracy of a detector on a labelled dataset, per world.
+    Eval(deep_ibvs::cli::eval::EvalArgs),
+    /// Per-stage latency of the perception pipeline (shipped model and baselines).
+    BenchPerception(deep_ibvs::cli::bench::BenchArgs),
 }
 
 fn main() -> ExitCode {
@@ -44,6 +50,27 @@ fn main() -> ExitCode {
             Ok(()) => ExitCode::SUCCESS,
             Err(e) => {
                 eprintln!("deep_ibvs dataset: {e}");
+                ExitCode::FAILURE
+            }
+        },
+        Command::Detect(args) => match deep_ibvs::cli::detect::main(&args, &mut out) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("deep_ibvs detect: {e}");
+                ExitCode::FAILURE
+            }
+        },
+        Command::Eval(args) => match deep_ibvs::cli::eval::main(&args, &mut out) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("deep_ibvs eval: {e}");
+                ExitCode::FAILURE
+            }
+        },
+        Command::BenchPerception(args) => match deep_ibvs::cli::bench::main(&args, &mut out) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("deep_ibvs bench-perception: {e}");
                 ExitCode::FAILURE
             }
         },

@@ -1,6 +1,9 @@
 //! Library side of the `deep_ibvs` command: everything testable without
 //! spawning the binary.
 
+pub mod bench;
 pub mod dataset;
+pub mod detect;
+pub mod eval;
 pub mod law;
 pub mod sim;

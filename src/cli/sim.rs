@@ -8,6 +8,8 @@ use clap::{Args, ValueEnum};
 use serde_json::json;
 
 use crate::ibvs::{DepthMode, Gain, InteractionKind, OutputConvention, Reduction};
+use crate::perception::classical::ClassicalDetector;
+use crate::perception::cnn::{default_model_path, CnnConfig, CnnDetector};
 use crate::perception::truth::TruthDetector;
 use crate::perception::CornerDetector;
 use crate::plant::world::WorldKind;
@@ -25,6 +27,10 @@ pub enum GainKind {
 pub enum DetectorKind {
     /// The true projected corners (no image processing).
     Truth,
+    /// The CNN on the rendered frame (ONNX Runtime).
+    Cnn,
+    /// Canny + quadrilateral on the rendered frame (OpenCV).
+    Classical,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -67,9 +73,13 @@ pub struct SimArgs {
     /// cmd_vel convention the plant receives: velocity or bebop.
     #[arg(long, default_value = "velocity")]
     pub convention: OutputConvention,
-    /// Perception delay, ms (frame capture to command at the drone).
+    /// Perception delay, ms (frame capture to command at the drone). With
+    /// the cnn and classical detectors the measured detection time is added.
     #[arg(long, default_value_t = 33.3)]
     pub delay_ms: f64,
+    /// ONNX model for --detector cnn (default: models/corners.onnx).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
     /// Simulated seconds (default: 90, enough for lambda = 0.1).
     #[arg(long)]
     pub duration: Option<f64>,
@@ -144,6 +154,7 @@ impl SimArgs {
             return Err(SimError::Config(format!("--delay-ms {} must be >= 0", self.delay_ms)));
         }
         config.perception_delay = self.delay_ms / 1000.0;
+        config.measured_delay = self.detector != DetectorKind::Truth;
         config.duration = self.duration.unwrap_or(match self.gain {
             GainKind::Constant => 90.0,
             GainKind::Adaptive => 30.0,
@@ -155,10 +166,18 @@ impl SimArgs {
         Ok(config)
     }
 
-    fn detector(&self, seed: u64) -> Box<dyn CornerDetector> {
-        match self.detector {
+    fn detector(&self, seed: u64) -> Result<Box<dyn CornerDetector>, SimError> {
+        Ok(match self.detector {
             DetectorKind::Truth => Box::new(TruthDetector::new(self.noise_px, false, seed)),
-        }
+            DetectorKind::Classical => Box::new(ClassicalDetector::default()),
+            DetectorKind::Cnn => Box::new(
+                CnnDetector::load(CnnConfig {
+                    model: self.model.clone().unwrap_or_else(default_model_path),
+                    ..CnnConfig::default()
+                })
+                .map_err(|e| SimError::Config(e.to_string()))?,
+            ),
+        })
     }
 }
 
@@ -173,7 +192,7 @@ pub fn main(args: &SimArgs, stdout: &mut dyn Write) -> Result<(), SimError> {
 fn run_single(args: &SimArgs, stdout: &mut dyn Write) -> Result<(), SimError> {
     let world = args.world.unwrap_or(WorldKind::Ideal);
     let config = args.config(world)?;
-    let mut detector = args.detector(args.seed);
+    let mut detector = args.detector(args.seed)?;
     let result = run(&config, detector.as_mut())?;
     std::fs::create_dir_all(&args.out)?;
     let csv = args.out.join("run.csv");

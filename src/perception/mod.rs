@@ -4,6 +4,11 @@
 //! Perception never imports ROS: detectors take a [`Frame`] and return
 //! pixel corners in the target's own order.
 
+pub mod classical;
+pub mod cnn;
+pub mod decode;
+pub mod preprocess;
+pub mod refine;
 pub mod truth;
 
 use thiserror::Error;
@@ -25,6 +30,8 @@ pub enum DetectError {
     Implausible(String),
     #[error("detector backend failed: {0}")]
     Backend(String),
+    #[error("bad image: {0}")]
+    BadImage(String),
 }
 
 /// The true corners of a simulated frame (pixels, target order).
@@ -67,4 +74,9 @@ pub trait CornerDetector {
         true
     }
     fn detect(&mut self, frame: &Frame<'_>) -> Result<Detection, DetectError>;
+    /// Wall-clock seconds the last `detect` took, for detectors whose cost
+    /// is real (the simulator then delays the command by it).
+    fn last_latency_s(&self) -> Option<f64> {
+        None
+    }
 }

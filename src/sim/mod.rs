@@ -84,6 +84,9 @@ pub struct SimConfig {
     pub frame_rate: f64,
     /// Time from a frame's capture to its command reaching the drone, s.
     pub perception_delay: f64,
+    /// Add the detector's measured wall-clock time per frame to the delay
+    /// (the CNN and classical detectors measure themselves).
+    pub measured_delay: bool,
     /// Physics step between camera frames, s (the plant substeps further).
     pub physics_dt: f64,
     pub law: LawConfig,
@@ -115,6 +118,7 @@ impl Default for SimConfig {
             camera: PinholeCamera::paper(),
             frame_rate: 30.0,
             perception_delay: 1.0 / 30.0,
+            measured_delay: false,
             physics_dt: 1.0 / 200.0,
             law: LawConfig::default(),
             depth: DepthMode::TargetSize {
@@ -184,6 +188,8 @@ pub struct SimSummary {
     pub max_speed_m_s: f64,
     pub wall_clock_s: f64,
     pub real_time_factor: f64,
+    /// Mean measured detector time per frame, ms (0 unless measured).
+    pub mean_perception_ms: f64,
 }
 
 /// A finished run.
@@ -270,6 +276,7 @@ pub fn run(config: &SimConfig, detector: &mut dyn CornerDetector) -> Result<SimR
     let mut records = Vec::new();
     let mut converged_since: Option<f64> = None;
     let mut max_speed: f64 = 0.0;
+    let mut perception_time_sum = 0.0;
     let convention = to_plant_convention(config.convention);
     let needs_image = detector.needs_image() || config.always_render;
 
@@ -347,8 +354,14 @@ pub fn run(config: &SimConfig, detector: &mut dyn CornerDetector) -> Result<SimR
                 &config.bebop_scaling,
                 Some([measured.x, measured.y]),
             );
+            let measured = if config.measured_delay {
+                detector.last_latency_s().unwrap_or(0.0)
+            } else {
+                0.0
+            };
+            perception_time_sum += measured;
             pending.push_back((
-                now + config.perception_delay,
+                now + config.perception_delay + measured,
                 BodyCommand::new(fields[0], fields[1], fields[2], fields[3]),
             ));
 
@@ -417,6 +430,11 @@ pub fn run(config: &SimConfig, detector: &mut dyn CornerDetector) -> Result<SimR
             plant.time() / elapsed
         } else {
             f64::INFINITY
+        },
+        mean_perception_ms: if records.is_empty() {
+            0.0
+        } else {
+            1000.0 * perception_time_sum / records.len() as f64
         },
     };
     Ok(SimResult { records, summary })

@@ -90,7 +90,7 @@ pub fn sweep(
     dist: &StartDistribution,
     runs: usize,
     seed: u64,
-    make_detector: &(dyn Fn(u64) -> Box<dyn CornerDetector> + Sync),
+    make_detector: &(dyn Fn(u64) -> Result<Box<dyn CornerDetector>, SimError> + Sync),
 ) -> Result<(SweepSummary, Vec<SweepRun>), SimError> {
     // Fail early if the goal itself is unusable.
     desired_corners(base, &World::with_seed(base.world, base.world_seed))?;
@@ -109,7 +109,7 @@ pub fn sweep(
                         .map(|&s| {
                             let start = random_start(base, dist, s)?;
                             let config = SimConfig { start, ..base.clone() };
-                            let mut detector = make_detector(s);
+                            let mut detector = make_detector(s)?;
                             let result = run(&config, detector.as_mut())?;
                             Ok(SweepRun {
                                 seed: s,

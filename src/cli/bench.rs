@@ -1,0 +1,135 @@
+//! `deep_ibvs bench-perception`: per-stage latency of the perception
+//! pipeline on 640x480 frames (convert, resize, equalize, normalize, infer,
+//! decode, refine), median and p99, for the shipped model and any number of
+//! baselines (the paper's VGG-19-avg, exported by
+//! training/export_vgg19_avg.py), all in the same run.
+
+use std::io::Write;
+use std::path::PathBuf;
+
+use clap::Args;
+
+use crate::dataset::{generate_sample, DatasetConfig};
+use crate::perception::cnn::{default_model_path, CnnConfig, CnnDetector};
+use crate::perception::preprocess::RawImage;
+
+/// Options of `deep_ibvs bench-perception`.
+#[derive(Debug, Clone, Args)]
+pub struct BenchArgs {
+    /// Models to time (default: the shipped model).
+    #[arg(long)]
+    pub model: Vec<PathBuf>,
+    /// Frames per model (rendered once, the same for every model).
+    #[arg(long, default_value_t = 300)]
+    pub frames: usize,
+    /// ONNX Runtime intra-op threads.
+    #[arg(long, default_value_t = 1)]
+    pub threads: usize,
+    /// Frames run before timing starts.
+    #[arg(long, default_value_t = 10)]
+    pub warmup: usize,
+}
+
+fn quantile(v: &mut [f64], q: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(|a, b| a.total_cmp(b));
+    v[(((v.len() - 1) as f64) * q).round() as usize]
+}
+
+/// Runs the benchmark and prints its table.
+pub fn main(args: &BenchArgs, stdout: &mut dyn Write) -> Result<(), String> {
+    let models = if args.model.is_empty() {
+        vec![default_model_path()]
+    } else {
+        args.model.clone()
+    };
+    let config = DatasetConfig::default();
+    let frames: Vec<_> = (0..args.frames.max(1) as u64)
+        .map(|i| generate_sample(&config, 424242, i).map(|s| s.image))
+        .collect::<Result<_, _>>()
+        .map_err(|e| e.to_string())?;
+    let w = |e: std::io::Error| e.to_string();
+    writeln!(
+        stdout,
+        "perception latency, {} frames of 640x480 rgb8, {} ORT thread(s), ms",
+        frames.len(),
+        args.threads
+    )
+    .map_err(w)?;
+    writeln!(stdout, "| model | input | stage | median | p99 |").map_err(w)?;
+    writeln!(stdout, "|---|---|---|---|---|").map_err(w)?;
+    let mut totals = Vec::new();
+    for path in &models {
+        let mut det = CnnDetector::load(CnnConfig {
+            model: path.clone(),
+            intra_threads: args.threads,
+            ..CnnConfig::default()
+        })
+        .map_err(|e| e.to_string())?;
+        let spec = det.input_spec();
+        let names = [
+            "convert",
+            "resize",
+            "equalize",
+            "normalize",
+            "infer",
+            "decode+check",
+            "refine",
+            "total",
+        ];
+        let mut stages: Vec<Vec<f64>> = vec![Vec::new(); names.len()];
+        for (i, img) in frames.iter().cycle().take(frames.len() + args.warmup).enumerate() {
+            let raw = RawImage::rgb8(img.width, img.height, &img.data);
+            let t = std::time::Instant::now();
+            det.times = Default::default();
+            let _ = det.detect_raw(&raw);
+            let total = t.elapsed().as_secs_f64() * 1000.0;
+            if i < args.warmup {
+                continue;
+            }
+            let s = det.times;
+            let v = [
+                s.preprocess.convert_ms,
+                s.preprocess.resize_ms,
+                s.preprocess.equalize_ms,
+                s.preprocess.normalize_ms,
+                s.infer_ms,
+                s.decode_ms,
+                s.refine_ms,
+                total,
+            ];
+            for (k, x) in v.iter().enumerate() {
+                stages[k].push(*x);
+            }
+        }
+        let name = path
+            .file_name()
+            .map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().to_string());
+        for (k, stage) in names.iter().enumerate() {
+            let med = quantile(&mut stages[k], 0.5);
+            let p99 = quantile(&mut stages[k], 0.99);
+            writeln!(
+                stdout,
+                "| {name} ({}) | {}x{} | {stage} | {med:.2} | {p99:.2} |",
+                det.arch, spec.width, spec.height
+            )
+            .map_err(w)?;
+            if *stage == "total" {
+                totals.push((name.clone(), med));
+            }
+        }
+    }
+    if let Some((base_name, base)) = totals.first().cloned() {
+        for (name, t) in totals.iter().skip(1) {
+            writeln!(
+                stdout,
+                "{name} takes {:.1}x the time of {base_name} (median total)",
+                t / base
+            )
+            .map_err(w)?;
+        }
+    }
+    Ok(())
+}

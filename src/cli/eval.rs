@@ -1,0 +1,222 @@
+//! `deep_ibvs eval`: corner accuracy of a detector on a labelled dataset,
+//! per world (mean and p95 corner error in pixels of the full image, share
+//! of frames over 10 px), through the same pipeline the servo uses.
+
+use std::io::Write;
+use std::path::PathBuf;
+
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use nalgebra::Point2;
+use serde::Serialize;
+
+use super::detect::{load_rgb, ImageDetector};
+use crate::dataset::read_labels;
+use crate::perception::classical::ClassicalDetector;
+use crate::perception::cnn::{default_model_path, CnnConfig, CnnDetector};
+use crate::perception::preprocess::RawImage;
+use crate::perception::{DetectError, Detection};
+
+/// Options of `deep_ibvs eval`.
+#[derive(Debug, Clone, Args)]
+pub struct EvalArgs {
+    /// A folder written by `deep_ibvs dataset` (use a seed not used for training).
+    #[arg(long)]
+    pub data: PathBuf,
+    #[arg(long, value_enum, default_value_t = ImageDetector::Cnn)]
+    pub detector: ImageDetector,
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Evaluate only views with all four corners inside the image.
+    #[arg(long)]
+    pub full_views_only: bool,
+    #[arg(long)]
+    pub json: bool,
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// One world's row of the table.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct AccuracyRow {
+    pub world: String,
+    pub images: usize,
+    /// Frames where the detector returned corners that passed its checks.
+    pub detected: usize,
+    /// Over the corners inside the image of detected frames.
+    pub mean_px: f64,
+    pub p95_px: f64,
+    /// Frames whose mean corner error exceeds 10 px, or with no detection.
+    pub share_over_10px: f64,
+}
+
+fn percentile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
+    sorted[i.min(sorted.len() - 1)]
+}
+
+/// One evaluated frame: world, detection (if any), true corners, and which
+/// corners are inside the image.
+pub type EvaluatedFrame = (String, Option<Detection>, [Point2<f64>; 4], [bool; 4]);
+
+/// Builds the table from per-frame results.
+pub fn table(frames: &[EvaluatedFrame]) -> Vec<AccuracyRow> {
+    let mut worlds: Vec<String> = frames.iter().map(|f| f.0.clone()).collect();
+    worlds.sort();
+    worlds.dedup();
+    worlds.push("all".into());
+    worlds
+        .into_iter()
+        .map(|w| {
+            let sel: Vec<_> = frames.iter().filter(|f| w == "all" || f.0 == w).collect();
+            let mut errors = Vec::new();
+            let mut over = 0usize;
+            let mut detected = 0usize;
+            for (_, det, truth, inside) in &sel {
+                match det {
+                    None => over += 1,
+                    Some(d) => {
+                        detected += 1;
+                        let e: Vec<f64> = (0..4)
+                            .filter(|&i| inside[i])
+                            .map(|i| (d.corners[i] - truth[i]).norm())
+                            .collect();
+                        if !e.is_empty() && e.iter().sum::<f64>() / e.len() as f64 > 10.0 {
+                            over += 1;
+                        }
+                        errors.extend(e);
+                    }
+                }
+            }
+            errors.sort_by(|a, b| a.total_cmp(b));
+            AccuracyRow {
+                world: w,
+                images: sel.len(),
+                detected,
+                mean_px: if errors.is_empty() {
+                    f64::NAN
+                } else {
+                    errors.iter().sum::<f64>() / errors.len() as f64
+                },
+                p95_px: percentile(&errors, 0.95),
+                share_over_10px: if sel.is_empty() {
+                    0.0
+                } else {
+                    over as f64 / sel.len() as f64
+                },
+            }
+        })
+        .collect()
+}
+
+/// Runs `deep_ibvs eval`.
+pub fn main(args: &EvalArgs, stdout: &mut dyn Write) -> Result<(), String> {
+    let labels = read_labels(&args.data).map_err(|e| e.to_string())?;
+    let mut cnn = None;
+    let mut classical = None;
+    match args.detector {
+        ImageDetector::Cnn => {
+            cnn = Some(
+                CnnDetector::load(CnnConfig {
+                    model: args.model.clone().unwrap_or_else(default_model_path),
+                    ..CnnConfig::default()
+                })
+                .map_err(|e| e.to_string())?,
+            )
+        }
+        ImageDetector::Classical => classical = Some(ClassicalDetector::default()),
+    }
+    let bar = if args.quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(labels.len() as u64)
+    };
+    bar.set_style(
+        ProgressStyle::with_template("evaluating [{bar:40}] {pos}/{len} {per_sec} eta {eta}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let mut frames = Vec::new();
+    for l in &labels {
+        bar.inc(1);
+        let truth = l.corners.map(|[u, v]| Point2::new(u, v));
+        let inside = truth.map(|p| p.x >= 0.0 && p.y >= 0.0 && p.x < l.width as f64 && p.y < l.height as f64);
+        if args.full_views_only && !inside.iter().all(|v| *v) {
+            continue;
+        }
+        let img = load_rgb(&args.data.join(&l.image))?;
+        let raw = RawImage::rgb8(img.width, img.height, &img.data);
+        let result: Result<Detection, DetectError> = match (&mut cnn, &mut classical) {
+            (Some(d), _) => d.detect_raw(&raw),
+            (_, Some(d)) => d.detect_raw(&raw),
+            _ => Err(DetectError::Backend("no detector".into())),
+        };
+        frames.push((l.world.clone(), result.ok(), truth, inside));
+    }
+    bar.finish_and_clear();
+    let rows = table(&frames);
+    if args.json {
+        writeln!(stdout, "{}", serde_json::to_string(&rows).unwrap_or_default()).map_err(|e| e.to_string())?;
+    } else {
+        writeln!(
+            stdout,
+            "| world | images | detected | mean px | p95 px | frames > 10 px |"
+        )
+        .map_err(|e| e.to_string())?;
+        writeln!(stdout, "|---|---|---|---|---|---|").map_err(|e| e.to_string())?;
+        for r in rows {
+            writeln!(
+                stdout,
+                "| {} | {} | {} | {:.2} | {:.2} | {:.1} % |",
+                r.world,
+                r.images,
+                r.detected,
+                r.mean_px,
+                r.p95_px,
+                100.0 * r.share_over_10px
+            )
+            .map_err(|e| e.to_string())?;
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn table_counts_misses_and_large_errors() {
+        let truth = [
+            Point2::new(10.0, 10.0),
+            Point2::new(50.0, 10.0),
+            Point2::new(50.0, 40.0),
+            Point2::new(10.0, 40.0),
+        ];
+        let exact = Detection {
+            corners: truth,
+            confidence: [1.0; 4],
+        };
+        let off = Detection {
+            corners: truth.map(|p| Point2::new(p.x + 20.0, p.y)),
+            confidence: [1.0; 4],
+        };
+        let frames = vec![
+            ("ideal".to_string(), Some(exact), truth, [true; 4]),
+            ("ideal".to_string(), Some(off), truth, [true; 4]),
+            ("clutter".to_string(), None, truth, [true; 4]),
+        ];
+        let rows = table(&frames);
+        let ideal = rows.iter().find(|r| r.world == "ideal").unwrap();
+        assert_eq!((ideal.images, ideal.detected), (2, 2));
+        assert!((ideal.mean_px - 10.0).abs() < 1e-9);
+        assert!((ideal.share_over_10px - 0.5).abs() < 1e-9);
+        let clutter = rows.iter().find(|r| r.world == "clutter").unwrap();
+        assert_eq!(clutter.detected, 0);
+        assert_eq!(clutter.share_over_10px, 1.0);
+        let all = rows.last().unwrap();
+        assert_eq!((all.world.as_str(), all.images), ("all", 3));
+    }
+}

@@ -1,0 +1,320 @@
+//! The CNN corner detector: OpenCV preprocessing, ONNX Runtime inference
+//! (through `ort`, CPU, loaded at run time from the onnxruntime wheel), and
+//! decoding with sanity checks.
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+use std::time::Instant;
+
+use nalgebra::Point2;
+use ort::session::builder::GraphOptimizationLevel;
+use ort::session::Session;
+use ort::value::Tensor;
+use thiserror::Error;
+
+use super::decode::{check, SanityConfig};
+use super::preprocess::{InputSpec, PreprocessError, Preprocessor, RawImage, StageTimes};
+use super::refine::{refine_corners, GrayView, RefineConfig};
+use super::{CornerDetector, DetectError, Detection, Frame};
+
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum CnnError {
+    #[error("model file {0} not found")]
+    MissingModel(PathBuf),
+    #[error("cannot load ONNX Runtime: {0}")]
+    Runtime(String),
+    #[error("cannot load model {path}: {message}")]
+    BadModel { path: PathBuf, message: String },
+    #[error("model {path} has the wrong interface: {message}")]
+    WrongInterface { path: PathBuf, message: String },
+    #[error(transparent)]
+    Preprocess(#[from] PreprocessError),
+    #[error("inference failed: {0}")]
+    Inference(String),
+}
+
+impl From<CnnError> for DetectError {
+    fn from(e: CnnError) -> Self {
+        match e {
+            CnnError::Preprocess(p) => DetectError::BadImage(p.to_string()),
+            other => DetectError::Backend(other.to_string()),
+        }
+    }
+}
+
+/// Where the shipped model lives, relative to the package root.
+pub const DEFAULT_MODEL: &str = "models/corners.onnx";
+
+/// The ONNX Runtime library of the `onnxruntime==1.31.1` wheel.
+pub const ORT_LIBRARY_NAME: &str = "libonnxruntime.so.1.31.1";
+
+/// Settings of the CNN detector.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CnnConfig {
+    pub model: PathBuf,
+    /// ONNX Runtime intra-op threads (spinning is always off, so idle
+    /// threads do not burn the CPU the rest of the node needs).
+    pub intra_threads: usize,
+    pub sanity: SanityConfig,
+    /// Sub-pixel refinement of the corners on the full-resolution frame.
+    pub refine: Option<RefineConfig>,
+}
+
+impl Default for CnnConfig {
+    /// The shipped model, one inference thread, default sanity checks.
+    fn default() -> Self {
+        Self {
+            model: default_model_path(),
+            intra_threads: 1,
+            sanity: SanityConfig::default(),
+            refine: Some(RefineConfig::default()),
+        }
+    }
+}
+
+/// `models/corners.onnx` under the working directory, else under the
+/// package folder this binary was built from.
+pub fn default_model_path() -> PathBuf {
+    let local = PathBuf::from(DEFAULT_MODEL);
+    if local.exists() {
+        return local;
+    }
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(DEFAULT_MODEL)
+}
+
+/// Finds libonnxruntime: `ORT_DYLIB_PATH`, then the project's `.venv`
+/// (where `scripts/setup.sh` installs the wheel), then the loader's search path.
+pub fn find_ort_library() -> PathBuf {
+    if let Some(p) = std::env::var_os("ORT_DYLIB_PATH") {
+        return PathBuf::from(p);
+    }
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    if let Ok(entries) = std::fs::read_dir(root.join(".venv/lib")) {
+        for e in entries.flatten() {
+            let candidate = e.path().join("site-packages/onnxruntime/capi").join(ORT_LIBRARY_NAME);
+            if candidate.exists() {
+                return candidate;
+            }
+        }
+    }
+    PathBuf::from(ORT_LIBRARY_NAME)
+}
+
+/// The process-wide ONNX Runtime environment (the library can be loaded once).
+fn environment() -> Result<&'static ort::environment::Environment, CnnError> {
+    static ENV: OnceLock<Result<ort::environment::Environment, String>> = OnceLock::new();
+    ENV.get_or_init(|| {
+        let lib = find_ort_library();
+        let builder = ort::init_from(&lib)
+            .map_err(|e| format!("{} ({e}); set ORT_DYLIB_PATH or run scripts/setup.sh", lib.display()))?;
+        builder.with_name("deep_ibvs").build().map_err(|e| e.to_string())
+    })
+    .as_ref()
+    .map_err(|e| CnnError::Runtime(e.clone()))
+}
+
+/// Time spent per stage of the last detection, milliseconds.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct CnnTimes {
+    pub preprocess: StageTimes,
+    pub infer_ms: f64,
+    pub decode_ms: f64,
+    pub refine_ms: f64,
+}
+
+/// The CNN detector.
+pub struct CnnDetector {
+    session: Session,
+    spec: InputSpec,
+    config: CnnConfig,
+    pre: Preprocessor,
+    gray: opencv::core::Mat,
+    /// Stage times of the last call.
+    pub times: CnnTimes,
+    /// The architecture named in the model's metadata.
+    pub arch: String,
+    last_latency: Option<f64>,
+}
+
+fn meta_f32(meta: &ort::session::ModelMetadata<'_>, key: &str, default: f32) -> Result<f32, String> {
+    match meta.custom(key) {
+        None => Ok(default),
+        Some(v) => v
+            .parse::<f32>()
+            .map_err(|_| format!("metadata {key} = '{v}' is not a number")),
+    }
+}
+
+impl CnnDetector {
+    /// Loads and checks the model: one float input of shape [1, 3, H, W]
+    /// matching its metadata, outputs `corners` [1, 4, 2] and `confidence` [1, 4].
+    pub fn load(config: CnnConfig) -> Result<Self, CnnError> {
+        let path = config.model.clone();
+        if !path.is_file() {
+            return Err(CnnError::MissingModel(path));
+        }
+        let env = environment()?;
+        let bad = |message: String| CnnError::BadModel {
+            path: path.clone(),
+            message,
+        };
+        let session = Session::builder(env)
+            .map_err(|e| bad(e.to_string()))?
+            .with_optimization_level(GraphOptimizationLevel::Level3)
+            .map_err(|e| bad(e.to_string()))?
+            .with_intra_threads(config.intra_threads.max(1))
+            .map_err(|e| bad(e.to_string()))?
+            .with_intra_op_spinning(false)
+            .map_err(|e| bad(e.to_string()))?
+            .with_inter_op_spinning(false)
+            .map_err(|e| bad(e.to_string()))?
+            .commit_from_file(&path)
+            .map_err(|e| bad(e.to_string()))?;
+        let wrong = |message: String| CnnError::WrongInterface {
+            path: path.clone(),
+            message,
+        };
+        let meta = session.metadata().map_err(|e| bad(e.to_string()))?;
+        let arch = meta.custom("deep_ibvs.arch").unwrap_or_else(|| "unknown".into());
+        let mean = meta_f32(&meta, "deep_ibvs.mean", 0.5).map_err(&wrong)?;
+        let std = meta_f32(&meta, "deep_ibvs.std", 0.25).map_err(&wrong)?;
+        let equalize = meta.custom("deep_ibvs.equalize").map_or(true, |v| v != "none");
+        drop(meta);
+
+        if session.inputs().len() != 1 {
+            return Err(wrong(format!("expected 1 input, found {}", session.inputs().len())));
+        }
+        let input_shape: Vec<i64> = session.inputs()[0]
+            .dtype()
+            .tensor_shape()
+            .map(|s| s.iter().copied().collect())
+            .ok_or_else(|| wrong("the input is not a tensor".into()))?;
+        let [n, c, h, w] = input_shape[..] else {
+            return Err(wrong(format!("input shape {input_shape:?} is not [1, 3, H, W]")));
+        };
+        if !(n == 1 || n == -1) || c != 3 || h <= 0 || w <= 0 {
+            return Err(wrong(format!("input shape {input_shape:?} is not [1, 3, H, W]")));
+        }
+        let names: Vec<&str> = session.outputs().iter().map(|o| o.name()).collect();
+        for needed in ["corners", "confidence"] {
+            if !names.contains(&needed) {
+                return Err(wrong(format!("no output named '{needed}' (outputs: {names:?})")));
+            }
+        }
+        let spec = InputSpec {
+            width: w as u32,
+            height: h as u32,
+            mean,
+            std,
+            equalize,
+        };
+        Ok(Self {
+            session,
+            spec,
+            config,
+            pre: Preprocessor::new(),
+            gray: opencv::core::Mat::default(),
+            times: CnnTimes::default(),
+            arch,
+            last_latency: None,
+        })
+    }
+
+    /// The model's input format.
+    pub fn input_spec(&self) -> InputSpec {
+        self.spec
+    }
+
+    /// Runs the model on a raw frame; corners are in the frame's pixels.
+    /// No sanity checks (see [`CornerDetector::detect`]).
+    pub fn infer(&mut self, raw: &RawImage<'_>) -> Result<Detection, CnnError> {
+        let tensor = self.pre.run(raw, &self.spec)?.to_vec();
+        self.times.preprocess = self.pre.times;
+        let t = Instant::now();
+        let shape = [1usize, 3, self.spec.height as usize, self.spec.width as usize];
+        let input = Tensor::from_array((shape, tensor)).map_err(|e| CnnError::Inference(e.to_string()))?;
+        let outputs = self
+            .session
+            .run(ort::inputs!["image" => input])
+            .map_err(|e| CnnError::Inference(e.to_string()))?;
+        self.times.infer_ms = t.elapsed().as_secs_f64() * 1000.0;
+        let t = Instant::now();
+        let extract = |name: &str, len: usize| -> Result<Vec<f32>, CnnError> {
+            let value = outputs
+                .get(name)
+                .ok_or_else(|| CnnError::Inference(format!("no output '{name}'")))?;
+            let (_, data) = value
+                .try_extract_tensor::<f32>()
+                .map_err(|e| CnnError::Inference(e.to_string()))?;
+            if data.len() != len {
+                return Err(CnnError::Inference(format!(
+                    "output '{name}' has {} values, expected {len}",
+                    data.len()
+                )));
+            }
+            Ok(data.to_vec())
+        };
+        let corners = extract("corners", 8)?;
+        let confidence = extract("confidence", 4)?;
+        let (w, h) = (raw.width as f64, raw.height as f64);
+        let det = Detection {
+            corners: [0, 1, 2, 3].map(|i| Point2::new(corners[2 * i] as f64 * w, corners[2 * i + 1] as f64 * h)),
+            confidence: [0, 1, 2, 3].map(|i| confidence[i] as f64),
+        };
+        self.times.decode_ms = t.elapsed().as_secs_f64() * 1000.0;
+        Ok(det)
+    }
+
+    /// Refines corners on the full-resolution frame of the last inference.
+    fn refine(&mut self, det: &mut Detection) -> Result<(), CnnError> {
+        use opencv::prelude::*;
+        let Some(cfg) = self.config.refine else { return Ok(()) };
+        let t = Instant::now();
+        let cv = |e: opencv::Error| CnnError::Preprocess(PreprocessError::from(e));
+        opencv::imgproc::cvt_color(self.pre.rgb(), &mut self.gray, opencv::imgproc::COLOR_RGB2GRAY, 0).map_err(cv)?;
+        let (w, h) = (self.gray.cols() as usize, self.gray.rows() as usize);
+        let data = self.gray.data_bytes().map_err(cv)?;
+        let (refined, _) = refine_corners(
+            &GrayView {
+                width: w,
+                height: h,
+                data,
+            },
+            &det.corners,
+            &cfg,
+        );
+        det.corners = refined;
+        self.times.refine_ms = t.elapsed().as_secs_f64() * 1000.0;
+        Ok(())
+    }
+
+    /// Inference, refinement and the sanity checks.
+    pub fn detect_raw(&mut self, raw: &RawImage<'_>) -> Result<Detection, DetectError> {
+        let mut det = self.infer(raw)?;
+        // Only a plausible coarse detection is worth refining.
+        check(&det, raw.width, raw.height, &self.config.sanity)?;
+        self.refine(&mut det)?;
+        let t = Instant::now();
+        check(&det, raw.width, raw.height, &self.config.sanity)?;
+        self.times.decode_ms += t.elapsed().as_secs_f64() * 1000.0;
+        Ok(det)
+    }
+}
+
+impl CornerDetector for CnnDetector {
+    fn name(&self) -> &str {
+        "cnn"
+    }
+
+    fn detect(&mut self, frame: &Frame<'_>) -> Result<Detection, DetectError> {
+        let image = frame.image.ok_or(DetectError::NoImage)?;
+        let t = Instant::now();
+        let result = self.detect_raw(&RawImage::rgb8(image.width, image.height, &image.data));
+        self.last_latency = Some(t.elapsed().as_secs_f64());
+        result
+    }
+
+    fn last_latency_s(&self) -> Option<f64> {
+        self.last_latency
+    }
+}

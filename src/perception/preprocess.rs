@@ -1,0 +1,430 @@
+//! Frame preprocessing with OpenCV: decode any of the supported encodings to
+//! RGB, resize to the model's input (INTER_AREA), equalize the luma
+//! histogram (the paper's histogram equalization, on Y so colours keep their
+//! hue), and scale to the model's float layout.
+//!
+//! Every step checks its input and returns a [`PreprocessError`]; a bad
+//! frame never panics. `training/preprocess.py` is the same pipeline in
+//! Python, so training and inference see identical tensors.
+
+use std::ffi::c_void;
+use std::time::Instant;
+
+use opencv::core::{Mat, Size, CV_8UC1, CV_8UC3, CV_8UC4};
+use opencv::imgproc;
+use opencv::prelude::*;
+use thiserror::Error;
+
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum PreprocessError {
+    #[error("unsupported encoding '{0}' (expected rgb8, bgr8, rgba8, bgra8 or mono8)")]
+    UnsupportedEncoding(String),
+    #[error("image has zero size ({width}x{height})")]
+    ZeroSize { width: u32, height: u32 },
+    #[error("image step {step} is smaller than a row ({row} bytes)")]
+    BadStep { step: usize, row: usize },
+    #[error("image data is truncated: {got} bytes, expected at least {expected}")]
+    Truncated { got: usize, expected: usize },
+    #[error("image too large ({width}x{height})")]
+    TooLarge { width: u32, height: u32 },
+    #[error("OpenCV: {0}")]
+    OpenCv(String),
+}
+
+impl From<opencv::Error> for PreprocessError {
+    fn from(e: opencv::Error) -> Self {
+        PreprocessError::OpenCv(e.to_string())
+    }
+}
+
+/// Pixel encodings accepted from a camera driver (sensor_msgs/Image names).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Encoding {
+    Rgb8,
+    Bgr8,
+    Rgba8,
+    Bgra8,
+    Mono8,
+}
+
+impl Encoding {
+    /// Parses a sensor_msgs/Image encoding string.
+    pub fn parse(s: &str) -> Result<Self, PreprocessError> {
+        match s {
+            "rgb8" => Ok(Self::Rgb8),
+            "bgr8" => Ok(Self::Bgr8),
+            "rgba8" => Ok(Self::Rgba8),
+            "bgra8" => Ok(Self::Bgra8),
+            "mono8" | "8UC1" => Ok(Self::Mono8),
+            other => Err(PreprocessError::UnsupportedEncoding(other.to_string())),
+        }
+    }
+
+    pub fn channels(self) -> usize {
+        match self {
+            Self::Rgb8 | Self::Bgr8 => 3,
+            Self::Rgba8 | Self::Bgra8 => 4,
+            Self::Mono8 => 1,
+        }
+    }
+
+    fn cv_type(self) -> i32 {
+        match self.channels() {
+            1 => CV_8UC1,
+            3 => CV_8UC3,
+            _ => CV_8UC4,
+        }
+    }
+}
+
+/// A borrowed frame as a driver delivers it (the fields of sensor_msgs/Image).
+#[derive(Debug, Clone, Copy)]
+pub struct RawImage<'a> {
+    pub width: u32,
+    pub height: u32,
+    /// Bytes per row (may include padding).
+    pub step: usize,
+    pub encoding: Encoding,
+    pub data: &'a [u8],
+}
+
+impl<'a> RawImage<'a> {
+    /// A tightly packed RGB8 frame.
+    pub fn rgb8(width: u32, height: u32, data: &'a [u8]) -> Self {
+        Self {
+            width,
+            height,
+            step: width as usize * 3,
+            encoding: Encoding::Rgb8,
+            data,
+        }
+    }
+
+    /// Checks size, step and length against each other.
+    pub fn validate(&self) -> Result<(), PreprocessError> {
+        if self.width == 0 || self.height == 0 {
+            return Err(PreprocessError::ZeroSize {
+                width: self.width,
+                height: self.height,
+            });
+        }
+        if self.width > 16384 || self.height > 16384 {
+            return Err(PreprocessError::TooLarge {
+                width: self.width,
+                height: self.height,
+            });
+        }
+        let row = self.width as usize * self.encoding.channels();
+        if self.step < row {
+            return Err(PreprocessError::BadStep { step: self.step, row });
+        }
+        let expected = self.step * (self.height as usize - 1) + row;
+        if self.data.len() < expected {
+            return Err(PreprocessError::Truncated {
+                got: self.data.len(),
+                expected,
+            });
+        }
+        Ok(())
+    }
+}
+
+/// The model's input format, read from the model's metadata.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct InputSpec {
+    pub width: u32,
+    pub height: u32,
+    /// `(x / 255 - mean) / std`, RGB, channels first.
+    pub mean: f32,
+    pub std: f32,
+    /// Equalize the luma histogram.
+    pub equalize: bool,
+}
+
+impl Default for InputSpec {
+    /// The shipped model's: 160x120 RGB, luma equalized, mean 0.5, std 0.25.
+    fn default() -> Self {
+        Self {
+            width: 160,
+            height: 120,
+            mean: 0.5,
+            std: 0.25,
+            equalize: true,
+        }
+    }
+}
+
+/// Time spent in each stage, milliseconds.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StageTimes {
+    pub convert_ms: f64,
+    pub resize_ms: f64,
+    pub equalize_ms: f64,
+    pub normalize_ms: f64,
+}
+
+/// Reusable buffers, so that steady-state frames allocate nothing.
+#[derive(Default)]
+pub struct Preprocessor {
+    rgb: Mat,
+    small: Mat,
+    ycc: Mat,
+    luma: Mat,
+    luma_eq: Mat,
+    equalized: Mat,
+    /// The last result, channels first.
+    pub tensor: Vec<f32>,
+    pub times: StageTimes,
+}
+
+fn ms(since: Instant) -> f64 {
+    since.elapsed().as_secs_f64() * 1000.0
+}
+
+impl Preprocessor {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// The full-resolution RGB frame of the last [`Preprocessor::run`].
+    pub fn rgb(&self) -> &Mat {
+        &self.rgb
+    }
+
+    /// Converts a raw frame to an owned RGB8 Mat.
+    pub fn to_rgb(raw: &RawImage<'_>, dst: &mut Mat) -> Result<(), PreprocessError> {
+        raw.validate()?;
+        // SAFETY: `validate` checked that `data` holds `height` rows of
+        // `step` bytes (the last one at least a full row). The Mat borrows the
+        // slice only inside this function, and OpenCV reads it as an input
+        // and never writes to it.
+        let src = unsafe {
+            Mat::new_rows_cols_with_data_unsafe(
+                raw.height as i32,
+                raw.width as i32,
+                raw.encoding.cv_type(),
+                raw.data.as_ptr() as *mut c_void,
+                raw.step,
+            )?
+        };
+        match raw.encoding {
+            Encoding::Rgb8 => src.copy_to(dst)?,
+            Encoding::Bgr8 => imgproc::cvt_color(&src, dst, imgproc::COLOR_BGR2RGB, 0)?,
+            Encoding::Rgba8 => imgproc::cvt_color(&src, dst, imgproc::COLOR_RGBA2RGB, 0)?,
+            Encoding::Bgra8 => imgproc::cvt_color(&src, dst, imgproc::COLOR_BGRA2RGB, 0)?,
+            Encoding::Mono8 => imgproc::cvt_color(&src, dst, imgproc::COLOR_GRAY2RGB, 0)?,
+        }
+        Ok(())
+    }
+
+    /// Runs the whole pipeline; the result is in `self.tensor`
+    /// (3 x height x width floats).
+    pub fn run(&mut self, raw: &RawImage<'_>, spec: &InputSpec) -> Result<&[f32], PreprocessError> {
+        if spec.width == 0 || spec.height == 0 || !(spec.std.is_finite() && spec.std > 0.0) || !spec.mean.is_finite() {
+            return Err(PreprocessError::OpenCv(format!("invalid input spec {spec:?}")));
+        }
+        let t = Instant::now();
+        Self::to_rgb(raw, &mut self.rgb)?;
+        self.times.convert_ms = ms(t);
+
+        let t = Instant::now();
+        imgproc::resize(
+            &self.rgb,
+            &mut self.small,
+            Size::new(spec.width as i32, spec.height as i32),
+            0.0,
+            0.0,
+            imgproc::INTER_AREA,
+        )?;
+        self.times.resize_ms = ms(t);
+
+        let t = Instant::now();
+        let source = if spec.equalize {
+            imgproc::cvt_color(&self.small, &mut self.ycc, imgproc::COLOR_RGB2YCrCb, 0)?;
+            let mut planes = opencv::core::Vector::<Mat>::new();
+            opencv::core::split(&self.ycc, &mut planes)?;
+            self.luma = planes.get(0)?;
+            imgproc::equalize_hist(&self.luma, &mut self.luma_eq)?;
+            planes.set(0, self.luma_eq.clone())?;
+            opencv::core::merge(&planes, &mut self.ycc)?;
+            imgproc::cvt_color(&self.ycc, &mut self.equalized, imgproc::COLOR_YCrCb2RGB, 0)?;
+            &self.equalized
+        } else {
+            &self.small
+        };
+        self.times.equalize_ms = ms(t);
+
+        let t = Instant::now();
+        let bytes = source.data_bytes()?;
+        let plane = spec.width as usize * spec.height as usize;
+        if bytes.len() != plane * 3 {
+            return Err(PreprocessError::OpenCv(format!(
+                "unexpected buffer of {} bytes",
+                bytes.len()
+            )));
+        }
+        self.tensor.resize(plane * 3, 0.0);
+        let scale = 1.0 / (255.0 * spec.std);
+        let offset = spec.mean / spec.std;
+        let (r, rest) = self.tensor.split_at_mut(plane);
+        let (g, b) = rest.split_at_mut(plane);
+        for (i, px) in bytes.chunks_exact(3).enumerate() {
+            r[i] = px[0] as f32 * scale - offset;
+            g[i] = px[1] as f32 * scale - offset;
+            b[i] = px[2] as f32 * scale - offset;
+        }
+        self.times.normalize_ms = ms(t);
+        Ok(&self.tensor)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn gradient(width: u32, height: u32, channels: usize) -> Vec<u8> {
+        (0..width as usize * height as usize * channels)
+            .map(|i| (i * 7 % 251) as u8)
+            .collect()
+    }
+
+    #[test]
+    fn every_encoding_gives_the_same_tensor_for_the_same_picture() {
+        let (w, h) = (64, 48);
+        let rgb = gradient(w, h, 3);
+        let to = |enc: Encoding| -> Vec<u8> {
+            rgb.chunks_exact(3)
+                .flat_map(|p| match enc {
+                    Encoding::Rgb8 => vec![p[0], p[1], p[2]],
+                    Encoding::Bgr8 => vec![p[2], p[1], p[0]],
+                    Encoding::Rgba8 => vec![p[0], p[1], p[2], 255],
+                    Encoding::Bgra8 => vec![p[2], p[1], p[0], 255],
+                    Encoding::Mono8 => vec![p[0]],
+                })
+                .collect()
+        };
+        let spec = InputSpec {
+            width: 32,
+            height: 24,
+            ..InputSpec::default()
+        };
+        let mut pre = Preprocessor::new();
+        let reference = pre.run(&RawImage::rgb8(w, h, &rgb), &spec).unwrap().to_vec();
+        assert_eq!(reference.len(), 3 * 32 * 24);
+        for enc in [Encoding::Bgr8, Encoding::Rgba8, Encoding::Bgra8] {
+            let data = to(enc);
+            let raw = RawImage {
+                width: w,
+                height: h,
+                step: w as usize * enc.channels(),
+                encoding: enc,
+                data: &data,
+            };
+            assert_eq!(pre.run(&raw, &spec).unwrap(), &reference[..], "{enc:?}");
+        }
+        // mono8: the three planes are equal.
+        let data = to(Encoding::Mono8);
+        let raw = RawImage {
+            width: w,
+            height: h,
+            step: w as usize,
+            encoding: Encoding::Mono8,
+            data: &data,
+        };
+        let t = pre.run(&raw, &spec).unwrap();
+        let plane = 32 * 24;
+        assert_eq!(&t[..plane], &t[plane..2 * plane]);
+    }
+
+    #[test]
+    fn padded_rows_are_honoured() {
+        let (w, h) = (20, 10);
+        let rgb = gradient(w, h, 3);
+        let step = w as usize * 3 + 4;
+        let mut padded = vec![0u8; step * h as usize];
+        for y in 0..h as usize {
+            padded[y * step..y * step + w as usize * 3]
+                .copy_from_slice(&rgb[y * w as usize * 3..(y + 1) * w as usize * 3]);
+        }
+        let spec = InputSpec {
+            width: 10,
+            height: 5,
+            ..InputSpec::default()
+        };
+        let mut pre = Preprocessor::new();
+        let a = pre.run(&RawImage::rgb8(w, h, &rgb), &spec).unwrap().to_vec();
+        let raw = RawImage {
+            width: w,
+            height: h,
+            step,
+            encoding: Encoding::Rgb8,
+            data: &padded,
+        };
+        assert_eq!(pre.run(&raw, &spec).unwrap(), &a[..]);
+    }
+
+    #[test]
+    fn malformed_frames_are_errors() {
+        let data = vec![0u8; 100];
+        let mut pre = Preprocessor::new();
+        let spec = InputSpec::default();
+        let zero = RawImage {
+            width: 0,
+            height: 10,
+            step: 0,
+            encoding: Encoding::Rgb8,
+            data: &data,
+        };
+        assert!(matches!(pre.run(&zero, &spec), Err(PreprocessError::ZeroSize { .. })));
+        let short_step = RawImage {
+            width: 10,
+            height: 2,
+            step: 20,
+            encoding: Encoding::Rgb8,
+            data: &data,
+        };
+        assert!(matches!(
+            pre.run(&short_step, &spec),
+            Err(PreprocessError::BadStep { .. })
+        ));
+        let truncated = RawImage {
+            width: 10,
+            height: 10,
+            step: 30,
+            encoding: Encoding::Rgb8,
+            data: &data,
+        };
+        assert!(matches!(
+            pre.run(&truncated, &spec),
+            Err(PreprocessError::Truncated {
+                got: 100,
+                expected: 300
+            })
+        ));
+        assert!(matches!(
+            Encoding::parse("yuv422"),
+            Err(PreprocessError::UnsupportedEncoding(_))
+        ));
+        assert_eq!(Encoding::parse("bgr8").unwrap(), Encoding::Bgr8);
+    }
+
+    #[test]
+    fn equalization_stretches_a_dim_image() {
+        let (w, h) = (64, 48);
+        let dim: Vec<u8> = gradient(w, h, 3).iter().map(|v| 60 + v / 8).collect();
+        let spec = InputSpec {
+            width: 32,
+            height: 24,
+            ..InputSpec::default()
+        };
+        let flat = InputSpec {
+            equalize: false,
+            ..spec
+        };
+        let mut pre = Preprocessor::new();
+        let range = |t: &[f32]| t.iter().cloned().fold(f32::MIN, f32::max) - t.iter().cloned().fold(f32::MAX, f32::min);
+        let eq = range(pre.run(&RawImage::rgb8(w, h, &dim), &spec).unwrap());
+        let raw = range(pre.run(&RawImage::rgb8(w, h, &dim), &flat).unwrap());
+        assert!(eq > 2.0 * raw, "equalized range {eq} vs {raw}");
+    }
+}
