@@ -30,6 +30,8 @@ enum Command {
     Detect(deep_ibvs::cli::detect::DetectArgs),
     /// Corner accuracy of a detector on a labelled dataset, per world.
     Eval(deep_ibvs::cli::eval::EvalArgs),
+    /// Label photos of the target on a plain background (the paper's Canny route).
+    Annotate(deep_ibvs::cli::annotate::AnnotateArgs),
     /// Per-stage latency of the perception pipeline (shipped model and baselines).
     BenchPerception(deep_ibvs::cli::bench::BenchArgs),
 }
@@ -71,6 +73,13 @@ fn main() -> ExitCode {
             Ok(()) => ExitCode::SUCCESS,
             Err(e) => {
                 eprintln!("deep_ibvs bench-perception: {e}");
+                ExitCode::FAILURE
+            }
+        },
+        Command::Annotate(args) => match deep_ibvs::cli::annotate::main(&args, &mut out) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("deep_ibvs annotate: {e}");
                 ExitCode::FAILURE
             }
         },

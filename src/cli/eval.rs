@@ -30,6 +30,9 @@ pub struct EvalArgs {
     /// Evaluate only views with all four corners inside the image.
     #[arg(long)]
     pub full_views_only: bool,
+    /// Skip the sub-pixel refinement (CNN corners as they come).
+    #[arg(long)]
+    pub no_refine: bool,
     #[arg(long)]
     pub json: bool,
     #[arg(long)]
@@ -122,6 +125,11 @@ pub fn main(args: &EvalArgs, stdout: &mut dyn Write) -> Result<(), String> {
             cnn = Some(
                 CnnDetector::load(CnnConfig {
                     model: args.model.clone().unwrap_or_else(default_model_path),
+                    refine: if args.no_refine {
+                        None
+                    } else {
+                        CnnConfig::default().refine
+                    },
                     ..CnnConfig::default()
                 })
                 .map_err(|e| e.to_string())?,

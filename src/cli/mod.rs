@@ -1,6 +1,7 @@
 //! Library side of the `deep_ibvs` command: everything testable without
 //! spawning the binary.
 
+pub mod annotate;
 pub mod bench;
 pub mod dataset;
 pub mod detect;

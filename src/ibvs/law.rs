@@ -149,6 +149,27 @@ impl LawConfig {
     /// Evaluates the law. Any NaN, non-positive depth or degenerate corner set
     /// is an error (the caller then commands hover).
     pub fn compute(&self, input: &ServoInput) -> Result<ServoOutput, IbvsError> {
+        self.compute_weighted(input, &[1.0; 4])
+    }
+
+    /// The law with a weight in [0, 1] per corner: the rows of a corner
+    /// that the detector reports as hidden (weight 0) are left out, so an
+    /// occluded corner's guess does not pull the drone. Three corners still
+    /// give 6 equations for the 4 commanded DOF. `error_norm` is then over
+    /// the weighted rows, scaled to four corners (`sqrt(4 / sum w)`), so it
+    /// stays comparable with the unweighted one.
+    pub fn compute_weighted(&self, input: &ServoInput, weights: &[f64; 4]) -> Result<ServoOutput, IbvsError> {
+        if !weights.iter().all(|w| w.is_finite() && (0.0..=1.0).contains(w)) {
+            return Err(IbvsError::InvalidParameter(format!(
+                "corner weights {weights:?} must be in [0, 1]"
+            )));
+        }
+        let used = weights.iter().filter(|w| **w > 0.0).count();
+        if used < 3 {
+            return Err(IbvsError::DegenerateCorners(format!(
+                "only {used} usable corners (3 are needed)"
+            )));
+        }
         validate_corners(&input.current, 1e-8)?;
         validate_corners(&input.desired, 1e-8)?;
         for &z in input.current_depths.iter().chain(input.desired_depths.iter()) {
@@ -177,12 +198,21 @@ impl LawConfig {
             }
         };
 
-        let l = interaction_of_kind(
+        let mut l = interaction_of_kind(
             self.interaction,
             (&current, &current_depths),
             (&input.desired, &input.desired_depths),
         )?;
-        let error = error_vector(&current, &input.desired);
+        let mut error = error_vector(&current, &input.desired);
+        for (i, w) in weights.iter().enumerate() {
+            for r in [2 * i, 2 * i + 1] {
+                error[r] *= w;
+                for c in 0..6 {
+                    l[(r, c)] *= w;
+                }
+            }
+        }
+        let weight_sum: f64 = weights.iter().sum();
         let lambda = self.gain.value(error.amax());
 
         let l_dyn = DMatrix::from_column_slice(8, 6, l.as_slice());
@@ -209,7 +239,7 @@ impl LawConfig {
             camera_twist,
             body_twist,
             error,
-            error_norm: error.norm(),
+            error_norm: error.norm() * (4.0 / weight_sum).sqrt(),
             condition_number: l_pinv.condition_number(),
             lambda,
         })
@@ -326,6 +356,35 @@ mod tests {
         assert!(virt.error_norm < 1e-9, "virtual error {}", virt.error_norm);
         assert!(virt.body_twist.norm() < 1e-9);
         assert!(ls.error_norm > 0.01, "the real camera sees the tilt: {}", ls.error_norm);
+    }
+
+    #[test]
+    fn a_dropped_corner_does_not_pull_the_drone() {
+        // Corner 3 is reported 40 px off (an occluded guess): with its weight
+        // at zero the command equals the one computed from the true corners.
+        let (sd, zd) = view(&goal()).unwrap();
+        let (s, z) = view(&body(0.1, -1.3, 1.1, 0.0, 0.0, std::f64::consts::FRAC_PI_2)).unwrap();
+        let law = LawConfig::default();
+        let truth = ServoInput {
+            current: s,
+            desired: sd,
+            current_depths: z,
+            desired_depths: zd,
+            roll: 0.0,
+            pitch: 0.0,
+        };
+        let mut corrupted = truth;
+        corrupted.current[2].x += 40.0 / 462.137;
+        let w = [1.0, 1.0, 0.0, 1.0];
+        let reference = law.compute_weighted(&truth, &w).unwrap();
+        let dropped = law.compute_weighted(&corrupted, &w).unwrap();
+        let naive = law.compute(&corrupted).unwrap();
+        assert!((dropped.body_twist - reference.body_twist).norm() < 1e-12);
+        assert!((naive.body_twist - reference.body_twist).norm() > 1e-3);
+        // Three corners still drive the drone towards the goal.
+        assert!(dropped.body_twist[0] > 0.0);
+        assert!(law.compute_weighted(&truth, &[1.0, 0.0, 0.0, 1.0]).is_err());
+        assert!(law.compute_weighted(&truth, &[1.0, 1.0, f64::NAN, 1.0]).is_err());
     }
 
     #[test]

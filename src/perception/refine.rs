@@ -55,11 +55,11 @@ impl Default for RefineConfig {
     /// of at least 6 grey levels per px, corners moved by at most 10 px.
     fn default() -> Self {
         Self {
-            search_px: 8.0,
+            search_px: 5.0,
             samples_per_side: 24,
-            min_inlier_share: 0.5,
+            min_inlier_share: 0.6,
             min_gradient: 6.0,
-            max_shift_px: 10.0,
+            max_shift_px: 4.0,
         }
     }
 }

@@ -98,6 +98,9 @@ pub struct SimConfig {
     pub onboard: OnboardLimits,
     /// ||e|| below which the servo counts as converged.
     pub convergence_threshold: f64,
+    /// Corners the detector is less sure of than this are left out of the
+    /// law (see [`corner_weights`]).
+    pub min_corner_confidence: f64,
     /// Stop early once converged for this long (None: run the full duration).
     pub stop_after_converged_s: Option<f64>,
     /// Render every frame even when the detector does not need images.
@@ -132,6 +135,7 @@ impl Default for SimConfig {
             quad: QuadParams::default(),
             onboard: OnboardLimits::default(),
             convergence_threshold: 0.01,
+            min_corner_confidence: 0.5,
             stop_after_converged_s: None,
             always_render: false,
         }
@@ -238,6 +242,18 @@ pub fn desired_corners(config: &SimConfig, world: &World) -> Result<Corners, Sim
     Ok(gt.corners)
 }
 
+/// Per-corner weights of the law from the detector's confidences: corners
+/// below `min_confidence` (hidden, by the detector's own account) are left
+/// out, as long as three remain; otherwise all four are used.
+pub fn corner_weights(confidence: &[f64; 4], min_confidence: f64) -> [f64; 4] {
+    let w = confidence.map(|c| if c >= min_confidence { 1.0 } else { 0.0 });
+    if w.iter().sum::<f64>() >= 3.0 {
+        w
+    } else {
+        [1.0; 4]
+    }
+}
+
 /// First time after which ||e|| stays below the threshold until the end.
 pub fn convergence_time(records: &[SimRecord], threshold: f64) -> Option<f64> {
     let last_bad = records
@@ -320,15 +336,19 @@ pub fn run(config: &SimConfig, detector: &mut dyn CornerDetector) -> Result<SimR
                         record.corners[2 * i + 1] = det.corners[i].y;
                     }
                     let current = normalize_corners(&config.camera, &det.corners);
+                    let weights = corner_weights(&det.confidence, config.min_corner_confidence);
                     let result = corner_depths(&current, &config.depth).and_then(|current_depths| {
-                        config.law.compute(&ServoInput {
-                            current,
-                            desired,
-                            current_depths,
-                            desired_depths,
-                            roll,
-                            pitch,
-                        })
+                        config.law.compute_weighted(
+                            &ServoInput {
+                                current,
+                                desired,
+                                current_depths,
+                                desired_depths,
+                                roll,
+                                pitch,
+                            },
+                            &weights,
+                        )
                     });
                     match result {
                         Ok(out) => {

@@ -1,0 +1,217 @@
+//! The perception pipeline through OpenCV and ONNX Runtime: the shipped
+//! model on rendered frames, the classical detector, and every bad input
+//! (missing, corrupt or wrong models, unsupported encodings, truncated
+//! frames) answered with a clear error instead of a panic.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use deep_ibvs::ibvs::camera::{CameraMount, PinholeCamera};
+use deep_ibvs::image::RgbImage;
+use deep_ibvs::perception::cnn::{default_model_path, CnnConfig, CnnDetector, CnnError};
+use deep_ibvs::perception::preprocess::{Encoding, PreprocessError, RawImage};
+use deep_ibvs::perception::{CornerDetector, DetectError, Frame};
+use deep_ibvs::plant::render::render;
+use deep_ibvs::plant::world::{World, WorldKind};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+
+fn fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data").join(name)
+}
+
+fn load(model: PathBuf) -> Result<CnnDetector, CnnError> {
+    CnnDetector::load(CnnConfig {
+        model,
+        ..CnnConfig::default()
+    })
+}
+
+fn goal_view(world: WorldKind) -> (RgbImage, [nalgebra::Point2<f64>; 4]) {
+    let cam = PinholeCamera::paper();
+    let body = Isometry3::from_parts(
+        Translation3::new(0.0, -0.8, 1.0),
+        UnitQuaternion::from_euler_angles(0.0, 0.0, std::f64::consts::FRAC_PI_2),
+    );
+    let w_t_c = body * CameraMount::default().body_from_camera();
+    let w = World::new(world);
+    let mut img = RgbImage::new(640, 480);
+    render(&w, &cam, &w_t_c, 0.0, &mut img).unwrap();
+    let corners = w.target_corners_in_camera(&w_t_c).map(|p| cam.project(&p).unwrap());
+    (img, corners)
+}
+
+#[test]
+fn a_missing_model_is_a_clear_error() {
+    let err = load(PathBuf::from("/nonexistent/corners.onnx")).err().unwrap();
+    assert_eq!(err, CnnError::MissingModel(PathBuf::from("/nonexistent/corners.onnx")));
+    assert!(err.to_string().contains("not found"));
+}
+
+#[test]
+fn a_corrupt_model_is_a_clear_error() {
+    let path = std::env::temp_dir().join(format!("deep_ibvs_corrupt_{}.onnx", std::process::id()));
+    std::fs::write(&path, b"this is not an onnx model, just bytes").unwrap();
+    let err = load(path.clone()).err().unwrap();
+    assert!(matches!(err, CnnError::BadModel { .. }), "{err}");
+    // A truncated copy of a real model too.
+    let real = std::fs::read(fixture("constant_output.onnx")).unwrap();
+    std::fs::write(&path, &real[..real.len() / 2]).unwrap();
+    assert!(matches!(load(path.clone()), Err(CnnError::BadModel { .. })));
+    let _ = std::fs::remove_file(&path);
+}
+
+#[test]
+fn a_model_with_the_wrong_interface_is_rejected() {
+    let err = load(fixture("wrong_input_shape.onnx")).err().unwrap();
+    assert!(matches!(err, CnnError::WrongInterface { .. }), "{err}");
+    assert!(err.to_string().contains("[1, 3, H, W]"));
+    let err = load(fixture("no_corners_output.onnx")).err().unwrap();
+    assert!(err.to_string().contains("corners"), "{err}");
+}
+
+#[test]
+fn a_degenerate_model_output_is_implausible_not_a_panic() {
+    // Every corner at the image centre.
+    let mut d = load(fixture("constant_output.onnx")).unwrap();
+    let (img, _) = goal_view(WorldKind::Ideal);
+    let raw = RawImage::rgb8(img.width, img.height, &img.data);
+    let det = d.infer(&raw).unwrap();
+    assert!(det.corners.iter().all(|c| c == &det.corners[0]));
+    assert!(matches!(
+        d.detect_raw(&raw),
+        Err(DetectError::Implausible(_)) | Err(DetectError::TargetLost(_))
+    ));
+}
+
+#[test]
+fn bad_frames_are_errors_and_the_detector_keeps_working() {
+    let mut d = load(fixture("constant_output.onnx")).unwrap();
+    let data = vec![7u8; 1000];
+    let truncated = RawImage {
+        width: 640,
+        height: 480,
+        step: 1920,
+        encoding: Encoding::Rgb8,
+        data: &data,
+    };
+    let err = d.detect_raw(&truncated).err().unwrap();
+    assert!(
+        matches!(err, DetectError::BadImage(ref m) if m.contains("truncated")),
+        "{err}"
+    );
+    let zero = RawImage {
+        width: 0,
+        height: 0,
+        step: 0,
+        encoding: Encoding::Rgb8,
+        data: &data,
+    };
+    assert!(matches!(d.detect_raw(&zero), Err(DetectError::BadImage(_))));
+    assert!(matches!(
+        Encoding::parse("yuv422"),
+        Err(PreprocessError::UnsupportedEncoding(_))
+    ));
+    // ... and the next good frame still goes through.
+    let (img, _) = goal_view(WorldKind::Ideal);
+    assert!(d.infer(&RawImage::rgb8(img.width, img.height, &img.data)).is_ok());
+    assert_eq!(
+        d.detect(&Frame {
+            stamp: 0.0,
+            image: None,
+            ground_truth: None
+        }),
+        Err(DetectError::NoImage)
+    );
+}
+
+/// The goal view of every world but `illumination`, where the specular
+/// hotspot sits on the target's top-right corner at the goal and the model
+/// misplaces that corner by ~20 px (README, known limitations).
+#[test]
+fn the_shipped_model_finds_the_target_at_the_goal() {
+    let mut d = load(default_model_path()).unwrap();
+    assert_eq!(d.input_spec().width, 160);
+    for world in WorldKind::ALL.into_iter().filter(|w| *w != WorldKind::Illumination) {
+        let (img, truth) = goal_view(world);
+        let det = d
+            .detect(&Frame { stamp: 0.0, image: Some(&img), ground_truth: None })
+            .unwrap_or_else(|e| panic!("{world}: {e}"));
+        for (c, t) in det.corners.iter().zip(truth.iter()) {
+            assert!((c - t).norm() < 5.0, "{world}: corner {c:?} vs truth {t:?}");
+        }
+    }
+}
+
+#[test]
+fn the_classical_detector_finds_the_target_in_the_ideal_world() {
+    let mut d = deep_ibvs::perception::classical::ClassicalDetector::default();
+    let (img, truth) = goal_view(WorldKind::Ideal);
+    let det = d
+        .detect(&Frame {
+            stamp: 0.0,
+            image: Some(&img),
+            ground_truth: None,
+        })
+        .unwrap();
+    for (c, t) in det.corners.iter().zip(truth.iter()) {
+        assert!((c - t).norm() < 6.0, "corner {c:?} vs truth {t:?}");
+    }
+}
+
+#[test]
+fn detect_command_prints_one_json_line_per_image() {
+    let dir = std::env::temp_dir().join(format!("deep_ibvs_detect_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (img, _) = goal_view(WorldKind::Clutter);
+    let good = dir.join("goal.png");
+    img.save_png(&good).unwrap();
+    let bad = dir.join("broken.png");
+    std::fs::write(&bad, b"not a png").unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_deep_ibvs"))
+        .arg("detect")
+        .arg(&good)
+        .arg(&bad)
+        .arg("--draw")
+        .arg(dir.join("draw"))
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let lines: Vec<serde_json::Value> = String::from_utf8(out.stdout)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 2);
+    assert_eq!(lines[0]["ok"], true);
+    assert_eq!(lines[0]["corners"].as_array().unwrap().len(), 4);
+    assert_eq!(lines[0]["confidence"].as_array().unwrap().len(), 4);
+    assert_eq!(lines[1]["ok"], false);
+    assert!(lines[1]["error"].as_str().unwrap().contains("cannot read"));
+    assert!(dir.join("draw/goal.png").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn annotate_labels_photos_of_the_target_on_a_plain_wall() {
+    let dir = std::env::temp_dir().join(format!("deep_ibvs_annotate_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (img, truth) = goal_view(WorldKind::Ideal);
+    img.save_png(&dir.join("photo1.png")).unwrap();
+    std::fs::write(dir.join("broken.jpg"), b"no").unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_deep_ibvs"))
+        .arg("annotate")
+        .arg(&dir)
+        .arg("--review")
+        .arg(dir.join("review"))
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let labels = deep_ibvs::dataset::read_labels(&dir).unwrap();
+    assert_eq!(labels.len(), 1);
+    for (c, t) in labels[0].corners.iter().zip(truth.iter()) {
+        assert!((c[0] - t.x).abs() < 5.0 && (c[1] - t.y).abs() < 5.0, "{c:?} vs {t:?}");
+    }
+    assert!(dir.join("review/photo1.png").exists());
+    assert!(String::from_utf8_lossy(&out.stdout).contains("1 of 2 photos labelled"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
