@@ -134,7 +134,11 @@ fn the_shipped_model_finds_the_target_at_the_goal() {
     for world in WorldKind::ALL.into_iter().filter(|w| *w != WorldKind::Illumination) {
         let (img, truth) = goal_view(world);
         let det = d
-            .detect(&Frame { stamp: 0.0, image: Some(&img), ground_truth: None })
+            .detect(&Frame {
+                stamp: 0.0,
+                image: Some(&img),
+                ground_truth: None,
+            })
             .unwrap_or_else(|e| panic!("{world}: {e}"));
         for (c, t) in det.corners.iter().zip(truth.iter()) {
             assert!((c - t).norm() < 5.0, "{world}: corner {c:?} vs truth {t:?}");
