@@ -1,7 +1,8 @@
 """Corner networks.
 
 `CornerNet` (the default): a compact CNN, stride-4 heatmaps, one per corner,
-decoded by a soft-argmax (DSNT), plus a confidence logit per corner. It
+decoded by a soft-argmax (DSNT), plus a visibility logit map per corner read
+at the corner's own heatmap (its confidence). It
 outputs coordinates normalized to [0, 1] of the image width and height.
 
 `PaperVgg19Avg`: the paper's recipe for comparison (VGG-19 features with
@@ -36,7 +37,10 @@ class CornerNet(nn.Module):
         self.top = nn.Conv2d(4 * w, 2 * w, 1)
         self.fuse = nn.Sequential(conv_bn(2 * w, 2 * w), conv_bn(2 * w, 2 * w))
         self.heat = nn.Conv2d(2 * w, 4, 1)
-        self.conf = nn.Linear(4 * w, 4)
+        # Visibility logits per heatmap cell: the confidence of a corner is
+        # read where the corner is (local evidence of occlusion or glare),
+        # not from globally pooled features.
+        self.vis = nn.Conv2d(2 * w, 4, 1)
 
     def forward(self, x):
         x = self.stem(x)
@@ -45,7 +49,9 @@ class CornerNet(nn.Module):
         c4 = self.s4(c3)
         p3 = self.lat3(c3) + F.interpolate(self.top(c4), size=c3.shape[-2:], mode="bilinear", align_corners=False)
         p2 = self.lat2(c2) + F.interpolate(p3, size=c2.shape[-2:], mode="bilinear", align_corners=False)
-        logits = self.heat(self.fuse(p2))  # N x 4 x H/4 x W/4
+        fused = self.fuse(p2)
+        logits = self.heat(fused)  # N x 4 x H/4 x W/4
+        vis_logits = self.vis(fused)
         n, k, h, w = logits.shape
         prob = torch.softmax(logits.reshape(n, k, h * w), dim=-1).reshape(n, k, h, w)
         # Pixel centres in normalized [0, 1] image coordinates.
@@ -54,7 +60,7 @@ class CornerNet(nn.Module):
         cx = (prob.sum(dim=2) * xs).sum(dim=-1)
         cy = (prob.sum(dim=3) * ys).sum(dim=-1)
         coords = torch.stack([cx, cy], dim=-1)  # N x 4 x 2
-        conf = torch.sigmoid(self.conf(c4.mean(dim=(2, 3))))
+        conf = torch.sigmoid((prob * vis_logits).sum(dim=(2, 3)))
         return coords, conf, prob
 
 

@@ -78,7 +78,7 @@ def cornernet_loss(model, x, coords, vis):
     ).sum((-1, -2))
     js_loss = (js * in_image).sum() / in_image.sum().clamp_min(1)
     conf_loss = F.binary_cross_entropy(conf.clamp(1e-6, 1 - 1e-6), vis)
-    return coord_loss + 20.0 * js_loss + 5.0 * conf_loss, pred
+    return coord_loss + 20.0 * js_loss + 10.0 * conf_loss, pred
 
 
 # The paper's x4 augmentation: rotations by 90/180/270 deg and flips, with
@@ -160,7 +160,7 @@ def export_onnx(model, path, arch, meta):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--data", required=True)
+    ap.add_argument("--data", required=True, nargs="+", help="one or more dataset folders")
     ap.add_argument("--val-data", help="held-out dataset (other seed) for the accuracy table")
     ap.add_argument("--out", required=True)
     ap.add_argument("--arch", choices=["cornernet", "paper-vgg19"], default="cornernet")
@@ -169,6 +169,7 @@ def main():
     ap.add_argument("--batch", type=int, default=32)
     ap.add_argument("--lr", type=float, default=2e-3)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--save-state", help="also save the PyTorch state dict here")
     ap.add_argument("--limit", type=int)
     ap.add_argument("--threads", type=int, default=os.cpu_count())
     ap.add_argument("--time-limit-min", type=float, default=None, help="stop after this many minutes")
@@ -179,7 +180,11 @@ def main():
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.threads)
 
-    images, corners, visible, worlds, _ = load_dataset(args.data, args.limit)
+    parts = [load_dataset(d, args.limit) for d in args.data]
+    images = np.concatenate([p[0] for p in parts])
+    corners = np.concatenate([p[1] for p in parts])
+    visible = np.concatenate([p[2] for p in parts])
+    worlds = [w for p in parts for w in p[3]]
     if args.arch == "cornernet":
         model = CornerNet()
         batch, lr = args.batch, args.lr
@@ -245,6 +250,8 @@ def main():
         "deep_ibvs.train_minutes": f"{train_minutes:.1f}",
     }
     export_onnx(model, args.out, args.arch, meta)
+    if args.save_state:
+        torch.save(model.state_dict(), args.save_state)
     report = {"train_minutes": train_minutes, "validation": val}
     if args.val_data:
         vi, vc, vv, vw, _ = load_dataset(args.val_data)

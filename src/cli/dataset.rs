@@ -34,6 +34,9 @@ pub struct DatasetArgs {
     /// Share of views with one or two corners outside the image.
     #[arg(long, default_value_t = 0.1)]
     pub partial_fraction: f64,
+    /// Distance of the drone from the wall, "MIN,MAX" in m (default 0.45,3.2).
+    #[arg(long, value_delimiter = ',')]
+    pub wall_distance: Option<Vec<f64>>,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -47,7 +50,17 @@ pub fn main(args: &DatasetArgs, stdout: &mut dyn Write) -> Result<(), DatasetErr
             args.partial_fraction
         )));
     }
+    let wall_distance = match args.wall_distance.as_deref() {
+        None => DatasetConfig::default().wall_distance,
+        Some([lo, hi]) if lo.is_finite() && hi.is_finite() && 0.2 <= *lo && lo < hi => (*lo, *hi),
+        Some(v) => {
+            return Err(DatasetError::Config(format!(
+                "--wall-distance {v:?}: expected MIN,MAX with 0.2 <= MIN < MAX"
+            )))
+        }
+    };
     let config = DatasetConfig {
+        wall_distance,
         worlds: if args.worlds.is_empty() {
             WorldKind::ALL.to_vec()
         } else {
