@@ -23,8 +23,9 @@ def conv_bn(cin, cout, stride=1, dilation=1):
 
 
 class CornerNet(nn.Module):
-    def __init__(self, width=32):
+    def __init__(self, width=32, conf_head="local"):
         super().__init__()
+        self.conf_head = conf_head
         w = width
         self.stem = nn.Sequential(conv_bn(3, w // 2, 2), conv_bn(w // 2, w // 2))  # /2
         self.s2 = nn.Sequential(conv_bn(w // 2, w, 2), conv_bn(w, w))  # /4
@@ -37,10 +38,14 @@ class CornerNet(nn.Module):
         self.top = nn.Conv2d(4 * w, 2 * w, 1)
         self.fuse = nn.Sequential(conv_bn(2 * w, 2 * w), conv_bn(2 * w, 2 * w))
         self.heat = nn.Conv2d(2 * w, 4, 1)
-        # Visibility logits per heatmap cell: the confidence of a corner is
-        # read where the corner is (local evidence of occlusion or glare),
-        # not from globally pooled features.
-        self.vis = nn.Conv2d(2 * w, 4, 1)
+        if conf_head == "pooled":
+            # The first shipped model's head: confidence from pooled deep features.
+            self.conf = nn.Linear(4 * w, 4)
+        else:
+            # Visibility logits per heatmap cell: the confidence of a corner is
+            # read where the corner is (local evidence of occlusion or glare),
+            # not from globally pooled features.
+            self.vis = nn.Conv2d(2 * w, 4, 1)
 
     def forward(self, x):
         x = self.stem(x)
@@ -51,7 +56,6 @@ class CornerNet(nn.Module):
         p2 = self.lat2(c2) + F.interpolate(p3, size=c2.shape[-2:], mode="bilinear", align_corners=False)
         fused = self.fuse(p2)
         logits = self.heat(fused)  # N x 4 x H/4 x W/4
-        vis_logits = self.vis(fused)
         n, k, h, w = logits.shape
         prob = torch.softmax(logits.reshape(n, k, h * w), dim=-1).reshape(n, k, h, w)
         # Pixel centres in normalized [0, 1] image coordinates.
@@ -60,7 +64,10 @@ class CornerNet(nn.Module):
         cx = (prob.sum(dim=2) * xs).sum(dim=-1)
         cy = (prob.sum(dim=3) * ys).sum(dim=-1)
         coords = torch.stack([cx, cy], dim=-1)  # N x 4 x 2
-        conf = torch.sigmoid((prob * vis_logits).sum(dim=(2, 3)))
+        if self.conf_head == "pooled":
+            conf = torch.sigmoid(self.conf(c4.mean(dim=(2, 3))))
+        else:
+            conf = torch.sigmoid((prob * self.vis(fused)).sum(dim=(2, 3)))
         return coords, conf, prob
 
 

@@ -63,7 +63,7 @@ def gaussian_targets(coords, in_image, h, w, sigma=1.0):
     return g / g.sum(dim=(-1, -2), keepdim=True).clamp_min(1e-12)
 
 
-def cornernet_loss(model, x, coords, vis):
+def cornernet_loss(model, x, coords, vis, conf_weight=10.0):
     pred, conf, prob = model(x)
     in_image = ((coords >= 0) & (coords <= 1)).all(dim=-1).float()
     # Coordinates in full-image pixels (x 640, y 480) so the loss reads as px.
@@ -78,7 +78,7 @@ def cornernet_loss(model, x, coords, vis):
     ).sum((-1, -2))
     js_loss = (js * in_image).sum() / in_image.sum().clamp_min(1)
     conf_loss = F.binary_cross_entropy(conf.clamp(1e-6, 1 - 1e-6), vis)
-    return coord_loss + 20.0 * js_loss + 10.0 * conf_loss, pred
+    return coord_loss + 20.0 * js_loss + conf_weight * conf_loss, pred
 
 
 # The paper's x4 augmentation: rotations by 90/180/270 deg and flips, with
@@ -165,6 +165,9 @@ def main():
     ap.add_argument("--out", required=True)
     ap.add_argument("--arch", choices=["cornernet", "paper-vgg19"], default="cornernet")
     ap.add_argument("--vgg-weights")
+    ap.add_argument("--conf-weight", type=float, default=10.0, help="weight of the confidence loss")
+    ap.add_argument("--conf-head", choices=["local", "pooled"], default="local",
+                    help="CornerNet confidence: read at each corner (local) or from pooled features (pooled)")
     ap.add_argument("--epochs", type=int, default=30)
     ap.add_argument("--batch", type=int, default=32)
     ap.add_argument("--lr", type=float, default=2e-3)
@@ -186,7 +189,7 @@ def main():
     visible = np.concatenate([p[2] for p in parts])
     worlds = [w for p in parts for w in p[3]]
     if args.arch == "cornernet":
-        model = CornerNet()
+        model = CornerNet(conf_head=args.conf_head)
         batch, lr = args.batch, args.lr
     else:
         model = PaperVgg19Avg((pp.INPUT_HEIGHT, pp.INPUT_WIDTH))
@@ -220,7 +223,7 @@ def main():
             c = torch.from_numpy(cs)
             v = torch.from_numpy(visible[sel])
             if args.arch == "cornernet":
-                loss, _ = cornernet_loss(model, x, c, v)
+                loss, _ = cornernet_loss(model, x, c, v, args.conf_weight)
             else:
                 loss = (model(x).reshape(-1, 4, 2) - c).abs().mean()  # MAE
             opt.zero_grad()
@@ -246,6 +249,7 @@ def main():
         "deep_ibvs.std": pp.STD,
         "deep_ibvs.output": "corners[N,4,2] (x/width, y/height, target order TL,TR,BR,BL); confidence[N,4]",
         "deep_ibvs.seed": args.seed,
+        "deep_ibvs.conf_head": args.conf_head,
         "deep_ibvs.train_images": len(train_idx),
         "deep_ibvs.train_minutes": f"{train_minutes:.1f}",
     }
