@@ -80,6 +80,9 @@ pub struct SimArgs {
     /// ONNX model for --detector cnn (default: models/corners.onnx).
     #[arg(long)]
     pub model: Option<PathBuf>,
+    /// --detector cnn without the sub-pixel edge refinement.
+    #[arg(long)]
+    pub no_refine: bool,
     /// Simulated seconds (default: 90, enough for lambda = 0.1).
     #[arg(long)]
     pub duration: Option<f64>,
@@ -173,6 +176,7 @@ impl SimArgs {
             DetectorKind::Cnn => Box::new(
                 CnnDetector::load(CnnConfig {
                     model: self.model.clone().unwrap_or_else(default_model_path),
+                    refine: if self.no_refine { None } else { CnnConfig::default().refine },
                     ..CnnConfig::default()
                 })
                 .map_err(|e| SimError::Config(e.to_string()))?,
