@@ -176,7 +176,11 @@ impl SimArgs {
             DetectorKind::Cnn => Box::new(
                 CnnDetector::load(CnnConfig {
                     model: self.model.clone().unwrap_or_else(default_model_path),
-                    refine: if self.no_refine { None } else { CnnConfig::default().refine },
+                    refine: if self.no_refine {
+                        None
+                    } else {
+                        CnnConfig::default().refine
+                    },
                     ..CnnConfig::default()
                 })
                 .map_err(|e| SimError::Config(e.to_string()))?,
