@@ -36,53 +36,28 @@ enum Command {
     BenchPerception(deep_ibvs::cli::bench::BenchArgs),
 }
 
+/// Maps a subcommand's result to the exit code, printing the error.
+fn report<E: std::fmt::Display>(command: &str, result: Result<(), E>) -> ExitCode {
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("deep_ibvs {command}: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let stdout = std::io::stdout();
     let mut out = stdout.lock();
     match cli.command {
-        Command::Sim(args) => match deep_ibvs::cli::sim::main(&args, &mut out) {
-            Ok(()) => ExitCode::SUCCESS,
-            Err(e) => {
-                eprintln!("deep_ibvs sim: {e}");
-                ExitCode::FAILURE
-            }
-        },
-        Command::Dataset(args) => match deep_ibvs::cli::dataset::main(&args, &mut out) {
-            Ok(()) => ExitCode::SUCCESS,
-            Err(e) => {
-                eprintln!("deep_ibvs dataset: {e}");
-                ExitCode::FAILURE
-            }
-        },
-        Command::Detect(args) => match deep_ibvs::cli::detect::main(&args, &mut out) {
-            Ok(()) => ExitCode::SUCCESS,
-            Err(e) => {
-                eprintln!("deep_ibvs detect: {e}");
-                ExitCode::FAILURE
-            }
-        },
-        Command::Eval(args) => match deep_ibvs::cli::eval::main(&args, &mut out) {
-            Ok(()) => ExitCode::SUCCESS,
-            Err(e) => {
-                eprintln!("deep_ibvs eval: {e}");
-                ExitCode::FAILURE
-            }
-        },
-        Command::BenchPerception(args) => match deep_ibvs::cli::bench::main(&args, &mut out) {
-            Ok(()) => ExitCode::SUCCESS,
-            Err(e) => {
-                eprintln!("deep_ibvs bench-perception: {e}");
-                ExitCode::FAILURE
-            }
-        },
-        Command::Annotate(args) => match deep_ibvs::cli::annotate::main(&args, &mut out) {
-            Ok(()) => ExitCode::SUCCESS,
-            Err(e) => {
-                eprintln!("deep_ibvs annotate: {e}");
-                ExitCode::FAILURE
-            }
-        },
+        Command::Sim(args) => report("sim", deep_ibvs::cli::sim::main(&args, &mut out)),
+        Command::Dataset(args) => report("dataset", deep_ibvs::cli::dataset::main(&args, &mut out)),
+        Command::Detect(args) => report("detect", deep_ibvs::cli::detect::main(&args, &mut out)),
+        Command::Eval(args) => report("eval", deep_ibvs::cli::eval::main(&args, &mut out)),
+        Command::BenchPerception(args) => report("bench-perception", deep_ibvs::cli::bench::main(&args, &mut out)),
+        Command::Annotate(args) => report("annotate", deep_ibvs::cli::annotate::main(&args, &mut out)),
         Command::Law => {
             let stdin = std::io::stdin();
             for (i, line) in stdin.lock().lines().enumerate() {
