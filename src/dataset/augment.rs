@@ -70,6 +70,12 @@ pub fn box_blur(image: &mut RgbImage, radius: usize) {
     }
     let (w, h) = (image.width as usize, image.height as usize);
     let mut tmp = vec![0u8; image.data.len()];
+    box_pass(&image.data, &mut tmp, w, h, radius, true);
+    box_pass(&tmp, &mut image.data, w, h, radius, false);
+}
+
+/// One 1-D pass of the box blur, along rows (`horizontal`) or columns.
+fn box_pass(src: &[u8], dst: &mut [u8], w: usize, h: usize, radius: usize, horizontal: bool) {
     let r = radius as isize;
     let n = (2 * radius + 1) as u32;
     for y in 0..h {
@@ -77,22 +83,14 @@ pub fn box_blur(image: &mut RgbImage, radius: usize) {
             for c in 0..3 {
                 let mut acc = 0u32;
                 for k in -r..=r {
-                    let xx = (x as isize + k).clamp(0, w as isize - 1) as usize;
-                    acc += image.data[(y * w + xx) * 3 + c] as u32;
+                    let (xx, yy) = if horizontal {
+                        ((x as isize + k).clamp(0, w as isize - 1) as usize, y)
+                    } else {
+                        (x, (y as isize + k).clamp(0, h as isize - 1) as usize)
+                    };
+                    acc += src[(yy * w + xx) * 3 + c] as u32;
                 }
-                tmp[(y * w + x) * 3 + c] = ((acc + n / 2) / n) as u8;
-            }
-        }
-    }
-    for y in 0..h {
-        for x in 0..w {
-            for c in 0..3 {
-                let mut acc = 0u32;
-                for k in -r..=r {
-                    let yy = (y as isize + k).clamp(0, h as isize - 1) as usize;
-                    acc += tmp[(yy * w + x) * 3 + c] as u32;
-                }
-                image.data[(y * w + x) * 3 + c] = ((acc + n / 2) / n) as u8;
+                dst[(y * w + x) * 3 + c] = ((acc + n / 2) / n) as u8;
             }
         }
     }

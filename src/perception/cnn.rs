@@ -9,7 +9,7 @@ use std::time::Instant;
 use nalgebra::Point2;
 use ort::session::builder::GraphOptimizationLevel;
 use ort::session::Session;
-use ort::value::Tensor;
+use ort::value::TensorRef;
 use thiserror::Error;
 
 use super::decode::{check, SanityConfig};
@@ -228,16 +228,18 @@ impl CnnDetector {
     /// Runs the model on a raw frame; corners are in the frame's pixels.
     /// No sanity checks (see [`CornerDetector::detect`]).
     pub fn infer(&mut self, raw: &RawImage<'_>) -> Result<Detection, CnnError> {
-        let tensor = self.pre.run(raw, &self.spec)?.to_vec();
-        self.times.preprocess = self.pre.times;
+        // The preprocessor's buffer is handed to ONNX Runtime as a view: no
+        // per-frame copy or allocation.
+        let tensor = self.pre.run(raw, &self.spec)?;
         let t = Instant::now();
         let shape = [1usize, 3, self.spec.height as usize, self.spec.width as usize];
-        let input = Tensor::from_array((shape, tensor)).map_err(|e| CnnError::Inference(e.to_string()))?;
+        let input = TensorRef::from_array_view((shape, tensor)).map_err(|e| CnnError::Inference(e.to_string()))?;
         let outputs = self
             .session
             .run(ort::inputs!["image" => input])
             .map_err(|e| CnnError::Inference(e.to_string()))?;
         self.times.infer_ms = t.elapsed().as_secs_f64() * 1000.0;
+        self.times.preprocess = self.pre.times;
         let t = Instant::now();
         let extract = |name: &str, len: usize| -> Result<Vec<f32>, CnnError> {
             let value = outputs

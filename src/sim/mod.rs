@@ -10,10 +10,11 @@ use std::collections::VecDeque;
 use std::io::Write;
 use std::path::Path;
 
-use nalgebra::{Isometry3, Point2, Vector3, Vector4};
+use nalgebra::{Isometry3, Point2, Translation3, Vector3, Vector4};
 use serde::Serialize;
 use thiserror::Error;
 
+use crate::ibvs::camera::CameraMount;
 use crate::ibvs::depth::corner_depths;
 use crate::ibvs::features::normalize_corners;
 use crate::ibvs::{
@@ -67,6 +68,12 @@ impl Pose4 {
 
     fn state(&self) -> QuadState {
         QuadState::hovering_at(Vector3::from(self.position), self.yaw)
+    }
+
+    /// wT_c of a drone hovering level at this pose with the camera `mount`.
+    pub fn camera_pose(&self, mount: &CameraMount) -> Isometry3<f64> {
+        let state = self.state();
+        Isometry3::from_parts(Translation3::from(state.position), state.attitude) * mount.body_from_camera()
     }
 }
 
@@ -232,8 +239,12 @@ pub fn ground_truth(world: &World, camera: &PinholeCamera, w_t_c: &Isometry3<f64
 
 /// The desired features: the target seen from the goal pose.
 pub fn desired_corners(config: &SimConfig, world: &World) -> Result<Corners, SimError> {
-    let plant = Plant::new(config.quad, config.onboard, world.clone(), config.goal.state());
-    let gt = ground_truth(world, &config.camera, &plant.camera_pose_world(), 0.0);
+    let gt = ground_truth(
+        world,
+        &config.camera,
+        &config.goal.camera_pose(&config.law.camera_mount),
+        0.0,
+    );
     if !gt.in_image.iter().all(|v| *v) {
         return Err(SimError::Config(
             "the target is not fully in view from the goal pose".into(),
@@ -283,7 +294,9 @@ pub fn run(config: &SimConfig, detector: &mut dyn CornerDetector) -> Result<SimR
     let desired = normalize_corners(&config.camera, &desired_px);
     let desired_depths = corner_depths(&desired, &config.depth)?;
 
-    let mut plant = Plant::new(config.quad, config.onboard, world.clone(), config.start.state());
+    // The simulated camera sits where the law believes it is.
+    let mut plant = Plant::new(config.quad, config.onboard, world.clone(), config.start.state())
+        .with_camera_mount(config.law.camera_mount);
     let mut image = RgbImage::new(config.camera.width, config.camera.height);
     let frame_period = 1.0 / config.frame_rate;
     let mut frame_index: u64 = 0;

@@ -8,7 +8,6 @@ use serde::Serialize;
 use super::{desired_corners, ground_truth, run, Pose4, SimConfig, SimError, SimSummary};
 use crate::perception::CornerDetector;
 use crate::plant::world::World;
-use crate::plant::Plant;
 
 /// Ranges the random starts are drawn from (DESIGN section 6).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -52,8 +51,7 @@ pub fn random_start(config: &SimConfig, dist: &StartDistribution, seed: u64) -> 
             ],
             yaw: std::f64::consts::FRAC_PI_2 + rng.gen_range(-dist.yaw..=dist.yaw),
         };
-        let plant = Plant::new(config.quad, config.onboard, world.clone(), pose.state());
-        let gt = ground_truth(&world, &config.camera, &plant.camera_pose_world(), 0.0);
+        let gt = ground_truth(&world, &config.camera, &pose.camera_pose(&config.law.camera_mount), 0.0);
         if gt.corners.iter().all(|c| config.camera.contains(c, dist.margin_px)) {
             return Ok(pose);
         }
