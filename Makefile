@@ -10,8 +10,12 @@ WORLD ?= ideal
 setup:
 	bash scripts/setup.sh
 
+# roslaunch finds node executables by walking the package folder and skips
+# dot-folders such as .target, so the nodes are installed into bin/.
 build: setup
 	$(CARGO) build --release --locked
+	install -d bin
+	install -m 755 .target/release/ibvs_node .target/release/plant_node .target/release/deep_ibvs bin/
 
 # The paper's experiment in the ideal world: lambda = 0.1 (the paper's) and
 # the adaptive gain, each writing a CSV, a summary and the paper-style plots.

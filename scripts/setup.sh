@@ -9,8 +9,13 @@ set -euo pipefail
 #  - python3-numpy: the independent implementation the law is cross-checked
 #    against (tests/law_crosscheck.py, run with Debian's /usr/bin/python3);
 #  - libopencv-dev (4.6), clang, libclang-dev: the opencv crate and its
-#    binding generator.
-APT_PACKAGES=(fonts-dejavu-core python3 python3-numpy python3-venv libopencv-dev clang libclang-dev pkg-config)
+#    binding generator;
+#  - ros-core (rosmaster, roslaunch, rosbag, rostopic) and the Python
+#    message packages: the ROS tests, the launch files and the interop
+#    subscriber (Debian's ROS Python lives in /usr/bin/python3).
+APT_PACKAGES=(fonts-dejavu-core python3 python3-numpy python3-venv libopencv-dev clang libclang-dev pkg-config
+  ros-core python3-rospy python3-rosbag python3-genpy python3-std-msgs python3-sensor-msgs
+  python3-geometry-msgs python3-nav-msgs lz4)
 
 missing=()
 for pkg in "${APT_PACKAGES[@]}"; do

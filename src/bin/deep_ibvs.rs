@@ -34,6 +34,10 @@ enum Command {
     Annotate(deep_ibvs::cli::annotate::AnnotateArgs),
     /// Per-stage latency of the perception pipeline (shipped model and baselines).
     BenchPerception(deep_ibvs::cli::bench::BenchArgs),
+    /// Paper-style plots and a summary of a recorded experiment bag.
+    Report(deep_ibvs::cli::report::ReportArgs),
+    /// Teach by showing: write the desired corners of an image into ibvs_node's YAML.
+    Teach(deep_ibvs::cli::teach::TeachArgs),
 }
 
 /// Maps a subcommand's result to the exit code, printing the error.
@@ -58,6 +62,8 @@ fn main() -> ExitCode {
         Command::Eval(args) => report("eval", deep_ibvs::cli::eval::main(&args, &mut out)),
         Command::BenchPerception(args) => report("bench-perception", deep_ibvs::cli::bench::main(&args, &mut out)),
         Command::Annotate(args) => report("annotate", deep_ibvs::cli::annotate::main(&args, &mut out)),
+        Command::Report(args) => report("report", deep_ibvs::cli::report::main(&args, &mut out)),
+        Command::Teach(args) => report("teach", deep_ibvs::cli::teach::main(&args, &mut out)),
         Command::Law => {
             let stdin = std::io::stdin();
             for (i, line) in stdin.lock().lines().enumerate() {

@@ -7,4 +7,6 @@ pub mod dataset;
 pub mod detect;
 pub mod eval;
 pub mod law;
+pub mod report;
 pub mod sim;
+pub mod teach;

@@ -6,6 +6,7 @@
 //! node started in the root namespace uses bebop_autonomy's names, and a
 //! launch file can push it into a namespace or remap it.
 
+pub mod bag;
 pub mod ibvs_node;
 pub mod plant_node;
 

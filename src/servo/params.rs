@@ -86,8 +86,8 @@ impl Default for ServoParams {
     /// The paper's setup: the shipped CNN, lambda = 0.1, L at the current
     /// features, depth from the 0.30 x 0.20 m target, the desired view from
     /// the goal pose (0, -0.8, 1) facing the wall, the Bebop's 640x480
-    /// camera with f = 462.137 px, the velocity convention, and hover after
-    /// 100 ms without an image.
+    /// camera with f = 462.137 px, the velocity convention, and hover within 100 ms of the last image
+    /// (80 ms timeout, checked at 50 Hz).
     fn default() -> Self {
         let camera = PinholeCamera::paper();
         let goal = Pose4::paper_goal();
@@ -129,8 +129,8 @@ impl Default for ServoParams {
             bebop_velocity_feedback: bebop.velocity_feedback,
             min_corner_confidence: 0.5,
             convergence_threshold: 0.01,
-            frame_timeout: 0.1,
-            watchdog_rate: 20.0,
+            frame_timeout: 0.08,
+            watchdog_rate: 50.0,
             use_odom: false,
             publish_debug_image: true,
         }
@@ -319,7 +319,10 @@ mod tests {
         assert_eq!(config.camera, PinholeCamera::paper());
         assert_eq!(config.desired, DesiredView::Pose(Pose4::paper_goal()));
         assert_eq!(config.convention, OutputConvention::Velocity);
-        assert!((config.frame_timeout_s - 0.1).abs() < 1e-12);
+        assert!(
+            config.frame_timeout_s <= 0.1 - 0.02,
+            "hover must follow within 100 ms at 50 Hz"
+        );
         assert!(config.model.ends_with("models/corners.onnx"));
     }
 

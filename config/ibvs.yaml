@@ -1,0 +1,66 @@
+# ibvs_node's private parameters (loaded by the launch files into ~).
+# Every key is optional: a missing key takes the default shown here, which
+# is the paper's setup. `deep_ibvs teach IMAGE --config config/ibvs.yaml`
+# rewrites the desired_corners line from an image of the desired view.
+
+# Perception: cnn (models/corners.onnx when model is empty) or classical.
+detector: cnn
+model: ""
+intra_threads: 1
+
+# Gain: constant (the paper's lambda = 0.1) or adaptive (ViSP's).
+gain: constant
+lambda: 0.1
+gain_at_zero: 2.0
+gain_at_infinity: 0.5
+gain_slope: 30.0
+
+# Interaction matrix at the current, desired or mean features; 4-DOF
+# reduction by least squares or the paper's virtual camera (needs use_odom).
+interaction: current
+reduction: least_squares
+
+# Depth per corner from the target's known size (metres), or fixed.
+depth: target_size
+target_width: 0.30
+target_height: 0.20
+fixed_depth: 0.7
+
+# Desired view: taught corners (pixels, target order u0 v0 .. u3 v3), or,
+# when empty, the target seen from desired_pose (x, y, z, yaw in the
+# paper's world: 0.8 m in front of the target).
+desired_corners: []
+desired_pose: [0.0, -0.8, 1.0, 1.5707963267948966]
+
+# Camera: its mount on the body (FLU, metres and radians), and the
+# intrinsics used until a valid camera_info arrives.
+camera_xyz: [0.1, 0.0, 0.0]
+camera_rpy: [0.0, 0.0, 0.0]
+width: 640
+height: 480
+fx: 462.137
+fy: 462.137
+cx: 320.0
+cy: 240.0
+
+# Output: velocity (m/s, rad/s) or bebop (bebop_autonomy's [-1, 1] fields),
+# and the limits every command is saturated to.
+convention: velocity
+max_linear_speed: 0.5
+max_vertical_speed: 0.5
+max_yaw_rate: 0.8
+bebop_speed_at_full_tilt: 5.7
+bebop_max_vertical_speed: 1.0
+bebop_max_yaw_rate: 1.7453292519943295
+bebop_velocity_feedback: 6.0
+
+# Corners the detector is less sure of than this are left out of the law.
+min_corner_confidence: 0.5
+convergence_threshold: 0.01
+
+# Safety: hover when no image has arrived for frame_timeout seconds (wall
+# time); the watchdog checks at watchdog_rate.
+frame_timeout: 0.08
+watchdog_rate: 50.0
+use_odom: false
+publish_debug_image: true

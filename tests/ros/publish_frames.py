@@ -1,0 +1,74 @@
+#!/usr/bin/python3
+"""Publishes camera frames on /bebop/image_raw from a raw RGB8 file, in a
+scripted sequence of good and broken frames, and prints one JSON line per
+frame published (its kind, stamp and wall time).
+
+    publish_frames.py RAW_RGB WIDTH HEIGHT RATE SEQUENCE [--camera-info KIND]
+
+SEQUENCE is comma-separated KIND*COUNT items; KIND is one of good,
+bad_encoding, bad_step, truncated, zero_size, backwards (good frames whose
+stamps restart 5 s earlier), pause (publish nothing for COUNT frames).
+--camera-info zeros|nan publishes a broken camera_info before the frames.
+"""
+import json
+import sys
+import time
+
+import rospy
+from sensor_msgs.msg import CameraInfo, Image
+
+
+def main():
+    raw_path, width, height, rate, sequence = sys.argv[1:6]
+    width, height, rate = int(width), int(height), float(rate)
+    info_kind = sys.argv[7] if len(sys.argv) > 7 and sys.argv[6] == "--camera-info" else None
+    data = open(raw_path, "rb").read()
+    rospy.init_node("publish_frames", anonymous=True, disable_signals=True)
+    pub = rospy.Publisher("/bebop/image_raw", Image, queue_size=1, tcp_nodelay=True)
+    info_pub = rospy.Publisher("/bebop/camera_info", CameraInfo, queue_size=1, latch=True)
+    deadline = time.time() + 10.0
+    while pub.get_num_connections() == 0 and time.time() < deadline:
+        time.sleep(0.05)
+    if info_kind:
+        deadline = time.time() + 10.0
+        while info_pub.get_num_connections() == 0 and time.time() < deadline:
+            time.sleep(0.05)
+        info = CameraInfo(width=width, height=height)
+        value = 0.0 if info_kind == "zeros" else float("nan")
+        info.K = [value, 0, value, 0, value, value, 0, 0, 1]
+        info_pub.publish(info)
+        time.sleep(0.3)
+    time.sleep(0.3)
+    offset = 0.0
+    period = 1.0 / rate
+    for item in sequence.split(","):
+        kind, count = item.split("*")
+        for _ in range(int(count)):
+            start = time.time()
+            if kind == "pause":
+                time.sleep(period)
+                continue
+            if kind == "backwards" and offset == 0.0:
+                offset = -5.0
+            msg = Image(height=height, width=width, encoding="rgb8", step=width * 3, data=data)
+            if kind == "bad_encoding":
+                msg.encoding = "yuv422"
+            elif kind == "bad_step":
+                msg.step = width * 3 - 7
+            elif kind == "truncated":
+                msg.data = data[: len(data) // 2]
+            elif kind == "zero_size":
+                msg.width, msg.height, msg.step, msg.data = 0, 0, 0, b""
+            stamp = start + offset
+            msg.header.stamp = rospy.Time.from_sec(stamp)
+            msg.header.frame_id = "camera_optical"
+            pub.publish(msg)
+            sys.stdout.write(json.dumps({"kind": kind, "stamp": stamp, "wall": time.time()}) + "\n")
+            sys.stdout.flush()
+            time.sleep(max(0.0, period - (time.time() - start)))
+    time.sleep(0.2)
+    rospy.signal_shutdown("done")
+
+
+if __name__ == "__main__":
+    main()
