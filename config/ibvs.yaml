@@ -60,7 +60,7 @@ convergence_threshold: 0.01
 
 # Safety: hover when no image has arrived for frame_timeout seconds (wall
 # time); the watchdog checks at watchdog_rate.
-frame_timeout: 0.08
+frame_timeout: 0.07
 watchdog_rate: 50.0
 use_odom: false
 publish_debug_image: true

@@ -87,7 +87,7 @@ impl Default for ServoParams {
     /// features, depth from the 0.30 x 0.20 m target, the desired view from
     /// the goal pose (0, -0.8, 1) facing the wall, the Bebop's 640x480
     /// camera with f = 462.137 px, the velocity convention, and hover within 100 ms of the last image
-    /// (80 ms timeout, checked at 50 Hz).
+    /// (70 ms timeout, checked at 50 Hz).
     fn default() -> Self {
         let camera = PinholeCamera::paper();
         let goal = Pose4::paper_goal();
@@ -129,7 +129,7 @@ impl Default for ServoParams {
             bebop_velocity_feedback: bebop.velocity_feedback,
             min_corner_confidence: 0.5,
             convergence_threshold: 0.01,
-            frame_timeout: 0.08,
+            frame_timeout: 0.07,
             watchdog_rate: 50.0,
             use_odom: false,
             publish_debug_image: true,

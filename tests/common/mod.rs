@@ -15,11 +15,16 @@ use deep_ibvs::plant::render::render;
 use deep_ibvs::plant::world::{World, WorldKind};
 use deep_ibvs::sim::Pose4;
 
+/// ROS tests of one binary run one at a time: each is about timing on a
+/// 2-core machine, and the others' nodes would eat its CPU.
+static SERIAL: Mutex<()> = Mutex::new(());
+
 pub struct Master {
     pub port: u16,
     pub home: PathBuf,
     master: Child,
     children: Mutex<Vec<Child>>,
+    _serial: std::sync::MutexGuard<'static, ()>,
 }
 
 fn free_port() -> u16 {
@@ -35,6 +40,7 @@ pub fn repo() -> PathBuf {
 
 impl Master {
     pub fn start(name: &str) -> Master {
+        let serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
         let port = free_port();
         let home = std::env::temp_dir().join(format!("deep_ibvs_{name}_{port}"));
         let _ = std::fs::remove_dir_all(&home);
@@ -57,6 +63,7 @@ impl Master {
             home,
             master,
             children: Mutex::new(Vec::new()),
+            _serial: serial,
         }
     }
 
@@ -82,7 +89,11 @@ impl Master {
     pub fn spawn(&self, label: &str, mut cmd: Command) -> u32 {
         let out = std::fs::File::create(self.home.join(format!("{label}.out"))).expect("log file");
         let err = std::fs::File::create(self.home.join(format!("{label}.err"))).expect("log file");
-        let child = cmd.stdout(out).stderr(err).spawn().unwrap_or_else(|e| panic!("cannot start {label}: {e}"));
+        let child = cmd
+            .stdout(out)
+            .stderr(err)
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start {label}: {e}"));
         let pid = child.id();
         self.children.lock().unwrap().push(child);
         pid
@@ -90,7 +101,10 @@ impl Master {
 
     /// Starts a process and returns it (the caller waits for it).
     pub fn run_piped(&self, mut cmd: Command) -> Child {
-        cmd.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().expect("spawn")
+        cmd.stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("spawn")
     }
 
     pub fn log(&self, label: &str) -> String {
@@ -109,7 +123,9 @@ impl Master {
     }
 
     pub fn signal(&self, pid: u32, signal: &str) {
-        let _ = Command::new("kill").args([&format!("-{signal}"), &pid.to_string()]).status();
+        let _ = Command::new("kill")
+            .args([&format!("-{signal}"), &pid.to_string()])
+            .status();
     }
 
     pub fn ibvs_node(&self, params: &[(&str, &str)]) -> Command {
@@ -168,24 +184,32 @@ pub struct Echoed {
 /// once it is subscribed, with a handle that collects its lines.
 pub struct Echo {
     child: Child,
+    /// Drains the pipe as lines arrive: a full pipe would stall rospy's
+    /// callbacks and bunch the receive times.
+    reader: std::thread::JoinHandle<Vec<String>>,
 }
 
 impl Echo {
     pub fn start(master: &Master, seconds: f64, topics: &[&str]) -> Echo {
         let mut cmd = master.command("/usr/bin/python3");
-        cmd.arg(repo().join("tests/ros/echo_json.py")).arg(seconds.to_string()).args(topics);
+        cmd.arg(repo().join("tests/ros/echo_json.py"))
+            .arg(seconds.to_string())
+            .args(topics);
         let mut child = master.run_piped(cmd);
-        let stdout = child.stdout.as_mut().expect("stdout");
+        let stdout = child.stdout.take().expect("stdout");
+        let mut lines = BufReader::new(stdout);
         let mut first = String::new();
-        BufReader::new(stdout).read_line(&mut first).expect("echo_json.py output");
+        lines.read_line(&mut first).expect("echo_json.py output");
         assert!(first.contains("ready"), "echo_json.py did not start: {first}");
-        Echo { child }
+        let reader = std::thread::spawn(move || lines.lines().map_while(Result::ok).collect());
+        Echo { child, reader }
     }
 
-    pub fn finish(self) -> Vec<Echoed> {
-        let out = self.child.wait_with_output().expect("echo_json.py");
-        String::from_utf8_lossy(&out.stdout)
-            .lines()
+    pub fn finish(mut self) -> Vec<Echoed> {
+        let _ = self.child.wait();
+        let lines = self.reader.join().unwrap_or_default();
+        lines
+            .iter()
             .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
             .filter(|v| v.get("topic").is_some())
             .map(|v| Echoed {
@@ -210,14 +234,24 @@ pub fn raw_frame(dir: &Path, pose: Pose4) -> PathBuf {
 
 /// Publishes frames by tests/ros/publish_frames.py and waits for it; returns
 /// its JSON lines (kind, stamp, wall).
-pub fn publish_frames(master: &Master, raw: &Path, rate: f64, sequence: &str, extra: &[&str]) -> Vec<serde_json::Value> {
+pub fn publish_frames(
+    master: &Master,
+    raw: &Path,
+    rate: f64,
+    sequence: &str,
+    extra: &[&str],
+) -> Vec<serde_json::Value> {
     let mut cmd = master.command("/usr/bin/python3");
     cmd.arg(repo().join("tests/ros/publish_frames.py"))
         .arg(raw)
         .args(["640", "480", &rate.to_string(), sequence])
         .args(extra);
     let out = cmd.output().expect("publish_frames.py");
-    assert!(out.status.success(), "publish_frames.py: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "publish_frames.py: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     String::from_utf8_lossy(&out.stdout)
         .lines()
         .filter_map(|l| serde_json::from_str(l).ok())

@@ -14,18 +14,19 @@ import sys
 import time
 
 import genpy.dynamic
+import roslib.message
 import rospy
 
 _classes = {}
 
 
 def to_plain(v):
+    if isinstance(v, genpy.rostime.TVal):
+        return v.to_sec()
     if hasattr(v, "__slots__"):
         return {k: to_plain(getattr(v, k)) for k in v.__slots__}
     if isinstance(v, (list, tuple)):
         return [to_plain(x) for x in v]
-    if isinstance(v, genpy.rostime.TVal):
-        return v.to_sec()
     if isinstance(v, bytes):
         return len(v)
     if isinstance(v, float) and not math.isfinite(v):
@@ -38,7 +39,13 @@ def callback(raw, topic):
     header = raw._connection_header
     mtype = header["type"]
     if mtype not in _classes:
-        _classes[mtype] = genpy.dynamic.generate_dynamic(mtype, header["message_definition"])[mtype]
+        # Installed Python messages where Debian has them; the rest (the
+        # package's own) from the publisher's definition. One dynamic type
+        # per process: genpy.dynamic's helpers collide across types.
+        cls = roslib.message.get_message_class(mtype)
+        if cls is None:
+            cls = genpy.dynamic.generate_dynamic(mtype, header["message_definition"])[mtype]
+        _classes[mtype] = cls
     msg = _classes[mtype]()
     msg.deserialize(raw._buff)
     line = {"topic": topic, "type": mtype, "received": received, "msg": to_plain(msg)}
