@@ -12,6 +12,19 @@ use deep_ibvs::sim::Pose4;
 const STATE: &str = "/ibvs_node/state";
 const CMD: &str = "/bebop/cmd_vel";
 
+/// User + system CPU seconds of a process so far (Linux /proc).
+fn cpu_seconds(pid: u32) -> f64 {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+    // Fields after the command name (which is in parentheses).
+    let rest = stat.rsplit(')').next().unwrap_or("");
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = [11, 12]
+        .iter()
+        .filter_map(|i| fields.get(*i)?.parse::<f64>().ok())
+        .sum();
+    ticks / 100.0 // USER_HZ is 100 on Linux
+}
+
 fn status(e: &common::Echoed) -> u64 {
     e.msg["status"].as_u64().unwrap_or(99)
 }
@@ -180,14 +193,17 @@ fn sigint_publishes_hover_before_the_node_leaves() {
 fn rospy_receives_state_and_cmd_vel_and_rostopic_hz_shows_the_rate() {
     let master = Master::start("interop");
     let raw = raw_frame(&master.home, Pose4::paper_start());
-    start_node(&master);
+    let pid = start_node(&master);
+    let cpu_before = cpu_seconds(pid);
+    let wall_before = std::time::Instant::now();
     let echo = Echo::start(&master, 7.0, &[CMD, STATE]);
     let hz = master.run_piped({
         let mut c = master.command("timeout");
         c.args(["-s", "INT", "5", "rostopic", "hz", CMD]);
         c
     });
-    publish_frames(&master, &raw, 30.0, "good*150", &[]);
+    let frames = publish_frames(&master, &raw, 30.0, "good*150", &[]);
+    let cpu = (cpu_seconds(pid) - cpu_before) / wall_before.elapsed().as_secs_f64();
     let seen = echo.finish();
     let states: Vec<_> = seen.iter().filter(|e| e.topic == STATE && status(e) == 0).collect();
     assert!(states.len() > 100);
@@ -206,5 +222,38 @@ fn rospy_receives_state_and_cmd_vel_and_rostopic_hz_shows_the_rate() {
         .last()
         .unwrap_or_else(|| panic!("rostopic hz printed no rate:\n{text}"));
     println!("rostopic hz {CMD}: {rate:.1} Hz");
+
+    // End to end: image header stamp (set by the publisher just before it
+    // sends) -> cmd_vel received here. The node publishes cmd_vel, then the
+    // state carrying the image's stamp, one pair per image, so the j-th
+    // servoing command belongs to the j-th servoing state.
+    let servo_cmds: Vec<_> = seen
+        .iter()
+        .filter(|e| e.topic == CMD && cmd_fields(e) != [0.0; 4])
+        .collect();
+    let mut latency: Vec<f64> = servo_cmds
+        .iter()
+        .zip(states.iter())
+        .map(|(c, s)| c.received - s.msg["header"]["stamp"].as_f64().unwrap())
+        .collect();
+    latency.sort_by(|a, b| a.total_cmp(b));
+    let pct = |p: f64| latency[((latency.len() - 1) as f64 * p).round() as usize] * 1000.0;
+    let published = frames.len();
+    println!(
+        "end-to-end latency over {} frames: median {:.1} ms, p99 {:.1} ms, max {:.1} ms; {} of {published} frames answered; ibvs_node CPU {:.0} % of one core",
+        latency.len(),
+        pct(0.5),
+        pct(0.99),
+        pct(1.0),
+        states.len(),
+        cpu * 100.0
+    );
+    assert!(latency.iter().all(|l| *l > 0.0), "a command came before its image");
+    assert!(pct(0.5) < 25.0, "median {:.1} ms", pct(0.5));
+    assert!(
+        states.len() + 3 >= published,
+        "{} of {published} frames answered",
+        states.len()
+    );
     assert!(rate > 25.0 && rate < 60.0, "{rate}");
 }
