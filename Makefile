@@ -5,7 +5,7 @@ CARGO ?= cargo
 OUT ?= out
 WORLD ?= ideal
 
-.PHONY: setup build sim test lint bench clean
+.PHONY: setup build sim sim-offline test lint bench clean
 
 setup:
 	bash scripts/setup.sh
@@ -17,9 +17,17 @@ build: setup
 	install -d bin
 	install -m 755 .target/release/ibvs_node .target/release/plant_node .target/release/deep_ibvs bin/
 
-# The paper's experiment in the ideal world: lambda = 0.1 (the paper's) and
-# the adaptive gain, each writing a CSV, a summary and the paper-style plots.
+# The main job: roslaunch the paper's experiment (plant_node + ibvs_node on
+# a private ROS master) in $(WORLD), record a bag, and write the
+# paper-style plots from it with `deep_ibvs report` into out/ros_WORLD_GAIN.
+GAIN ?= constant
+SECONDS ?= 75
 sim: build
+	scripts/experiment.sh $(WORLD) $(SECONDS) $(GAIN)
+
+# The same experiment without ROS, in simulated time (seconds of CPU, not of
+# flight): lambda = 0.1 and the adaptive gain, plus a 50-start sweep.
+sim-offline: build
 	./.target/release/deep_ibvs sim --world $(WORLD) --gain constant --out $(OUT)/$(WORLD)_constant
 	./.target/release/deep_ibvs sim --world $(WORLD) --gain adaptive --out $(OUT)/$(WORLD)_adaptive
 	./.target/release/deep_ibvs sim --sweep 50 --seed 1 --world $(WORLD) --gain adaptive
@@ -36,4 +44,4 @@ bench: setup
 	$(CARGO) bench --locked --bench core --bench render
 
 clean:
-	rm -rf .target $(OUT)
+	rm -rf .target bin $(OUT)

@@ -217,9 +217,9 @@ fn rospy_receives_state_and_cmd_vel_and_rostopic_hz_shows_the_rate() {
     let text = String::from_utf8_lossy(&out.stdout);
     let rate: f64 = text
         .lines()
+        .rev()
         .filter_map(|l| l.trim().strip_prefix("average rate: "))
-        .filter_map(|v| v.parse().ok())
-        .last()
+        .find_map(|v| v.parse().ok())
         .unwrap_or_else(|| panic!("rostopic hz printed no rate:\n{text}"));
     println!("rostopic hz {CMD}: {rate:.1} Hz");
 

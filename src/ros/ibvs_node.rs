@@ -160,9 +160,9 @@ fn on_camera_info(shared: &Mutex<Shared>, msg: &CameraInfo) {
         }
     }
     let desired = *core.desired_pixels();
-    for i in 0..4 {
-        guard.desired[2 * i] = desired[i].x;
-        guard.desired[2 * i + 1] = desired[i].y;
+    for (i, p) in desired.iter().enumerate() {
+        guard.desired[2 * i] = p.x;
+        guard.desired[2 * i + 1] = p.y;
     }
 }
 

@@ -403,7 +403,7 @@ impl FrameWatchdog {
     /// longer than the timeout.
     pub fn expired(&self, now: Instant) -> bool {
         self.last_frame
-            .is_none_or(|last| now.saturating_duration_since(last) > self.timeout)
+            .map_or(true, |last| now.saturating_duration_since(last) > self.timeout)
     }
 }
 
