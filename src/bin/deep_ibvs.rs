@@ -36,6 +36,8 @@ enum Command {
     BenchPerception(deep_ibvs::cli::bench::BenchArgs),
     /// Paper-style plots and a summary of a recorded experiment bag.
     Report(deep_ibvs::cli::report::ReportArgs),
+    /// Replay a bag's images through the servo in-process (JSON lines, as ibvs_node would answer).
+    Replay(deep_ibvs::cli::replay::ReplayArgs),
     /// Teach by showing: write the desired corners of an image into ibvs_node's YAML.
     Teach(deep_ibvs::cli::teach::TeachArgs),
 }
@@ -63,6 +65,7 @@ fn main() -> ExitCode {
         Command::BenchPerception(args) => report("bench-perception", deep_ibvs::cli::bench::main(&args, &mut out)),
         Command::Annotate(args) => report("annotate", deep_ibvs::cli::annotate::main(&args, &mut out)),
         Command::Report(args) => report("report", deep_ibvs::cli::report::main(&args, &mut out)),
+        Command::Replay(args) => report("replay", deep_ibvs::cli::replay::main(&args, &mut out)),
         Command::Teach(args) => report("teach", deep_ibvs::cli::teach::main(&args, &mut out)),
         Command::Law => {
             let stdin = std::io::stdin();

@@ -105,3 +105,60 @@ pub fn decode<T: RosMsg + rosrust::Message>(
         })
         .collect()
 }
+
+/// One image of a bag replayed through the servo: what `ibvs_node` would
+/// have published for it (the golden files of rosbag_tests/ hold these).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ReplayedStep {
+    /// Header stamp of the image, seconds.
+    pub stamp: f64,
+    pub status: u8,
+    /// cmd_vel fields (linear.x, linear.y, linear.z, angular.z).
+    pub command: [f64; 4],
+    /// Current corners, pixels (null when lost).
+    pub corners: Vec<Option<f64>>,
+    pub error_norm: Option<f64>,
+}
+
+/// Feeds every image of `image_topic` (and every camera_info of
+/// `info_topic`, in recording order) through a servo built from `params`,
+/// as `ibvs_node` does, and returns one step per image.
+pub fn replay(
+    path: &Path,
+    params: &crate::servo::ServoParams,
+    image_topic: &str,
+    info_topic: &str,
+) -> Result<Vec<ReplayedStep>, String> {
+    use rosrust_msg::sensor_msgs::{CameraInfo, Image};
+    let raw = read_raw(path, &[image_topic, info_topic]).map_err(|e| e.to_string())?;
+    let config = params.to_config().map_err(|e| e.to_string())?;
+    let mut core = crate::servo::ServoCore::new(config).map_err(|e| e.to_string())?;
+    let finite = |v: f64| v.is_finite().then_some(v);
+    let mut out = Vec::new();
+    for m in &raw {
+        if m.topic == info_topic {
+            let info: Vec<(u64, CameraInfo)> =
+                decode(path, std::slice::from_ref(m), info_topic).map_err(|e| e.to_string())?;
+            if let Some((_, info)) = info.first() {
+                // Rejected intrinsics keep the last good ones, as in the node.
+                let _ = core.set_camera(super::camera_from_info(info));
+            }
+            continue;
+        }
+        let image: Vec<(u64, Image)> = decode(path, std::slice::from_ref(m), image_topic).map_err(|e| e.to_string())?;
+        let Some((_, image)) = image.first() else { continue };
+        let stamp = super::secs(&image.header.stamp);
+        let step = match super::raw_image(image) {
+            Ok(r) => core.step(&r, stamp, &crate::servo::Measured::default()),
+            Err(e) => core.hover(stamp, crate::servo::ServoStatus::BadImage, e.to_string()),
+        };
+        out.push(ReplayedStep {
+            stamp,
+            status: step.status as u8,
+            command: step.command,
+            corners: step.current_corners.iter().map(|v| finite(*v)).collect(),
+            error_norm: finite(step.error_norm),
+        });
+    }
+    Ok(out)
+}

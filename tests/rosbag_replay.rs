@@ -1,0 +1,137 @@
+//! The recorded bags of rosbag_tests/ (Debian's `rosbag record`, bz2, from
+//! plant_node with the servo flying), replayed against their golden files:
+//! (a) in-process through `ServoCore`, (b) through a real master with
+//! `rosbag play` and the real ibvs_node.
+
+mod common;
+
+use std::path::PathBuf;
+
+use common::{Echo, Master};
+use deep_ibvs::ros::bag::{replay, ReplayedStep};
+use deep_ibvs::servo::ServoParams;
+
+const WORLDS: [&str; 3] = ["ideal", "occlusion", "background"];
+/// Commands may differ in the last digits across CPUs (ONNX Runtime picks
+/// kernels by instruction set); a real change of the pipeline moves them by
+/// far more.
+const COMMAND_TOLERANCE: f64 = 2e-3;
+
+fn bag(world: &str) -> PathBuf {
+    common::repo().join(format!("rosbag_tests/{world}.bag"))
+}
+
+fn golden(world: &str) -> Vec<ReplayedStep> {
+    let path = common::repo().join(format!("rosbag_tests/{world}.golden.jsonl"));
+    std::fs::read_to_string(&path)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("golden line"))
+        .collect()
+}
+
+fn assert_close(world: &str, got: &[f64; 4], want: &[f64; 4], stamp: f64) {
+    for (g, w) in got.iter().zip(want) {
+        assert!(
+            (g - w).abs() <= COMMAND_TOLERANCE,
+            "{world} at {stamp}: command {got:?}, golden {want:?}"
+        );
+    }
+}
+
+#[test]
+fn in_process_replay_matches_the_golden_files() {
+    for world in WORLDS {
+        let want = golden(world);
+        let got = replay(
+            &bag(world),
+            &ServoParams::default(),
+            "/bebop/image_raw",
+            "/bebop/camera_info",
+        )
+        .unwrap();
+        assert_eq!(got.len(), want.len(), "{world}: frames");
+        assert!(got.len() >= 15, "{world}: only {} frames in the bag", got.len());
+        for (g, w) in got.iter().zip(&want) {
+            assert!(
+                (g.stamp - w.stamp).abs() < 1e-6,
+                "{world}: stamp {} vs {}",
+                g.stamp,
+                w.stamp
+            );
+            assert_eq!(g.status, w.status, "{world} at {}", g.stamp);
+            assert_close(world, &g.command, &w.command, g.stamp);
+            for (a, b) in g.corners.iter().zip(&w.corners) {
+                match (a, b) {
+                    (Some(a), Some(b)) => assert!((a - b).abs() < 0.05, "{world}: corner {a} vs {b}"),
+                    (None, None) => {}
+                    _ => panic!("{world}: a corner is lost in one run only"),
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn a_missing_or_corrupt_bag_is_a_clear_error() {
+    let dir = std::env::temp_dir().join("deep_ibvs_bad_bag");
+    std::fs::create_dir_all(&dir).unwrap();
+    let corrupt = dir.join("corrupt.bag");
+    std::fs::write(&corrupt, b"#ROSBAG V2.0\nnot a bag at all").unwrap();
+    for path in [dir.join("missing.bag"), corrupt] {
+        let err = replay(&path, &ServoParams::default(), "/bebop/image_raw", "/bebop/camera_info").unwrap_err();
+        assert!(err.contains("cannot read bag"), "{err}");
+    }
+}
+
+#[test]
+fn rosbag_play_through_a_real_master_matches_the_golden_files() {
+    for world in WORLDS {
+        let want = golden(world);
+        let master = Master::start(&format!("play_{world}"));
+        master.spawn("ibvs_node", master.ibvs_node(&[]));
+        master.wait_for_publisher("/bebop/cmd_vel", std::time::Duration::from_secs(20));
+        let echo = Echo::start(&master, 6.0, &["/ibvs_node/state"]);
+        let play = master
+            .command("rosbag")
+            .args(["play", "-q", "-d", "1"])
+            .arg(bag(world))
+            .output()
+            .expect("rosbag play");
+        assert!(
+            play.status.success(),
+            "rosbag play: {}",
+            String::from_utf8_lossy(&play.stderr)
+        );
+        let states: Vec<_> = echo
+            .finish()
+            .into_iter()
+            .filter(|e| e.msg["status"].as_u64() != Some(5))
+            .collect();
+        let mut matched = 0;
+        for w in &want {
+            let Some(s) = states
+                .iter()
+                .find(|s| (s.msg["header"]["stamp"].as_f64().unwrap_or(0.0) - w.stamp).abs() < 1e-6)
+            else {
+                continue;
+            };
+            matched += 1;
+            assert_eq!(s.msg["status"].as_u64(), Some(w.status as u64), "{world}");
+            let c = &s.msg["command"];
+            let got = [
+                c["linear"]["x"].as_f64().unwrap(),
+                c["linear"]["y"].as_f64().unwrap(),
+                c["linear"]["z"].as_f64().unwrap(),
+                c["angular"]["z"].as_f64().unwrap(),
+            ];
+            assert_close(world, &got, &w.command, w.stamp);
+        }
+        // Queue 1, newest frame wins: at 10 Hz the node keeps up with all.
+        assert!(
+            matched + 1 >= want.len(),
+            "{world}: {matched} of {} frames answered",
+            want.len()
+        );
+    }
+}
