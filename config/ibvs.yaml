@@ -7,6 +7,7 @@
 detector: cnn
 model: ""
 intra_threads: 1
+cuda: false
 
 # Gain: constant (the paper's lambda = 0.1) or adaptive (ViSP's).
 gain: constant

@@ -219,3 +219,15 @@ fn annotate_labels_photos_of_the_target_on_a_plain_wall() {
     assert!(String::from_utf8_lossy(&out.stdout).contains("1 of 2 photos labelled"));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[cfg(not(feature = "cuda"))]
+#[test]
+fn cuda_without_the_feature_is_a_clear_error_not_a_silent_cpu_fallback() {
+    let err = CnnDetector::load(CnnConfig {
+        cuda: true,
+        ..CnnConfig::default()
+    })
+    .err()
+    .expect("loading with cuda must fail without the feature");
+    assert!(err.to_string().contains("`cuda` feature"), "{err}");
+}

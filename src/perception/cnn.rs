@@ -58,6 +58,11 @@ pub struct CnnConfig {
     pub sanity: SanityConfig,
     /// Sub-pixel refinement of the corners on the full-resolution frame.
     pub refine: Option<RefineConfig>,
+    /// Run the network on CUDA (needs the `cuda` cargo feature and a GPU
+    /// build of ONNX Runtime at `ORT_DYLIB_PATH`, e.g. from the
+    /// onnxruntime-gpu wheel); loading fails rather than silently falling
+    /// back to the CPU.
+    pub cuda: bool,
 }
 
 impl Default for CnnConfig {
@@ -68,6 +73,7 @@ impl Default for CnnConfig {
             intra_threads: 1,
             sanity: SanityConfig::default(),
             refine: Some(RefineConfig::default()),
+            cuda: false,
         }
     }
 }
@@ -111,6 +117,18 @@ fn environment() -> Result<&'static ort::environment::Environment, CnnError> {
     })
     .as_ref()
     .map_err(|e| CnnError::Runtime(e.clone()))
+}
+
+#[cfg(feature = "cuda")]
+fn with_cuda(builder: ort::session::builder::SessionBuilder) -> Result<ort::session::builder::SessionBuilder, String> {
+    builder
+        .with_execution_providers([ort::ep::CUDA::default().build().error_on_failure()])
+        .map_err(|e| format!("CUDA execution provider: {e}"))
+}
+
+#[cfg(not(feature = "cuda"))]
+fn with_cuda(_: ort::session::builder::SessionBuilder) -> Result<ort::session::builder::SessionBuilder, String> {
+    Err("CUDA requested, but deep_ibvs was built without the `cuda` feature".into())
 }
 
 /// Time spent per stage of the last detection, milliseconds.
@@ -158,8 +176,13 @@ impl CnnDetector {
             path: path.clone(),
             message,
         };
-        let session = Session::builder(env)
-            .map_err(|e| bad(e.to_string()))?
+        let builder = Session::builder(env).map_err(|e| bad(e.to_string()))?;
+        let builder = if config.cuda {
+            with_cuda(builder).map_err(&bad)?
+        } else {
+            builder
+        };
+        let session = builder
             .with_optimization_level(GraphOptimizationLevel::Level3)
             .map_err(|e| bad(e.to_string()))?
             .with_intra_threads(config.intra_threads.max(1))

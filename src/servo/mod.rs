@@ -62,6 +62,7 @@ pub struct ServoConfig {
     pub detector: DetectorKind,
     pub model: PathBuf,
     pub intra_threads: usize,
+    pub cuda: bool,
     pub law: LawConfig,
     pub depth: DepthMode,
     pub desired: DesiredView,
@@ -215,6 +216,7 @@ impl ServoCore {
                 CnnDetector::load(CnnConfig {
                     model: config.model.clone(),
                     intra_threads: config.intra_threads,
+                    cuda: config.cuda,
                     ..CnnConfig::default()
                 })
                 .map_err(|e| ServoError::Detector(e.to_string()))?,

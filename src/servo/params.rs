@@ -26,6 +26,8 @@ pub struct ServoParams {
     pub detector: String,
     /// ONNX Runtime intra-op threads.
     pub intra_threads: usize,
+    /// CUDA execution provider (needs the `cuda` cargo feature).
+    pub cuda: bool,
     /// `constant` (the paper's) or `adaptive`.
     pub gain: String,
     pub lambda: f64,
@@ -98,6 +100,7 @@ impl Default for ServoParams {
             model: String::new(),
             detector: "cnn".into(),
             intra_threads: 1,
+            cuda: false,
             gain: "constant".into(),
             lambda: 0.1,
             gain_at_zero: 2.0,
@@ -261,6 +264,7 @@ impl ServoParams {
             detector,
             model,
             intra_threads: self.intra_threads.max(1),
+            cuda: self.cuda,
             law: LawConfig {
                 gain,
                 interaction,
