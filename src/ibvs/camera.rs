@@ -58,10 +58,10 @@ impl PinholeCamera {
     /// Rejects intrinsics that would produce NaN or infinite features.
     pub fn validate(&self) -> Result<(), IbvsError> {
         let finite = [self.fx, self.fy, self.cx, self.cy].iter().all(|v| v.is_finite());
-        if !finite || self.fx <= 0.0 || self.fy <= 0.0 || self.width == 0 || self.height == 0 {
+        if !finite || self.fx <= 0.0 || self.fy <= 0.0 {
             return Err(IbvsError::InvalidCamera(format!(
-                "{}x{} fx={} fy={} cx={} cy={} (size and focal lengths must be finite and > 0)",
-                self.width, self.height, self.fx, self.fy, self.cx, self.cy
+                "fx={} fy={} cx={} cy={} (focal lengths must be finite and > 0)",
+                self.fx, self.fy, self.cx, self.cy
             )));
         }
         Ok(())

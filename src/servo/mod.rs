@@ -250,6 +250,12 @@ impl ServoCore {
     /// view that no longer fits are rejected and the old ones kept.
     pub fn set_camera(&mut self, camera: PinholeCamera) -> Result<bool, ServoError> {
         camera.validate().map_err(|e| ServoError::Camera(e.to_string()))?;
+        if camera.width == 0 || camera.height == 0 {
+            return Err(ServoError::Camera(format!(
+                "image size {}x{}",
+                camera.width, camera.height
+            )));
+        }
         if camera == self.camera {
             return Ok(false);
         }

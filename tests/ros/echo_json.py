@@ -10,6 +10,7 @@ generated Python package: this is the interop check of the vendored .msg.
 """
 import json
 import math
+import os
 import sys
 import time
 
@@ -61,7 +62,10 @@ def main():
     sys.stdout.write(json.dumps({"ready": True}) + "\n")
     sys.stdout.flush()
     time.sleep(seconds)
-    rospy.signal_shutdown("done")
+    sys.stdout.flush()
+    # Leave at once: under /use_sim_time rospy's shutdown can hang on its
+    # /clock subscription, and there is nothing left to clean up.
+    os._exit(0)
 
 
 if __name__ == "__main__":
