@@ -15,6 +15,7 @@ use crate::dataset::read_labels;
 use crate::perception::classical::ClassicalDetector;
 use crate::perception::cnn::{default_model_path, CnnConfig, CnnDetector};
 use crate::perception::preprocess::RawImage;
+use crate::perception::refine::{RefineConfig, REPAIR_MIN_SUPPORT};
 use crate::perception::{DetectError, Detection};
 
 /// Options of `deep_ibvs eval`.
@@ -33,6 +34,10 @@ pub struct EvalArgs {
     /// Skip the sub-pixel refinement (CNN corners as they come).
     #[arg(long)]
     pub no_refine: bool,
+    /// Rebuild a corner the image does not show from the other three
+    /// (near-frontal views only; off by default, see the README).
+    #[arg(long)]
+    pub repair: bool,
     #[arg(long)]
     pub json: bool,
     #[arg(long)]
@@ -128,7 +133,14 @@ pub fn main(args: &EvalArgs, stdout: &mut dyn Write) -> Result<(), String> {
                     refine: if args.no_refine {
                         None
                     } else {
-                        CnnConfig::default().refine
+                        CnnConfig::default().refine.map(|r| RefineConfig {
+                            min_corner_support: if args.repair {
+                                REPAIR_MIN_SUPPORT
+                            } else {
+                                r.min_corner_support
+                            },
+                            ..r
+                        })
                     },
                     ..CnnConfig::default()
                 })

@@ -10,6 +10,7 @@ use serde_json::json;
 use crate::ibvs::{DepthMode, Gain, InteractionKind, OutputConvention, Reduction};
 use crate::perception::classical::ClassicalDetector;
 use crate::perception::cnn::{default_model_path, CnnConfig, CnnDetector};
+use crate::perception::refine::{RefineConfig, REPAIR_MIN_SUPPORT};
 use crate::perception::truth::TruthDetector;
 use crate::perception::CornerDetector;
 use crate::plant::world::WorldKind;
@@ -83,6 +84,10 @@ pub struct SimArgs {
     /// --detector cnn without the sub-pixel edge refinement.
     #[arg(long)]
     pub no_refine: bool,
+    /// Rebuild a corner the image does not show from the other three
+    /// (near-frontal views only; off by default, see the README).
+    #[arg(long)]
+    pub repair: bool,
     /// Simulated seconds (default: 90, enough for lambda = 0.1).
     #[arg(long)]
     pub duration: Option<f64>,
@@ -179,7 +184,14 @@ impl SimArgs {
                     refine: if self.no_refine {
                         None
                     } else {
-                        CnnConfig::default().refine
+                        CnnConfig::default().refine.map(|r| RefineConfig {
+                            min_corner_support: if self.repair {
+                                REPAIR_MIN_SUPPORT
+                            } else {
+                                r.min_corner_support
+                            },
+                            ..r
+                        })
                     },
                     ..CnnConfig::default()
                 })

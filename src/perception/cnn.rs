@@ -14,7 +14,7 @@ use thiserror::Error;
 
 use super::decode::{check, SanityConfig};
 use super::preprocess::{InputSpec, PreprocessError, Preprocessor, RawImage, StageTimes};
-use super::refine::{refine_corners, GrayView, RefineConfig};
+use super::refine::{refine_corners, repair_corner, GrayView, RefineConfig};
 use super::{CornerDetector, DetectError, Detection, Frame};
 
 #[derive(Debug, Error, Clone, PartialEq)]
@@ -290,27 +290,34 @@ impl CnnDetector {
         Ok(det)
     }
 
-    /// Refines corners on the full-resolution frame of the last inference.
-    fn refine(&mut self, det: &mut Detection) -> Result<(), CnnError> {
+    /// Refines corners on the full-resolution frame of the last inference;
+    /// returns the detection with a corner the image does not show rebuilt
+    /// from the other three, if one was (see [`repair_corner`]).
+    fn refine(&mut self, det: &mut Detection) -> Result<Option<Detection>, CnnError> {
         use opencv::prelude::*;
-        let Some(cfg) = self.config.refine else { return Ok(()) };
+        let Some(cfg) = self.config.refine else { return Ok(None) };
         let t = Instant::now();
         let cv = |e: opencv::Error| CnnError::Preprocess(PreprocessError::from(e));
         opencv::imgproc::cvt_color(self.pre.rgb(), &mut self.gray, opencv::imgproc::COLOR_RGB2GRAY, 0).map_err(cv)?;
         let (w, h) = (self.gray.cols() as usize, self.gray.rows() as usize);
         let data = self.gray.data_bytes().map_err(cv)?;
-        let (refined, _) = refine_corners(
-            &GrayView {
-                width: w,
-                height: h,
-                data,
-            },
-            &det.corners,
-            &cfg,
-        );
-        det.corners = refined;
+        let view = GrayView {
+            width: w,
+            height: h,
+            data,
+        };
+        let result = refine_corners(&view, &det.corners, &cfg);
+        det.corners = result.corners;
+        let repaired = if cfg.min_corner_support > 0.0 {
+            repair_corner(&view, &det.corners, &result.support, &cfg).map(|(_, quad)| Detection {
+                corners: quad,
+                confidence: det.confidence,
+            })
+        } else {
+            None
+        };
         self.times.refine_ms = t.elapsed().as_secs_f64() * 1000.0;
-        Ok(())
+        Ok(repaired)
     }
 
     /// Inference, refinement and the sanity checks.
@@ -318,8 +325,13 @@ impl CnnDetector {
         let mut det = self.infer(raw)?;
         // Only a plausible coarse detection is worth refining.
         check(&det, raw.width, raw.height, &self.config.sanity)?;
-        self.refine(&mut det)?;
+        let repaired = self.refine(&mut det)?;
         let t = Instant::now();
+        // A repair that the sanity checks reject falls back to the corners
+        // as refined.
+        if let Some(r) = repaired.filter(|r| check(r, raw.width, raw.height, &self.config.sanity).is_ok()) {
+            det = r;
+        }
         check(&det, raw.width, raw.height, &self.config.sanity)?;
         self.times.decode_ms += t.elapsed().as_secs_f64() * 1000.0;
         Ok(det)
