@@ -274,7 +274,7 @@ fn support_with_sides(
         let corner = corners[i];
         let chord = corners[other] - corner;
         let length = chord.norm();
-        if !(length >= 16.0) {
+        if length.is_nan() || length < 16.0 {
             return 0.0;
         }
         let (start, d) = match &sides[side] {
@@ -332,7 +332,7 @@ pub fn repair_corner(
     cfg: &RefineConfig,
 ) -> Option<(usize, [Point2<f64>; 4])> {
     let residual = (corners[0] - corners[1] + (corners[2] - corners[3])).norm();
-    if !(residual > 3.0) || support.iter().all(|s| *s >= cfg.min_corner_support) {
+    if residual.is_nan() || residual <= 3.0 || support.iter().all(|s| *s >= cfg.min_corner_support) {
         return None;
     }
     let mut best: Option<(usize, [Point2<f64>; 4], f64)> = None;
@@ -342,7 +342,7 @@ pub fn repair_corner(
         // angle) is a parallelogram; under perspective, leave it alone.
         let (a, b) = (prev - opposite, next - opposite);
         let cos = a.dot(&b) / (a.norm() * b.norm());
-        if !(cos.abs() <= MAX_COS_RIGHT_ANGLE) {
+        if cos.is_nan() || cos.abs() > MAX_COS_RIGHT_ANGLE {
             continue;
         }
         let rebuilt = Point2::from(prev.coords + next.coords - opposite.coords);
