@@ -15,7 +15,7 @@ use crate::dataset::read_labels;
 use crate::perception::classical::ClassicalDetector;
 use crate::perception::cnn::{default_model_path, CnnConfig, CnnDetector};
 use crate::perception::preprocess::RawImage;
-use crate::perception::refine::{RefineConfig, REPAIR_MIN_SUPPORT};
+use crate::perception::refine::RefineConfig;
 use crate::perception::{DetectError, Detection};
 
 /// Options of `deep_ibvs eval`.
@@ -130,18 +130,7 @@ pub fn main(args: &EvalArgs, stdout: &mut dyn Write) -> Result<(), String> {
             cnn = Some(
                 CnnDetector::load(CnnConfig {
                     model: args.model.clone().unwrap_or_else(default_model_path),
-                    refine: if args.no_refine {
-                        None
-                    } else {
-                        CnnConfig::default().refine.map(|r| RefineConfig {
-                            min_corner_support: if args.repair {
-                                REPAIR_MIN_SUPPORT
-                            } else {
-                                r.min_corner_support
-                            },
-                            ..r
-                        })
-                    },
+                    refine: RefineConfig::options(!args.no_refine, args.repair),
                     ..CnnConfig::default()
                 })
                 .map_err(|e| e.to_string())?,

@@ -10,7 +10,7 @@ use serde_json::json;
 use crate::ibvs::{DepthMode, Gain, InteractionKind, OutputConvention, Reduction};
 use crate::perception::classical::ClassicalDetector;
 use crate::perception::cnn::{default_model_path, CnnConfig, CnnDetector};
-use crate::perception::refine::{RefineConfig, REPAIR_MIN_SUPPORT};
+use crate::perception::refine::RefineConfig;
 use crate::perception::truth::TruthDetector;
 use crate::perception::CornerDetector;
 use crate::plant::world::WorldKind;
@@ -181,18 +181,7 @@ impl SimArgs {
             DetectorKind::Cnn => Box::new(
                 CnnDetector::load(CnnConfig {
                     model: self.model.clone().unwrap_or_else(default_model_path),
-                    refine: if self.no_refine {
-                        None
-                    } else {
-                        CnnConfig::default().refine.map(|r| RefineConfig {
-                            min_corner_support: if self.repair {
-                                REPAIR_MIN_SUPPORT
-                            } else {
-                                r.min_corner_support
-                            },
-                            ..r
-                        })
-                    },
+                    refine: RefineConfig::options(!self.no_refine, self.repair),
                     ..CnnConfig::default()
                 })
                 .map_err(|e| SimError::Config(e.to_string()))?,

@@ -71,6 +71,17 @@ impl Default for RefineConfig {
     }
 }
 
+impl RefineConfig {
+    /// The command-line choices: no refinement at all, the default, or the
+    /// default with the corner repair on.
+    pub fn options(refine: bool, repair: bool) -> Option<Self> {
+        refine.then(|| Self {
+            min_corner_support: if repair { REPAIR_MIN_SUPPORT } else { 0.0 },
+            ..Self::default()
+        })
+    }
+}
+
 /// A line n . p = c with |n| = 1.
 #[derive(Debug, Clone, Copy)]
 struct Line {
@@ -442,6 +453,15 @@ mod tests {
             data: &data[..1],
         };
         assert_eq!(refine_corners(&tiny, &guess, &RefineConfig::default()).refined, 0);
+    }
+
+    #[test]
+    fn command_line_options_map_to_configs() {
+        assert_eq!(RefineConfig::options(false, true), None);
+        assert_eq!(RefineConfig::options(true, false), Some(RefineConfig::default()));
+        let repair = RefineConfig::options(true, true).unwrap();
+        assert_eq!(repair.min_corner_support, REPAIR_MIN_SUPPORT);
+        assert_eq!(repair.search_px, RefineConfig::default().search_px);
     }
 
     #[test]
