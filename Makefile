@@ -5,7 +5,7 @@ CARGO ?= cargo
 OUT ?= out
 WORLD ?= ideal
 
-.PHONY: setup build sim sim-offline test lint bench clean
+.PHONY: setup build sim sim-offline test lint latency bench clean
 
 setup:
 	bash scripts/setup.sh
@@ -39,6 +39,12 @@ lint: setup
 test: lint
 	$(CARGO) test --all-targets --locked
 	$(CARGO) test --doc --locked
+
+# End-to-end latency on a real master: image header stamp -> cmd_vel at a
+# separate rospy subscriber, 150 frames at 30 Hz, with frames answered and
+# ibvs_node's CPU use (the interop test, which prints the figures).
+latency: setup
+	$(CARGO) test --release --locked --test ros_faults rospy -- --nocapture 2>&1 | grep -E "end-to-end|rostopic hz|test result"
 
 bench: setup
 	$(CARGO) bench --locked --bench core --bench render
