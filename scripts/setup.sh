@@ -14,7 +14,7 @@ set -euo pipefail
 #    message packages: the ROS tests, the launch files and the interop
 #    subscriber (Debian's ROS Python lives in /usr/bin/python3).
 APT_PACKAGES=(fonts-dejavu-core python3 python3-numpy python3-venv libopencv-dev clang libclang-dev pkg-config
-  ros-core python3-rospy python3-rosbag python3-genpy python3-std-msgs python3-sensor-msgs
+  ros-core python3-rospy python3-roslib python3-rosbag python3-genpy python3-std-msgs python3-sensor-msgs
   python3-geometry-msgs python3-nav-msgs lz4)
 
 missing=()
