@@ -308,14 +308,10 @@ impl CnnDetector {
         };
         let result = refine_corners(&view, &det.corners, &cfg);
         det.corners = result.corners;
-        let repaired = if cfg.min_corner_support > 0.0 {
-            repair_corner(&view, &det.corners, &result.support, &cfg).map(|(_, quad)| Detection {
-                corners: quad,
-                confidence: det.confidence,
-            })
-        } else {
-            None
-        };
+        let repaired = repair_corner(&view, &det.corners, &result.support, &cfg).map(|(_, quad)| Detection {
+            corners: quad,
+            confidence: det.confidence,
+        });
         self.times.refine_ms = t.elapsed().as_secs_f64() * 1000.0;
         Ok(repaired)
     }

@@ -48,7 +48,7 @@ pub struct RefineConfig {
     pub min_gradient: f64,
     /// A refined corner further than this from the original is discarded, px.
     pub max_shift_px: f64,
-    /// A corner whose support (see [`corner_support`]) is below this counts
+    /// A corner whose support (see [`Refinement::support`]) is below this counts
     /// as not seen by the image, and may be repaired from the other three
     /// (see [`repair_corner`]); 0 turns the repair off.
     pub min_corner_support: f64,
@@ -195,12 +195,14 @@ pub struct Refinement {
     /// How many corners were refined.
     pub refined: usize,
     /// Per corner, in [0, 1]: how well the image supports it (see
-    /// [`corner_support`]).
+    /// `support_with_sides`); measured only when the repair is on
+    /// (`min_corner_support > 0`), NaN otherwise.
     pub support: [f64; 4],
 }
 
 /// Refines the four corners (target order); corners whose sides cannot be
-/// fitted are returned unchanged. Then measures each corner's support.
+/// fitted are returned unchanged. With the repair on, also measures each
+/// corner's support (off, that work is skipped: it is on every frame's path).
 pub fn refine_corners(img: &GrayView<'_>, corners: &[Point2<f64>; 4], cfg: &RefineConfig) -> Refinement {
     if img.width < 2 || img.height < 2 || img.data.len() < img.width * img.height {
         return Refinement {
@@ -223,7 +225,11 @@ pub fn refine_corners(img: &GrayView<'_>, corners: &[Point2<f64>; 4], cfg: &Refi
             }
         }
     }
-    let support = support_with_sides(img, &out, &sides, cfg);
+    let support = if cfg.min_corner_support > 0.0 {
+        support_with_sides(img, &out, &sides, cfg)
+    } else {
+        [f64::NAN; 4]
+    };
     Refinement {
         corners: out,
         refined,
@@ -245,14 +251,6 @@ pub fn refine_corners(img: &GrayView<'_>, corners: &[Point2<f64>; 4], cfg: &Refi
 /// strongest edge across the line lies on it. The corner's support is the
 /// smaller of its two sides'. Sides that could not be fitted are taken as
 /// the chord between the two corners.
-pub fn corner_support(img: &GrayView<'_>, corners: &[Point2<f64>; 4], cfg: &RefineConfig) -> [f64; 4] {
-    if img.width < 2 || img.height < 2 || img.data.len() < img.width * img.height {
-        return [0.0; 4];
-    }
-    let sides: [Option<Line>; 4] = [0, 1, 2, 3].map(|i| fit_side(img, corners[i], corners[(i + 1) % 4], cfg));
-    support_with_sides(img, corners, &sides, cfg)
-}
-
 fn support_with_sides(
     img: &GrayView<'_>,
     corners: &[Point2<f64>; 4],
@@ -314,6 +312,13 @@ fn support_with_sides(
     [0, 1, 2, 3].map(|i| side_support(i, (i + 1) % 4, i).min(side_support(i, (i + 3) % 4, (i + 3) % 4)))
 }
 
+/// The `min_corner_support` that turns the repair on: a corner with less
+/// than half of its border probes on the border is not seen.
+pub const REPAIR_MIN_SUPPORT: f64 = 0.5;
+
+/// cos(82 deg): how far from a right angle the kept corners may be.
+const MAX_COS_RIGHT_ANGLE: f64 = 0.139;
+
 /// Which corner to rebuild from the other three, if any, and the refined
 /// quadrilateral with it rebuilt.
 ///
@@ -328,20 +333,16 @@ fn support_with_sides(
 /// Each such corner is rebuilt in turn; the rebuild that leaves the other
 /// three corners best supported by the image wins, and only if those three
 /// are then supported on average. Views with true perspective have all four
-/// corners supported and are left alone.
-/// The `min_corner_support` that turns the repair on: a corner with less
-/// than half of its border probes on the border is not seen.
-pub const REPAIR_MIN_SUPPORT: f64 = 0.5;
-
-/// cos(82 deg): how far from a right angle the kept corners may be.
-const MAX_COS_RIGHT_ANGLE: f64 = 0.139;
-
+/// corners supported and are left alone. Off when `min_corner_support` is 0.
 pub fn repair_corner(
     img: &GrayView<'_>,
     corners: &[Point2<f64>; 4],
     support: &[f64; 4],
     cfg: &RefineConfig,
 ) -> Option<(usize, [Point2<f64>; 4])> {
+    if cfg.min_corner_support <= 0.0 {
+        return None;
+    }
     let residual = (corners[0] - corners[1] + (corners[2] - corners[3])).norm();
     if residual.is_nan() || residual <= 3.0 || support.iter().all(|s| *s >= cfg.min_corner_support) {
         return None;
@@ -423,7 +424,8 @@ mod tests {
         };
         let offsets = [(3.0, -2.0), (-2.5, 3.0), (2.0, 2.0), (-3.0, -1.5)];
         let guess = [0, 1, 2, 3].map(|i| Point2::new(truth[i].x + offsets[i].0, truth[i].y + offsets[i].1));
-        let result = refine_corners(&img, &guess, &RefineConfig::default());
+        let with_support = RefineConfig::options(true, true).unwrap();
+        let result = refine_corners(&img, &guess, &with_support);
         assert_eq!(result.refined, 4);
         for (r, t) in result.corners.iter().zip(truth.iter()) {
             assert!((r - t).norm() < 0.3, "{r:?} vs {t:?}");
@@ -445,8 +447,14 @@ mod tests {
             Point2::new(420.0, 300.0),
             Point2::new(200.0, 300.0),
         ];
-        let result = refine_corners(&img, &guess, &RefineConfig::default());
+        let with_support = RefineConfig::options(true, true).unwrap();
+        let result = refine_corners(&img, &guess, &with_support);
         assert_eq!((result.corners, result.refined, result.support), (guess, 0, [0.0; 4]));
+        // Without the repair the support is not measured at all.
+        assert!(refine_corners(&img, &guess, &RefineConfig::default())
+            .support
+            .iter()
+            .all(|s| s.is_nan()));
         let tiny = GrayView {
             width: 1,
             height: 1,

@@ -75,34 +75,35 @@ pub fn read_raw(path: &Path, topics: &[&str]) -> Result<Vec<RawBagMessage>, BagE
     Ok(out)
 }
 
-/// Decodes the messages of one topic as `T` (its type is checked).
+/// Decodes one recorded message as `T` (its type is checked).
+pub fn decode_one<T: RosMsg + rosrust::Message>(path: &Path, m: &RawBagMessage) -> Result<T, BagError> {
+    let expected = T::msg_type();
+    if m.message_type != expected {
+        return Err(BagError::WrongType {
+            path: path.display().to_string(),
+            topic: m.topic.clone(),
+            found: m.message_type.clone(),
+            expected,
+        });
+    }
+    // Bag records hold the bare message (decode_slice expects a length prefix).
+    T::decode(m.data.as_slice()).map_err(|e| BagError::Decode {
+        path: path.display().to_string(),
+        topic: m.topic.clone(),
+        reason: e.to_string(),
+    })
+}
+
+/// Decodes the messages of one topic as `T`, with their receive times (ns).
 pub fn decode<T: RosMsg + rosrust::Message>(
     path: &Path,
     messages: &[RawBagMessage],
     topic: &str,
 ) -> Result<Vec<(u64, T)>, BagError> {
-    let expected = T::msg_type();
     messages
         .iter()
         .filter(|m| m.topic == topic)
-        .map(|m| {
-            if m.message_type != expected {
-                return Err(BagError::WrongType {
-                    path: path.display().to_string(),
-                    topic: topic.into(),
-                    found: m.message_type.clone(),
-                    expected: expected.clone(),
-                });
-            }
-            // Bag records hold the bare message (decode_slice expects a length prefix).
-            T::decode(m.data.as_slice())
-                .map(|v| (m.time_ns, v))
-                .map_err(|e| BagError::Decode {
-                    path: path.display().to_string(),
-                    topic: topic.into(),
-                    reason: e.to_string(),
-                })
-        })
+        .map(|m| decode_one(path, m).map(|v| (m.time_ns, v)))
         .collect()
 }
 
@@ -137,18 +138,14 @@ pub fn replay(
     let mut out = Vec::new();
     for m in &raw {
         if m.topic == info_topic {
-            let info: Vec<(u64, CameraInfo)> =
-                decode(path, std::slice::from_ref(m), info_topic).map_err(|e| e.to_string())?;
-            if let Some((_, info)) = info.first() {
-                // Rejected intrinsics keep the last good ones, as in the node.
-                let _ = core.set_camera(super::camera_from_info(info));
-            }
+            let info: CameraInfo = decode_one(path, m).map_err(|e| e.to_string())?;
+            // Rejected intrinsics keep the last good ones, as in the node.
+            let _ = core.set_camera(super::camera_from_info(&info));
             continue;
         }
-        let image: Vec<(u64, Image)> = decode(path, std::slice::from_ref(m), image_topic).map_err(|e| e.to_string())?;
-        let Some((_, image)) = image.first() else { continue };
+        let image: Image = decode_one(path, m).map_err(|e| e.to_string())?;
         let stamp = super::secs(&image.header.stamp);
-        let step = match super::raw_image(image) {
+        let step = match super::raw_image(&image) {
             Ok(r) => core.step(&r, stamp, &crate::servo::Measured::default()),
             Err(e) => core.hover(stamp, crate::servo::ServoStatus::BadImage, e.to_string()),
         };

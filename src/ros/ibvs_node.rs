@@ -32,7 +32,6 @@ struct Shared {
     fault: String,
     watchdog: FrameWatchdog,
     odom: Option<(Measured, Instant)>,
-    desired: [f64; 8],
     /// Last header seen, for the watchdog's states.
     frame_id: String,
 }
@@ -159,17 +158,12 @@ fn on_camera_info(shared: &Mutex<Shared>, msg: &CameraInfo) {
             rosrust::ros_err_throttle!(5.0, "camera_info rejected, keeping the last intrinsics: {e}");
         }
     }
-    let desired = *core.desired_pixels();
-    for (i, p) in desired.iter().enumerate() {
-        guard.desired[2 * i] = p.x;
-        guard.desired[2 * i + 1] = p.y;
-    }
 }
 
 fn on_odom(shared: &Mutex<Shared>, msg: &Odometry) {
     let q = &msg.pose.pose.orientation;
     let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q.w, q.x, q.y, q.z));
-    let (roll, pitch, yaw) = q.euler_angles();
+    let (roll, pitch, _) = q.euler_angles();
     // Odometry twist is in the child (body) frame; the heading frame is the
     // body frame levelled, which for small tilts is the same.
     let v = &msg.twist.twist.linear;
@@ -178,7 +172,6 @@ fn on_odom(shared: &Mutex<Shared>, msg: &Odometry) {
         pitch,
         velocity: Some([v.x, v.y]),
     };
-    let _ = yaw;
     if [roll, pitch, v.x, v.y].iter().all(|x| x.is_finite()) {
         if let Ok(mut g) = shared.lock() {
             g.odom = Some((m, Instant::now()));
@@ -225,19 +218,11 @@ pub fn main() -> i32 {
             (None, format!("servo cannot start: {e}"))
         }
     };
-    let mut desired = [f64::NAN; 8];
-    if let Some(core) = &core {
-        for (i, p) in core.desired_pixels().iter().enumerate() {
-            desired[2 * i] = p.x;
-            desired[2 * i + 1] = p.y;
-        }
-    }
     let shared = Arc::new(Mutex::new(Shared {
         core,
         fault,
         watchdog: FrameWatchdog::new(params.frame_timeout.max(0.01)),
         odom: None,
-        desired,
         frame_id: String::new(),
     }));
     let pubs = match (|| -> Result<Publishers, rosrust::error::Error> {
@@ -296,13 +281,11 @@ pub fn main() -> i32 {
                 Ok(g) => g,
                 Err(poisoned) => poisoned.into_inner(),
             };
-            let desired = [0, 1, 2, 3].map(|i| nalgebra::Point2::new(g.desired[2 * i], g.desired[2 * i + 1]));
-            let step = ServoStep::hover(
-                secs(&rosrust::now()),
-                ServoStatus::NoFrame,
-                "no image within ~frame_timeout",
-                &desired,
-            );
+            let (stamp, text) = (secs(&rosrust::now()), "no image within ~frame_timeout");
+            let step = match &g.core {
+                Some(core) => core.hover(stamp, ServoStatus::NoFrame, text),
+                None => ServoStep::hover(stamp, ServoStatus::NoFrame, text, &[nalgebra::Point2::origin(); 4]),
+            };
             (g.watchdog.expired(now), step, g.frame_id.clone())
         };
         if expired {

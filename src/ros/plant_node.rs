@@ -46,7 +46,7 @@ pub struct PlantParams {
     pub real_time_factor: f64,
     /// Start pose x, y, z, yaw (the paper's by default).
     pub start_pose: Vec<f64>,
-    /// Stamp images with wall time even without /use_sim_time.
+    /// TF frames of the odometry, the body and the camera (optical).
     pub odom_frame: String,
     pub base_frame: String,
     pub camera_frame: String,
