@@ -57,6 +57,13 @@ bebop_velocity_feedback: 6.0
 
 # Corners the detector is less sure of than this are left out of the law.
 min_corner_confidence: 0.5
+# Rebuild a corner the image does not show (under an occluder or a light
+# spot) from the other three and the target's shape (target_width /
+# target_height, the camera_info intrinsics); cnn detector only.
+complete_corners: true
+# Leave a corner that jumps on its own between frames out of the law (it is
+# taken back after 15 frames in a row, or when it moves with the others).
+track_corners: true
 convergence_threshold: 0.01
 
 # Safety: hover when no image has arrived for frame_timeout seconds (wall

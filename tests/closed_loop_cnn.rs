@@ -1,25 +1,29 @@
 //! The paper's experiment closed through the real perception pipeline: the
-//! renderer's frame -> OpenCV -> the shipped CNN -> refinement -> law, with
-//! the measured perception time as extra delay.
+//! renderer's frame -> OpenCV -> the shipped CNN -> refinement -> corner
+//! completion -> frame-to-frame check -> law.
 //!
-//! Today it converges in the ideal, markers and clutter worlds; in the
-//! occlusion, illumination and background worlds it flies safely (no crash,
-//! no lost frame) but does not settle below ||e|| = 0.01 (README, "Closed
-//! loop through the CNN"). The test pins both facts so that a regression in
-//! either shows.
+//! The easy worlds converge with the adaptive gain in 30 s. The hard worlds
+//! (an occluder over the corners, a light spot on them, a brick wall) are
+//! flown with the paper's lambda = 0.1 for 90 s; there the detector's error
+//! stays at the ||e|| = 0.01 threshold in some frames, so the test pins
+//! where the error settles (median over the last 10 s) and the final pose,
+//! not a single frame. The delay is fixed (33 ms frame + 12 ms perception,
+//! above the measured 6-9 ms) rather than measured, so that the outcome
+//! does not depend on the load of the machine running the tests.
 
 use deep_ibvs::ibvs::{Gain, LawConfig};
 use deep_ibvs::perception::cnn::{CnnConfig, CnnDetector};
 use deep_ibvs::plant::world::WorldKind;
 use deep_ibvs::sim::{run, SimConfig, SimSummary};
 
-fn fly(world: WorldKind, duration: f64) -> SimSummary {
+fn fly(world: WorldKind, gain: Gain, duration: f64) -> SimSummary {
     let config = SimConfig {
         world,
         duration,
-        measured_delay: true,
+        measured_delay: false,
+        perception_delay: 0.045,
         law: LawConfig {
-            gain: Gain::adaptive_default(),
+            gain,
             ..LawConfig::default()
         },
         ..SimConfig::default()
@@ -31,20 +35,35 @@ fn fly(world: WorldKind, duration: f64) -> SimSummary {
 #[test]
 fn converges_through_the_cnn_in_the_ideal_markers_and_clutter_worlds() {
     for world in [WorldKind::Ideal, WorldKind::Markers, WorldKind::Clutter] {
-        let s = fly(world, 30.0);
+        let s = fly(world, Gain::adaptive_default(), 30.0);
         assert!(!s.crashed, "{world}: crashed {s:?}");
         assert!(s.converged, "{world}: did not converge {s:?}");
         assert!(s.final_position_error_m < 0.03, "{world}: {s:?}");
-        assert!(s.mean_perception_ms > 0.0);
+        assert!(s.mean_corner_error_px < 1.5, "{world}: {s:?}");
     }
 }
 
+/// Flies one hard world with the paper's gain and checks where it settled.
+fn settles_at_the_goal(world: WorldKind) {
+    let s = fly(world, Gain::Constant { lambda: 0.1 }, 90.0);
+    assert!(!s.crashed, "{world}: crashed {s:?}");
+    assert_eq!(s.frames_lost, 0, "{world}: {s:?}");
+    assert!(s.min_wall_distance_m > 0.75, "{world}: {s:?}");
+    assert!(s.median_error_norm_last_10s < 0.01, "{world}: {s:?}");
+    assert!(s.final_position_error_m < 0.03, "{world}: {s:?}");
+}
+
 #[test]
-fn flies_safely_through_the_cnn_in_the_hard_worlds() {
-    for world in [WorldKind::Occlusion, WorldKind::Illumination, WorldKind::Background] {
-        let s = fly(world, 15.0);
-        assert!(!s.crashed, "{world}: crashed {s:?}");
-        assert!(s.min_wall_distance_m > 0.6, "{world}: {s:?}");
-        assert!(s.final_position_error_m < 0.3, "{world}: {s:?}");
-    }
+fn settles_at_the_goal_through_the_cnn_with_an_occluder_over_the_corners() {
+    settles_at_the_goal(WorldKind::Occlusion);
+}
+
+#[test]
+fn settles_at_the_goal_through_the_cnn_with_a_light_spot_on_the_corners() {
+    settles_at_the_goal(WorldKind::Illumination);
+}
+
+#[test]
+fn settles_at_the_goal_through_the_cnn_on_a_brick_wall() {
+    settles_at_the_goal(WorldKind::Background);
 }

@@ -1,7 +1,7 @@
 //! The recorded bags of rosbag_tests/ (Debian's `rosbag record`, bz2, from
-//! plant_node with the servo flying), replayed against their golden files:
-//! (a) in-process through `ServoCore`, (b) through a real master with
-//! `rosbag play` and the real ibvs_node.
+//! plant_node with the servo flying), replayed (a) in-process through
+//! `ServoCore` against their golden files, (b) through a real master with
+//! `rosbag play` and the real ibvs_node against the in-process replay.
 
 mod common;
 
@@ -34,7 +34,7 @@ fn assert_close(world: &str, got: &[f64; 4], want: &[f64; 4], stamp: f64) {
     for (g, w) in got.iter().zip(want) {
         assert!(
             (g - w).abs() <= COMMAND_TOLERANCE,
-            "{world} at {stamp}: command {got:?}, golden {want:?}"
+            "{world} at {stamp}: command {got:?}, expected {want:?}"
         );
     }
 }
@@ -84,12 +84,21 @@ fn a_missing_or_corrupt_bag_is_a_clear_error() {
     }
 }
 
+/// Through ROS the node answers each frame as it arrives; with queue 1 a
+/// frame may be missed, and the frame-to-frame check would then compare
+/// other pairs of frames than the in-process replay. This test is about the
+/// plumbing (bag -> rosbag play -> ibvs_node -> ServoState), so both sides
+/// run without that check; the golden files above pin the default.
 #[test]
-fn rosbag_play_through_a_real_master_matches_the_golden_files() {
+fn rosbag_play_through_a_real_master_matches_the_in_process_replay() {
+    let params = ServoParams {
+        track_corners: false,
+        ..ServoParams::default()
+    };
     for world in WORLDS {
-        let want = golden(world);
+        let want = replay(&bag(world), &params, "/bebop/image_raw", "/bebop/camera_info").unwrap();
         let master = Master::start(&format!("play_{world}"));
-        master.spawn("ibvs_node", master.ibvs_node(&[]));
+        master.spawn("ibvs_node", master.ibvs_node(&[("track_corners", "false")]));
         master.wait_for_publisher("/bebop/cmd_vel", std::time::Duration::from_secs(20));
         let echo = Echo::start(&master, 6.0, &["/ibvs_node/state"]);
         let play = master

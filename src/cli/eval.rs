@@ -14,6 +14,7 @@ use super::detect::{load_rgb, ImageDetector};
 use crate::dataset::read_labels;
 use crate::perception::classical::ClassicalDetector;
 use crate::perception::cnn::{default_model_path, CnnConfig, CnnDetector};
+use crate::perception::complete::CompletionConfig;
 use crate::perception::preprocess::RawImage;
 use crate::perception::refine::RefineConfig;
 use crate::perception::{DetectError, Detection};
@@ -34,10 +35,9 @@ pub struct EvalArgs {
     /// Skip the sub-pixel refinement (CNN corners as they come).
     #[arg(long)]
     pub no_refine: bool,
-    /// Rebuild a corner the image does not show from the other three
-    /// (near-frontal views only; off by default, see the README).
+    /// Without rebuilding a corner the image does not show from the other three.
     #[arg(long)]
-    pub repair: bool,
+    pub no_complete: bool,
     #[arg(long)]
     pub json: bool,
     #[arg(long)]
@@ -130,7 +130,8 @@ pub fn main(args: &EvalArgs, stdout: &mut dyn Write) -> Result<(), String> {
             cnn = Some(
                 CnnDetector::load(CnnConfig {
                     model: args.model.clone().unwrap_or_else(default_model_path),
-                    refine: RefineConfig::options(!args.no_refine, args.repair),
+                    refine: (!args.no_refine).then(RefineConfig::default),
+                    completion: (!args.no_complete).then(CompletionConfig::default),
                     ..CnnConfig::default()
                 })
                 .map_err(|e| e.to_string())?,

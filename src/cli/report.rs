@@ -103,6 +103,7 @@ pub fn records_from_bag(args: &ReportArgs) -> Result<(Vec<SimRecord>, usize, Vec
             condition_number: s.condition_number,
             lambda: s.lambda,
             status,
+            corner_error_px: f64::NAN,
         });
     }
     Ok((records, odom.len(), latencies))

@@ -10,6 +10,7 @@ use serde_json::json;
 use crate::ibvs::{DepthMode, Gain, InteractionKind, OutputConvention, Reduction};
 use crate::perception::classical::ClassicalDetector;
 use crate::perception::cnn::{default_model_path, CnnConfig, CnnDetector};
+use crate::perception::complete::CompletionConfig;
 use crate::perception::refine::RefineConfig;
 use crate::perception::truth::TruthDetector;
 use crate::perception::CornerDetector;
@@ -84,10 +85,14 @@ pub struct SimArgs {
     /// --detector cnn without the sub-pixel edge refinement.
     #[arg(long)]
     pub no_refine: bool,
-    /// Rebuild a corner the image does not show from the other three
-    /// (near-frontal views only; off by default, see the README).
+    /// --detector cnn without rebuilding a corner the image does not show
+    /// from the other three.
     #[arg(long)]
-    pub repair: bool,
+    pub no_complete: bool,
+    /// Without the frame-to-frame check that leaves a corner jumping on its
+    /// own out of the law.
+    #[arg(long)]
+    pub no_track: bool,
     /// Simulated seconds (default: 90, enough for lambda = 0.1).
     #[arg(long)]
     pub duration: Option<f64>,
@@ -163,6 +168,9 @@ impl SimArgs {
         }
         config.perception_delay = self.delay_ms / 1000.0;
         config.measured_delay = self.detector != DetectorKind::Truth;
+        if self.no_track {
+            config.track = None;
+        }
         config.duration = self.duration.unwrap_or(match self.gain {
             GainKind::Constant => 90.0,
             GainKind::Adaptive => 30.0,
@@ -181,7 +189,8 @@ impl SimArgs {
             DetectorKind::Cnn => Box::new(
                 CnnDetector::load(CnnConfig {
                     model: self.model.clone().unwrap_or_else(default_model_path),
-                    refine: RefineConfig::options(!self.no_refine, self.repair),
+                    refine: (!self.no_refine).then(RefineConfig::default),
+                    completion: (!self.no_complete).then(CompletionConfig::default),
                     ..CnnConfig::default()
                 })
                 .map_err(|e| SimError::Config(e.to_string()))?,

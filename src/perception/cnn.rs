@@ -12,9 +12,10 @@ use ort::session::Session;
 use ort::value::TensorRef;
 use thiserror::Error;
 
+use super::complete::{complete_corner, CompletionConfig};
 use super::decode::{check, SanityConfig};
 use super::preprocess::{InputSpec, PreprocessError, Preprocessor, RawImage, StageTimes};
-use super::refine::{refine_corners, repair_corner, GrayView, RefineConfig};
+use super::refine::{refine_corners, GrayView, RefineConfig};
 use super::{CornerDetector, DetectError, Detection, Frame};
 
 #[derive(Debug, Error, Clone, PartialEq)]
@@ -58,6 +59,9 @@ pub struct CnnConfig {
     pub sanity: SanityConfig,
     /// Sub-pixel refinement of the corners on the full-resolution frame.
     pub refine: Option<RefineConfig>,
+    /// Rebuilding a corner the image does not show from the other three
+    /// (after refinement; see [`complete_corner`]).
+    pub completion: Option<CompletionConfig>,
     /// Run the network on CUDA (needs the `cuda` cargo feature and a GPU
     /// build of ONNX Runtime at `ORT_DYLIB_PATH`, e.g. from the
     /// onnxruntime-gpu wheel); loading fails rather than silently falling
@@ -73,6 +77,7 @@ impl Default for CnnConfig {
             intra_threads: 1,
             sanity: SanityConfig::default(),
             refine: Some(RefineConfig::default()),
+            completion: Some(CompletionConfig::default()),
             cuda: false,
         }
     }
@@ -243,6 +248,11 @@ impl CnnDetector {
         })
     }
 
+    /// Replaces the corner completion (new intrinsics from camera_info).
+    pub fn set_completion(&mut self, completion: Option<CompletionConfig>) {
+        self.config.completion = completion;
+    }
+
     /// The model's input format.
     pub fn input_spec(&self) -> InputSpec {
         self.spec
@@ -292,7 +302,7 @@ impl CnnDetector {
 
     /// Refines corners on the full-resolution frame of the last inference;
     /// returns the detection with a corner the image does not show rebuilt
-    /// from the other three, if one was (see [`repair_corner`]).
+    /// from the other three, if one was (see [`complete_corner`]).
     fn refine(&mut self, det: &mut Detection) -> Result<Option<Detection>, CnnError> {
         use opencv::prelude::*;
         let Some(cfg) = self.config.refine else { return Ok(None) };
@@ -306,14 +316,16 @@ impl CnnDetector {
             height: h,
             data,
         };
-        let result = refine_corners(&view, &det.corners, &cfg);
-        det.corners = result.corners;
-        let repaired = repair_corner(&view, &det.corners, &result.support, &cfg).map(|(_, quad)| Detection {
-            corners: quad,
-            confidence: det.confidence,
+        det.corners = refine_corners(&view, &det.corners, &cfg).corners;
+        let completed = self.config.completion.as_ref().and_then(|completion| {
+            let out = complete_corner(&view, &det.corners, &cfg, completion);
+            out.rebuilt.map(|_| Detection {
+                corners: out.corners,
+                confidence: det.confidence,
+            })
         });
         self.times.refine_ms = t.elapsed().as_secs_f64() * 1000.0;
-        Ok(repaired)
+        Ok(completed)
     }
 
     /// Inference, refinement and the sanity checks.
@@ -321,11 +333,11 @@ impl CnnDetector {
         let mut det = self.infer(raw)?;
         // Only a plausible coarse detection is worth refining.
         check(&det, raw.width, raw.height, &self.config.sanity)?;
-        let repaired = self.refine(&mut det)?;
+        let completed = self.refine(&mut det)?;
         let t = Instant::now();
-        // A repair that the sanity checks reject falls back to the corners
-        // as refined.
-        if let Some(r) = repaired.filter(|r| check(r, raw.width, raw.height, &self.config.sanity).is_ok()) {
+        // A completion that the sanity checks reject falls back to the
+        // corners as refined.
+        if let Some(r) = completed.filter(|r| check(r, raw.width, raw.height, &self.config.sanity).is_ok()) {
             det = r;
         }
         check(&det, raw.width, raw.height, &self.config.sanity)?;

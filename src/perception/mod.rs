@@ -6,9 +6,11 @@
 
 pub mod classical;
 pub mod cnn;
+pub mod complete;
 pub mod decode;
 pub mod preprocess;
 pub mod refine;
+pub mod track;
 pub mod truth;
 
 use thiserror::Error;

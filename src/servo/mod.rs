@@ -22,7 +22,9 @@ use crate::ibvs::output::{to_command, BebopScaling, OutputConvention, Saturation
 use crate::ibvs::{Corners, PinholeCamera};
 use crate::perception::classical::{ClassicalConfig, ClassicalDetector};
 use crate::perception::cnn::{CnnConfig, CnnDetector};
+use crate::perception::complete::CompletionConfig;
 use crate::perception::preprocess::RawImage;
+use crate::perception::track::CornerTracker;
 use crate::perception::{DetectError, Detection};
 use crate::plant::world::{World, WorldKind};
 use crate::sim::{corner_weights, Pose4};
@@ -72,6 +74,8 @@ pub struct ServoConfig {
     pub saturation: Saturation,
     pub bebop_scaling: BebopScaling,
     pub min_corner_confidence: f64,
+    pub complete_corners: bool,
+    pub track_corners: bool,
     pub convergence_threshold: f64,
     pub frame_timeout_s: f64,
 }
@@ -186,6 +190,20 @@ pub struct ServoCore {
     camera: PinholeCamera,
     desired_px: Corners,
     last_stamp: Option<f64>,
+    tracker: Option<CornerTracker>,
+}
+
+/// The corner completion for `camera` and the configured target's shape.
+fn completion_for(config: &ServoConfig, camera: &PinholeCamera) -> CompletionConfig {
+    let defaults = CompletionConfig::default();
+    CompletionConfig {
+        camera: *camera,
+        target_aspect: match config.depth {
+            DepthMode::TargetSize { width, height, .. } if width > 0.0 && height > 0.0 => width / height,
+            _ => defaults.target_aspect,
+        },
+        ..defaults
+    }
 }
 
 /// The desired corners for `camera` (pixels).
@@ -217,6 +235,7 @@ impl ServoCore {
                     model: config.model.clone(),
                     intra_threads: config.intra_threads,
                     cuda: config.cuda,
+                    completion: config.complete_corners.then(|| completion_for(&config, &config.camera)),
                     ..CnnConfig::default()
                 })
                 .map_err(|e| ServoError::Detector(e.to_string()))?,
@@ -226,11 +245,12 @@ impl ServoCore {
         let camera = config.camera;
         let desired_px = desired_pixels(&config.desired, &camera, &config.law)?;
         Ok(Self {
-            config,
             detector,
             camera,
             desired_px,
             last_stamp: None,
+            tracker: config.track_corners.then(CornerTracker::default),
+            config,
         })
     }
 
@@ -262,6 +282,13 @@ impl ServoCore {
         let desired = desired_pixels(&self.config.desired, &camera, &self.config.law)?;
         self.camera = camera;
         self.desired_px = desired;
+        if let Detector::Cnn(cnn) = &mut self.detector {
+            cnn.set_completion(
+                self.config
+                    .complete_corners
+                    .then(|| completion_for(&self.config, &camera)),
+            );
+        }
         Ok(true)
     }
 
@@ -311,7 +338,8 @@ impl ServoCore {
 
     fn step_inner(&mut self, raw: &RawImage<'_>, stamp: f64, measured: &Measured) -> ServoStep {
         let mut latency = StageLatency::default();
-        let det = match self.detect(raw, &mut latency) {
+        let detection = self.detect(raw, &mut latency);
+        let det = match CornerTracker::check(self.tracker.as_mut(), stamp, detection) {
             Ok(det) => det,
             Err(e) => {
                 let status = match e {

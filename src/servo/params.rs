@@ -71,6 +71,11 @@ pub struct ServoParams {
     pub bebop_velocity_feedback: f64,
     /// Corners the detector is less sure of are left out of the law.
     pub min_corner_confidence: f64,
+    /// Rebuild a corner the image does not show (hidden, washed out) from
+    /// the other three and the target's shape (`cnn` only).
+    pub complete_corners: bool,
+    /// Leave a corner that jumps on its own between frames out of the law.
+    pub track_corners: bool,
     /// ||e|| below which the state says converged.
     pub convergence_threshold: f64,
     /// Hover when no image has arrived for this long (wall time), s.
@@ -131,6 +136,8 @@ impl Default for ServoParams {
             bebop_max_yaw_rate: bebop.max_yaw_rate,
             bebop_velocity_feedback: bebop.velocity_feedback,
             min_corner_confidence: 0.5,
+            complete_corners: true,
+            track_corners: true,
             convergence_threshold: 0.01,
             frame_timeout: 0.07,
             watchdog_rate: 50.0,
@@ -282,6 +289,8 @@ impl ServoParams {
             saturation,
             bebop_scaling,
             min_corner_confidence: self.min_corner_confidence.clamp(0.0, 1.0),
+            complete_corners: self.complete_corners,
+            track_corners: self.track_corners,
             convergence_threshold: positive("convergence_threshold", self.convergence_threshold)?,
             frame_timeout_s: positive("frame_timeout", self.frame_timeout)?,
         };

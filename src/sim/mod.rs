@@ -21,6 +21,7 @@ use crate::ibvs::{
     BebopScaling, Corners, DepthMode, IbvsError, LawConfig, OutputConvention, PinholeCamera, Saturation, ServoInput,
 };
 use crate::image::RgbImage;
+use crate::perception::track::{CornerTracker, TrackerConfig};
 use crate::perception::{CornerDetector, Frame, GroundTruth};
 use crate::plant::controller::{BodyCommand, CommandConvention, OnboardLimits};
 use crate::plant::dynamics::{QuadParams, QuadState};
@@ -108,6 +109,9 @@ pub struct SimConfig {
     /// Corners the detector is less sure of than this are left out of the
     /// law (see [`corner_weights`]).
     pub min_corner_confidence: f64,
+    /// Frame-to-frame consistency check of the detected corners (a corner
+    /// that jumps on its own is left out of the law); `None` turns it off.
+    pub track: Option<TrackerConfig>,
     /// Stop early once converged for this long (None: run the full duration).
     pub stop_after_converged_s: Option<f64>,
     /// Render every frame even when the detector does not need images.
@@ -143,6 +147,7 @@ impl Default for SimConfig {
             onboard: OnboardLimits::default(),
             convergence_threshold: 0.01,
             min_corner_confidence: 0.5,
+            track: Some(TrackerConfig::default()),
             stop_after_converged_s: None,
             always_render: false,
         }
@@ -176,6 +181,11 @@ pub struct SimRecord {
     pub condition_number: f64,
     pub lambda: f64,
     pub status: FrameStatus,
+    /// Mean distance of the detected corners from the true ones, over the
+    /// corners inside the image, px (NaN when lost or without a truth).
+    /// Only the simulator knows it: it tells a detector's error in flight
+    /// apart from the law's.
+    pub corner_error_px: f64,
 }
 
 /// The run's summary (the `--json` object).
@@ -201,6 +211,16 @@ pub struct SimSummary {
     pub real_time_factor: f64,
     /// Mean measured detector time per frame, ms (0 unless measured).
     pub mean_perception_ms: f64,
+    /// Mean of [`SimRecord::corner_error_px`] over the frames with a
+    /// detection, px (NaN if none).
+    pub mean_corner_error_px: f64,
+    /// Median ||e|| over the last 10 s (lost frames count as infinite).
+    /// With a detector's noise, `converged` (below the threshold at every
+    /// frame until the end) fails on a single bad frame; this says where
+    /// the error settled.
+    pub median_error_norm_last_10s: f64,
+    /// Share of the last 10 s's frames with ||e|| below the threshold.
+    pub share_converged_last_10s: f64,
 }
 
 /// A finished run.
@@ -265,6 +285,52 @@ pub fn corner_weights(confidence: &[f64; 4], min_confidence: f64) -> [f64; 4] {
     }
 }
 
+/// Mean pixel distance of `corners` from the truth over the corners inside
+/// the image (occluded ones included: the law uses them too); NaN if none is.
+pub fn mean_corner_error(corners: &Corners, truth: &GroundTruth) -> f64 {
+    let errors: Vec<f64> = (0..4)
+        .filter(|i| truth.in_image[*i])
+        .map(|i| (corners[i] - truth.corners[i]).norm())
+        .collect();
+    if errors.is_empty() {
+        f64::NAN
+    } else {
+        errors.iter().sum::<f64>() / errors.len() as f64
+    }
+}
+
+/// ||e|| of the frames in the last `seconds` of the run (infinite for
+/// frames without a law output).
+fn last_window(records: &[SimRecord], seconds: f64) -> Vec<f64> {
+    let end = records.last().map_or(0.0, |r| r.time);
+    records
+        .iter()
+        .filter(|r| r.time > end - seconds)
+        .map(|r| {
+            if r.status == FrameStatus::Ok && r.error_norm.is_finite() {
+                r.error_norm
+            } else {
+                f64::INFINITY
+            }
+        })
+        .collect()
+}
+
+/// The median of `values` (NaN if empty).
+fn median(values: &[f64]) -> f64 {
+    if values.is_empty() {
+        return f64::NAN;
+    }
+    let mut sorted = values.to_vec();
+    sorted.sort_by(|a, b| a.total_cmp(b));
+    let mid = sorted.len() / 2;
+    if sorted.len() % 2 == 1 {
+        sorted[mid]
+    } else {
+        0.5 * (sorted[mid - 1] + sorted[mid])
+    }
+}
+
 /// First time after which ||e|| stays below the threshold until the end.
 pub fn convergence_time(records: &[SimRecord], threshold: f64) -> Option<f64> {
     let last_bad = records
@@ -308,6 +374,7 @@ pub fn run(config: &SimConfig, detector: &mut dyn CornerDetector) -> Result<SimR
     let mut perception_time_sum = 0.0;
     let convention = to_plant_convention(config.convention);
     let needs_image = detector.needs_image() || config.always_render;
+    let mut tracker = config.track.map(CornerTracker::new);
 
     let goal = Vector3::from(config.goal.position);
     while plant.time() < config.duration - 1e-9 && !plant.crashed() {
@@ -341,13 +408,16 @@ pub fn run(config: &SimConfig, detector: &mut dyn CornerDetector) -> Result<SimR
                 condition_number: f64::NAN,
                 lambda: f64::NAN,
                 status: FrameStatus::Lost,
+                corner_error_px: f64::NAN,
             };
-            let twist = match detector.detect(&frame) {
+            let detection = CornerTracker::check(tracker.as_mut(), now, detector.detect(&frame));
+            let twist = match detection {
                 Ok(det) => {
                     for i in 0..4 {
                         record.corners[2 * i] = det.corners[i].x;
                         record.corners[2 * i + 1] = det.corners[i].y;
                     }
+                    record.corner_error_px = mean_corner_error(&det.corners, &gt);
                     let current = normalize_corners(&config.camera, &det.corners);
                     let weights = corner_weights(&det.confidence, config.min_corner_confidence);
                     let result = corner_depths(&current, &config.depth).and_then(|current_depths| {
@@ -469,6 +539,27 @@ pub fn run(config: &SimConfig, detector: &mut dyn CornerDetector) -> Result<SimR
         } else {
             1000.0 * perception_time_sum / records.len() as f64
         },
+        median_error_norm_last_10s: median(&last_window(&records, 10.0)),
+        share_converged_last_10s: {
+            let window = last_window(&records, 10.0);
+            if window.is_empty() {
+                0.0
+            } else {
+                window.iter().filter(|e| **e < config.convergence_threshold).count() as f64 / window.len() as f64
+            }
+        },
+        mean_corner_error_px: {
+            let errors: Vec<f64> = records
+                .iter()
+                .map(|r| r.corner_error_px)
+                .filter(|e| e.is_finite())
+                .collect();
+            if errors.is_empty() {
+                f64::NAN
+            } else {
+                errors.iter().sum::<f64>() / errors.len() as f64
+            }
+        },
     };
     Ok(SimResult { records, summary })
 }
@@ -478,7 +569,7 @@ pub fn write_csv(records: &[SimRecord], path: &Path) -> Result<(), SimError> {
     let mut f = std::io::BufWriter::new(std::fs::File::create(path)?);
     writeln!(
         f,
-        "t,x,y,z,roll,pitch,yaw,cmd_vx,cmd_vy,cmd_vz,cmd_wz,vx,vy,vz,wz,u1,v1,u2,v2,u3,v3,u4,v4,error_norm,cond,lambda,status"
+        "t,x,y,z,roll,pitch,yaw,cmd_vx,cmd_vy,cmd_vz,cmd_wz,vx,vy,vz,wz,u1,v1,u2,v2,u3,v3,u4,v4,error_norm,cond,lambda,status,corner_error_px"
     )?;
     for r in records {
         let mut row: Vec<String> = vec![format!("{:.4}", r.time)];
@@ -489,6 +580,7 @@ pub fn write_csv(records: &[SimRecord], path: &Path) -> Result<(), SimError> {
         row.push(format!("{:.6e}", r.condition_number));
         row.push(format!("{:.5}", r.lambda));
         row.push(format!("{:?}", r.status));
+        row.push(format!("{:.3}", r.corner_error_px));
         writeln!(f, "{}", row.join(","))?;
     }
     f.flush()?;
