@@ -11,6 +11,7 @@ use clap::Args;
 
 use crate::dataset::{generate_sample, DatasetConfig};
 use crate::perception::cnn::{default_model_path, CnnConfig, CnnDetector};
+use crate::perception::complete::CompletionConfig;
 use crate::perception::preprocess::RawImage;
 
 /// Options of `deep_ibvs bench-perception`.
@@ -28,6 +29,10 @@ pub struct BenchArgs {
     /// Frames run before timing starts.
     #[arg(long, default_value_t = 10)]
     pub warmup: usize,
+    /// Also time the first model without the corner completion, in the
+    /// same run (the completion's cost as a ratio).
+    #[arg(long)]
+    pub without_completion: bool,
 }
 
 fn quantile(v: &mut [f64], q: f64) -> f64 {
@@ -61,10 +66,15 @@ pub fn main(args: &BenchArgs, stdout: &mut dyn Write) -> Result<(), String> {
     writeln!(stdout, "| model | input | stage | median | p99 |").map_err(w)?;
     writeln!(stdout, "|---|---|---|---|---|").map_err(w)?;
     let mut totals = Vec::new();
-    for path in &models {
+    let mut runs: Vec<(PathBuf, bool)> = models.iter().map(|m| (m.clone(), true)).collect();
+    if args.without_completion {
+        runs.insert(1, (models[0].clone(), false));
+    }
+    for (path, completion) in &runs {
         let mut det = CnnDetector::load(CnnConfig {
             model: path.clone(),
             intra_threads: args.threads,
+            completion: completion.then(CompletionConfig::default),
             ..CnnConfig::default()
         })
         .map_err(|e| e.to_string())?;
@@ -76,7 +86,7 @@ pub fn main(args: &BenchArgs, stdout: &mut dyn Write) -> Result<(), String> {
             "normalize",
             "infer",
             "decode+check",
-            "refine",
+            "refine+complete",
             "total",
         ];
         let mut stages: Vec<Vec<f64>> = vec![Vec::new(); names.len()];
@@ -107,6 +117,11 @@ pub fn main(args: &BenchArgs, stdout: &mut dyn Write) -> Result<(), String> {
         let name = path
             .file_name()
             .map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().to_string());
+        let name = if *completion {
+            name
+        } else {
+            format!("{name} without completion")
+        };
         for (k, stage) in names.iter().enumerate() {
             let med = quantile(&mut stages[k], 0.5);
             let p99 = quantile(&mut stages[k], 0.99);
