@@ -14,7 +14,7 @@
 
 use nalgebra::{Point2, Vector2, Vector3};
 
-use super::refine::{refine_corners, GrayView, RefineConfig};
+use super::refine::{gradient_profile, refine_corners, strongest, GrayView, RefineConfig};
 use crate::ibvs::PinholeCamera;
 
 /// Settings of the corner completion.
@@ -59,7 +59,9 @@ pub struct Completion {
     pub rebuilt: Option<usize>,
     /// The quadrilateral: rebuilt and refined, or the input unchanged.
     pub corners: [Point2<f64>; 4],
-    /// Border support of the input and of the result (see [`border_support`]).
+    /// Border support of the input and of the result (see
+    /// [`border_support`]); NaN when the input was a rectangle's image and
+    /// nothing was tried.
     pub support_before: f64,
     pub support_after: f64,
 }
@@ -279,19 +281,8 @@ fn strongest_edge(
     step: f64,
     min_gradient: f64,
 ) -> Option<(f64, f64)> {
-    let profile: Option<Vec<f64>> = (-steps - 1..=steps + 1)
-        .map(|k| {
-            let q = p + n * (k as f64 * step);
-            img.sample(q.x, q.y)
-        })
-        .collect();
-    let profile = profile?;
-    let (best, g) = (1..profile.len() - 1)
-        .map(|i| (i - 1, (profile[i + 1] - profile[i - 1]) / (2.0 * step)))
-        .fold(
-            (0, 0.0_f64),
-            |(bi, bg), (i, g)| if g.abs() > bg.abs() { (i, g) } else { (bi, bg) },
-        );
+    let grad = gradient_profile(img, p, n, steps, step)?;
+    let (best, g) = strongest(&grad);
     (g.abs() >= min_gradient).then(|| ((best as f64 - steps as f64) * step, g.signum()))
 }
 
@@ -301,10 +292,10 @@ const ROUNDS: usize = 3;
 /// Rebuilds the corner the image does not show, if there is one.
 ///
 /// `corners` are the refined network corners. When they are not the image
-/// of the target's rectangle (by more than `max_consistent_px`), each corner
-/// in turn is rebuilt from the other three with [`rectangle_corners`] and
-/// refined; of the candidates that are then a rectangle's image, the one
-/// with the best border support wins if it beats the input by `min_gain`.
+/// of the target's rectangle ([`is_rectangle_image`]), each corner in turn
+/// is rebuilt from the other three with [`rectangle_corners`] (each
+/// solution) and refined; the candidate with the best border support wins
+/// if it beats the input by `min_gain`.
 pub fn complete_corner(
     img: &GrayView<'_>,
     corners: &[Point2<f64>; 4],
@@ -312,13 +303,14 @@ pub fn complete_corner(
     cfg: &CompletionConfig,
 ) -> Completion {
     let camera = scaled_camera(&cfg.camera, img.width, img.height);
-    let before = border_support(img, corners, refine);
     let mut out = Completion {
         rebuilt: None,
         corners: *corners,
-        support_before: before,
-        support_after: before,
+        support_before: f64::NAN,
+        support_after: f64::NAN,
     };
+    // Most frames end here, on every frame's path: the border is only
+    // measured when a rebuild is tried.
     if is_rectangle_image(
         &camera,
         corners,
@@ -328,6 +320,9 @@ pub fn complete_corner(
     ) {
         return out;
     }
+    let before = border_support(img, corners, refine);
+    out.support_before = before;
+    out.support_after = before;
     for (i, start) in (0..4).flat_map(|i| {
         rectangle_corners(&camera, corners, i, cfg.target_aspect)
             .into_iter()
@@ -337,18 +332,13 @@ pub fn complete_corner(
         // sides; rebuilding and refining in turn lets both settle. The
         // rebuilt corner ends where the other three (refined) put it: the
         // image does not show it, so its own sides cannot place it.
-        let nearest = |quad: &[Point2<f64>; 4]| {
-            rectangle_corners(&camera, quad, i, cfg.target_aspect)
-                .into_iter()
-                .min_by(|a, b| (a - quad[i]).norm().total_cmp(&(b - quad[i]).norm()))
-        };
         let mut refined = *corners;
         refined[i] = start;
         let mut settled = true;
         for _ in 0..ROUNDS {
             refined = refine_corners(img, &refined, refine).corners;
-            match nearest(&refined) {
-                Some(p) => refined[i] = p,
+            match nearest_prediction(&camera, &refined, i, cfg.target_aspect) {
+                Some((p, _)) => refined[i] = p,
                 None => {
                     settled = false;
                     break;

@@ -104,6 +104,37 @@ fn intersect(a: &Line, b: &Line) -> Option<Point2<f64>> {
     ))
 }
 
+/// The image's derivative along `n` at `p + k * step * n`, k = -steps..=steps
+/// (central differences, grey levels per px); `None` where it leaves the image.
+pub(crate) fn gradient_profile(
+    img: &GrayView<'_>,
+    p: Point2<f64>,
+    n: Vector2<f64>,
+    steps: i32,
+    step: f64,
+) -> Option<Vec<f64>> {
+    let profile: Option<Vec<f64>> = (-steps - 1..=steps + 1)
+        .map(|k| {
+            let q = p + n * (k as f64 * step);
+            img.sample(q.x, q.y)
+        })
+        .collect();
+    let profile = profile?;
+    Some(
+        (1..profile.len() - 1)
+            .map(|i| (profile[i + 1] - profile[i - 1]) / (2.0 * step))
+            .collect(),
+    )
+}
+
+/// Index and value of the largest |gradient| (the first of equals).
+pub(crate) fn strongest(grad: &[f64]) -> (usize, f64) {
+    grad.iter().enumerate().fold(
+        (0, 0.0_f64),
+        |(bi, bg), (i, g)| if g.abs() > bg.abs() { (i, *g) } else { (bi, bg) },
+    )
+}
+
 /// Fits one side from `a` to `b`; `None` if too few consistent edge points.
 fn fit_side(img: &GrayView<'_>, a: Point2<f64>, b: Point2<f64>, cfg: &RefineConfig) -> Option<Line> {
     let along = b - a;
@@ -120,21 +151,10 @@ fn fit_side(img: &GrayView<'_>, a: Point2<f64>, b: Point2<f64>, cfg: &RefineConf
         // Stay away from the corners, where the other side's edge interferes.
         let t = 0.15 + 0.7 * (s as f64 + 0.5) / cfg.samples_per_side as f64;
         let p = a + along * t;
-        let profile: Option<Vec<f64>> = (-steps - 1..=steps + 1)
-            .map(|k| {
-                let q = p + n * (k as f64 * step);
-                img.sample(q.x, q.y)
-            })
-            .collect();
-        let Some(profile) = profile else { continue };
-        // Central differences, grey levels per px.
-        let grad: Vec<f64> = (1..profile.len() - 1)
-            .map(|i| (profile[i + 1] - profile[i - 1]) / (2.0 * step))
-            .collect();
-        let (best, g) = grad.iter().enumerate().fold(
-            (0, 0.0_f64),
-            |(bi, bg), (i, g)| if g.abs() > bg.abs() { (i, *g) } else { (bi, bg) },
-        );
+        let Some(grad) = gradient_profile(img, p, n, steps, step) else {
+            continue;
+        };
+        let (best, g) = strongest(&grad);
         if g.abs() < cfg.min_gradient || best == 0 || best + 1 >= grad.len() {
             continue;
         }
