@@ -93,7 +93,7 @@ fn sim_speed() {
         let mut best = f64::INFINITY;
         for _ in 0..3 {
             let start = Instant::now();
-            let result = run(&config, &mut TruthDetector::default());
+            let result = run(&config, Box::new(TruthDetector::default()));
             let elapsed = start.elapsed().as_secs_f64();
             if result.is_ok() {
                 best = best.min(elapsed);

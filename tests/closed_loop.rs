@@ -3,21 +3,31 @@
 
 use std::process::Command;
 
+use deep_ibvs::ibvs::Pose4;
 use deep_ibvs::ibvs::{Gain, OutputConvention, Reduction};
 use deep_ibvs::perception::truth::TruthDetector;
 use deep_ibvs::perception::{CornerDetector, DetectError, Detection, Frame};
 use deep_ibvs::plant::world::WorldKind;
+use deep_ibvs::servo::{BoxedDetector, ServoConfig};
 use deep_ibvs::sim::sweep::{sweep, StartDistribution};
-use deep_ibvs::sim::{run, FrameStatus, Pose4, SimConfig};
+use deep_ibvs::sim::{run, FrameStatus, SimConfig};
 use nalgebra::Point2;
 
 fn paper() -> SimConfig {
     SimConfig::default()
 }
 
+/// The paper's servo with another law.
+fn servo(law: deep_ibvs::ibvs::LawConfig) -> ServoConfig {
+    ServoConfig {
+        law,
+        ..ServoConfig::paper()
+    }
+}
+
 #[test]
 fn paper_experiment_converges_with_the_papers_gain() {
-    let result = run(&paper(), &mut TruthDetector::default()).unwrap();
+    let result = run(&paper(), Box::new(TruthDetector::default())).unwrap();
     let s = &result.summary;
     assert!(s.converged, "{s:?}");
     assert!(!s.crashed);
@@ -51,14 +61,16 @@ fn adaptive_gain_converges_in_under_ten_seconds() {
     for convention in [OutputConvention::Velocity, OutputConvention::Bebop] {
         let config = SimConfig {
             duration: 20.0,
-            convention,
-            law: deep_ibvs::ibvs::LawConfig {
-                gain: Gain::adaptive_default(),
-                ..Default::default()
+            servo: ServoConfig {
+                convention,
+                ..servo(deep_ibvs::ibvs::LawConfig {
+                    gain: Gain::adaptive_default(),
+                    ..Default::default()
+                })
             },
             ..paper()
         };
-        let s = run(&config, &mut TruthDetector::default()).unwrap().summary;
+        let s = run(&config, Box::new(TruthDetector::default())).unwrap().summary;
         assert!(!s.crashed, "{convention:?}: crashed");
         let t = s.convergence_time_s.unwrap_or(f64::INFINITY);
         assert!(t < 10.0, "{convention:?}: converged at {t}");
@@ -70,14 +82,14 @@ fn adaptive_gain_converges_in_under_ten_seconds() {
 fn virtual_camera_reduction_converges_too() {
     let config = SimConfig {
         duration: 20.0,
-        law: deep_ibvs::ibvs::LawConfig {
+        servo: servo(deep_ibvs::ibvs::LawConfig {
             gain: Gain::adaptive_default(),
             reduction: Reduction::VirtualCamera,
             ..Default::default()
-        },
+        }),
         ..paper()
     };
-    let s = run(&config, &mut TruthDetector::default()).unwrap().summary;
+    let s = run(&config, Box::new(TruthDetector::default())).unwrap().summary;
     assert!(s.converged && !s.crashed, "{s:?}");
 }
 
@@ -85,13 +97,13 @@ fn virtual_camera_reduction_converges_too() {
 fn random_starts_succeed_in_the_ideal_world() {
     let config = SimConfig {
         duration: 25.0,
-        law: deep_ibvs::ibvs::LawConfig {
+        servo: servo(deep_ibvs::ibvs::LawConfig {
             gain: Gain::adaptive_default(),
             ..Default::default()
-        },
+        }),
         ..paper()
     };
-    let make = |seed: u64| -> Result<Box<dyn CornerDetector>, deep_ibvs::sim::SimError> {
+    let make = |seed: u64| -> Result<BoxedDetector, deep_ibvs::sim::SimError> {
         Ok(Box::new(TruthDetector::new(0.0, false, seed)))
     };
     let (summary, runs) = sweep(&config, &StartDistribution::default(), 50, 1, &make).unwrap();
@@ -117,7 +129,7 @@ fn a_target_out_of_view_means_hover() {
         },
         ..paper()
     };
-    let result = run(&config, &mut TruthDetector::default()).unwrap();
+    let result = run(&config, Box::new(TruthDetector::default())).unwrap();
     assert!(result
         .records
         .iter()
@@ -153,13 +165,13 @@ impl CornerDetector for FarAwayTarget {
 fn flying_into_the_wall_is_recorded_as_a_crash() {
     let config = SimConfig {
         duration: 60.0,
-        law: deep_ibvs::ibvs::LawConfig {
+        servo: servo(deep_ibvs::ibvs::LawConfig {
             gain: Gain::Constant { lambda: 1.0 },
             ..Default::default()
-        },
+        }),
         ..paper()
     };
-    let s = run(&config, &mut FarAwayTarget).unwrap().summary;
+    let s = run(&config, Box::new(FarAwayTarget)).unwrap().summary;
     assert!(s.crashed, "{s:?}");
     assert!(!s.converged);
     assert!(s.simulated_s < 60.0, "the run stops at the crash");
@@ -172,13 +184,13 @@ fn every_world_flies_with_truth_corners() {
         let config = SimConfig {
             world,
             duration: 15.0,
-            law: deep_ibvs::ibvs::LawConfig {
+            servo: servo(deep_ibvs::ibvs::LawConfig {
                 gain: Gain::adaptive_default(),
                 ..Default::default()
-            },
+            }),
             ..paper()
         };
-        let s = run(&config, &mut TruthDetector::default()).unwrap().summary;
+        let s = run(&config, Box::new(TruthDetector::default())).unwrap().summary;
         assert_eq!(s.world, world.to_string());
         assert!(s.converged && !s.crashed, "{world}: {s:?}");
     }

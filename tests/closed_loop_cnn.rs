@@ -14,6 +14,7 @@
 use deep_ibvs::ibvs::{Gain, LawConfig};
 use deep_ibvs::perception::cnn::{CnnConfig, CnnDetector};
 use deep_ibvs::plant::world::WorldKind;
+use deep_ibvs::servo::ServoConfig;
 use deep_ibvs::sim::{run, SimConfig, SimSummary};
 
 fn fly(world: WorldKind, gain: Gain, duration: f64) -> SimSummary {
@@ -22,14 +23,17 @@ fn fly(world: WorldKind, gain: Gain, duration: f64) -> SimSummary {
         duration,
         measured_delay: false,
         perception_delay: 0.045,
-        law: LawConfig {
-            gain,
-            ..LawConfig::default()
+        servo: ServoConfig {
+            law: LawConfig {
+                gain,
+                ..LawConfig::default()
+            },
+            ..ServoConfig::paper()
         },
         ..SimConfig::default()
     };
-    let mut cnn = CnnDetector::load(CnnConfig::default()).unwrap();
-    run(&config, &mut cnn).unwrap().summary
+    let cnn = CnnDetector::load(CnnConfig::default()).unwrap();
+    run(&config, Box::new(cnn)).unwrap().summary
 }
 
 #[test]

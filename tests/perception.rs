@@ -134,11 +134,7 @@ fn the_shipped_model_finds_the_target_at_the_goal() {
     for world in WorldKind::ALL.into_iter().filter(|w| *w != WorldKind::Illumination) {
         let (img, truth) = goal_view(world);
         let det = d
-            .detect(&Frame {
-                stamp: 0.0,
-                image: Some(&img),
-                ground_truth: None,
-            })
+            .detect(&Frame::rgb(0.0, &img))
             .unwrap_or_else(|e| panic!("{world}: {e}"));
         for (c, t) in det.corners.iter().zip(truth.iter()) {
             assert!((c - t).norm() < 5.0, "{world}: corner {c:?} vs truth {t:?}");
@@ -150,13 +146,7 @@ fn the_shipped_model_finds_the_target_at_the_goal() {
 fn the_classical_detector_finds_the_target_in_the_ideal_world() {
     let mut d = deep_ibvs::perception::classical::ClassicalDetector::default();
     let (img, truth) = goal_view(WorldKind::Ideal);
-    let det = d
-        .detect(&Frame {
-            stamp: 0.0,
-            image: Some(&img),
-            ground_truth: None,
-        })
-        .unwrap();
+    let det = d.detect(&Frame::rgb(0.0, &img)).unwrap();
     for (c, t) in det.corners.iter().zip(truth.iter()) {
         assert!((c - t).norm() < 6.0, "corner {c:?} vs truth {t:?}");
     }

@@ -7,7 +7,7 @@ mod common;
 use std::time::Duration;
 
 use common::{cmd_fields, publish_frames, raw_frame, Echo, Master};
-use deep_ibvs::sim::Pose4;
+use deep_ibvs::ibvs::Pose4;
 
 const STATE: &str = "/ibvs_node/state";
 const CMD: &str = "/bebop/cmd_vel";

@@ -4,12 +4,12 @@
 
 use std::process::Command;
 
+use deep_ibvs::ibvs::Pose4;
 use deep_ibvs::ibvs::{CameraMount, PinholeCamera};
 use deep_ibvs::image::RgbImage;
 use deep_ibvs::plant::render::render;
 use deep_ibvs::plant::world::{World, WorldKind};
 use deep_ibvs::servo::ServoParams;
-use deep_ibvs::sim::Pose4;
 
 #[test]
 fn teach_writes_the_corners_of_the_shown_view_into_the_yaml() {

@@ -7,17 +7,18 @@ use std::path::PathBuf;
 use clap::{Args, ValueEnum};
 use serde_json::json;
 
+use crate::ibvs::Pose4;
 use crate::ibvs::{DepthMode, Gain, InteractionKind, OutputConvention, Reduction};
 use crate::perception::classical::ClassicalDetector;
 use crate::perception::cnn::{default_model_path, CnnConfig, CnnDetector};
 use crate::perception::complete::CompletionConfig;
 use crate::perception::refine::RefineConfig;
 use crate::perception::truth::TruthDetector;
-use crate::perception::CornerDetector;
 use crate::plant::world::WorldKind;
+use crate::servo::BoxedDetector;
 use crate::sim::plots::write_plots;
 use crate::sim::sweep::{sweep, StartDistribution};
-use crate::sim::{run, write_csv, Pose4, SimConfig, SimError};
+use crate::sim::{run, write_csv, SimConfig, SimError};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum GainKind {
@@ -143,7 +144,7 @@ impl SimArgs {
             world,
             ..SimConfig::default()
         };
-        config.law.gain = match self.gain {
+        config.servo.law.gain = match self.gain {
             GainKind::Constant => Gain::Constant { lambda: self.lambda },
             GainKind::Adaptive => Gain::Adaptive {
                 at_zero: self.gain_at_zero,
@@ -151,10 +152,10 @@ impl SimArgs {
                 slope_at_zero: self.gain_slope,
             },
         };
-        config.law.interaction = self.interaction;
-        config.law.reduction = self.reduction;
-        let goal_depth = config.goal.position[1].abs() - config.law.camera_mount.translation[0];
-        config.depth = match self.depth {
+        config.servo.law.interaction = self.interaction;
+        config.servo.law.reduction = self.reduction;
+        let goal_depth = config.goal.position[1].abs() - config.servo.law.camera_mount.translation[0];
+        config.servo.depth = match self.depth {
             DepthKind::TargetSize => DepthMode::TargetSize {
                 width: 0.30,
                 height: 0.20,
@@ -162,14 +163,14 @@ impl SimArgs {
             },
             DepthKind::Fixed => DepthMode::Fixed { depth: goal_depth },
         };
-        config.convention = self.convention;
+        config.servo.convention = self.convention;
         if !(self.delay_ms.is_finite() && self.delay_ms >= 0.0) {
             return Err(SimError::Config(format!("--delay-ms {} must be >= 0", self.delay_ms)));
         }
         config.perception_delay = self.delay_ms / 1000.0;
         config.measured_delay = self.detector != DetectorKind::Truth;
         if self.no_track {
-            config.track = None;
+            config.servo.track = None;
         }
         config.duration = self.duration.unwrap_or(match self.gain {
             GainKind::Constant => 90.0,
@@ -178,11 +179,11 @@ impl SimArgs {
         if let Some(s) = &self.start {
             config.start = parse_start(s)?;
         }
-        config.law.validate()?;
+        config.servo.law.validate()?;
         Ok(config)
     }
 
-    fn detector(&self, seed: u64) -> Result<Box<dyn CornerDetector>, SimError> {
+    fn detector(&self, seed: u64) -> Result<BoxedDetector, SimError> {
         Ok(match self.detector {
             DetectorKind::Truth => Box::new(TruthDetector::new(self.noise_px, false, seed)),
             DetectorKind::Classical => Box::new(ClassicalDetector::default()),
@@ -210,17 +211,17 @@ pub fn main(args: &SimArgs, stdout: &mut dyn Write) -> Result<(), SimError> {
 fn run_single(args: &SimArgs, stdout: &mut dyn Write) -> Result<(), SimError> {
     let world = args.world.unwrap_or(WorldKind::Ideal);
     let config = args.config(world)?;
-    let mut detector = args.detector(args.seed)?;
-    let result = run(&config, detector.as_mut())?;
+    let detector = args.detector(args.seed)?;
+    let detector_name = detector.name().to_string();
+    let result = run(&config, detector)?;
     std::fs::create_dir_all(&args.out)?;
     let csv = args.out.join("run.csv");
     write_csv(&result.records, &csv)?;
     let mut plots = Vec::new();
     if !args.no_plots {
         let title = format!(
-            "deep_ibvs sim: world {world}, detector {}, gain {:?}",
-            detector.name(),
-            config.law.gain
+            "deep_ibvs sim: world {world}, detector {detector_name}, gain {:?}",
+            config.servo.law.gain
         );
         plots = write_plots(&result.records, &args.out, &title)?;
     }

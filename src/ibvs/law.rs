@@ -246,6 +246,19 @@ impl LawConfig {
     }
 }
 
+/// Per-corner weights of the law from the detector's confidences: corners
+/// below `min_confidence` (hidden, by the detector's own account) are left
+/// out, as long as three remain (three points still fix the 4 DOF);
+/// otherwise all four are used. A NaN confidence counts as unsure.
+pub fn corner_weights(confidence: &[f64; 4], min_confidence: f64) -> [f64; 4] {
+    let w = confidence.map(|c| if c >= min_confidence { 1.0 } else { 0.0 });
+    if w.iter().sum::<f64>() >= 3.0 {
+        w
+    } else {
+        [1.0; 4]
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -442,5 +455,12 @@ mod tests {
             let e1 = error_vector(&s1, &sd).norm();
             prop_assert!(e1 < e0, "error grew: {e0} -> {e1}");
         }
+    }
+
+    #[test]
+    fn weights_leave_out_one_unsure_corner_but_never_two() {
+        assert_eq!(corner_weights(&[0.9, 0.2, 0.8, 0.7], 0.5), [1.0, 0.0, 1.0, 1.0]);
+        assert_eq!(corner_weights(&[0.9, 0.2, 0.1, 0.7], 0.5), [1.0; 4]);
+        assert_eq!(corner_weights(&[0.9, f64::NAN, 0.8, 0.7], 0.5), [1.0, 0.0, 1.0, 1.0]);
     }
 }

@@ -32,6 +32,8 @@ pub mod interaction;
 pub mod law;
 pub mod linalg;
 pub mod output;
+pub(crate) mod serde_na;
+pub mod target;
 
 pub use camera::{CameraMount, PinholeCamera};
 pub use depth::DepthMode;
@@ -40,3 +42,4 @@ pub use gain::Gain;
 pub use interaction::InteractionKind;
 pub use law::{LawConfig, Reduction, ServoInput, ServoOutput};
 pub use output::{BebopScaling, OutputConvention, Saturation};
+pub use target::{Pose4, TargetGeometry};

@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 
 use super::decode::{check, order_upright, SanityConfig};
 use super::preprocess::{PreprocessError, Preprocessor, RawImage};
-use super::{CornerDetector, DetectError, Detection, Frame};
+use super::{CornerDetector, DetectError, DetectTimes, Detection, Frame};
 
 /// Parameters of the edge and polygon steps.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -47,7 +47,8 @@ pub struct ClassicalDetector {
     gray: Mat,
     blurred: Mat,
     edges: Mat,
-    last_latency: Option<f64>,
+    /// Seconds the last `detect` took.
+    last_decode_s: f64,
 }
 
 impl ClassicalDetector {
@@ -139,13 +140,16 @@ impl CornerDetector for ClassicalDetector {
     fn detect(&mut self, frame: &Frame<'_>) -> Result<Detection, DetectError> {
         let image = frame.image.ok_or(DetectError::NoImage)?;
         let t = std::time::Instant::now();
-        let result = self.detect_raw(&RawImage::rgb8(image.width, image.height, &image.data));
-        self.last_latency = Some(t.elapsed().as_secs_f64());
+        let result = self.detect_raw(&image);
+        self.last_decode_s = t.elapsed().as_secs_f64();
         result
     }
 
-    fn last_latency_s(&self) -> Option<f64> {
-        self.last_latency
+    fn times(&self) -> DetectTimes {
+        DetectTimes {
+            decode: self.last_decode_s,
+            ..DetectTimes::default()
+        }
     }
 }
 
@@ -163,13 +167,7 @@ mod tests {
                 img.put(x, y, [40, 60, 90]);
             }
         }
-        let det = ClassicalDetector::default()
-            .detect(&Frame {
-                stamp: 0.0,
-                image: Some(&img),
-                ground_truth: None,
-            })
-            .unwrap();
+        let det = ClassicalDetector::default().detect(&Frame::rgb(0.0, &img)).unwrap();
         let expected = [(200.0, 150.0), (419.0, 150.0), (419.0, 299.0), (200.0, 299.0)];
         for (c, e) in det.corners.iter().zip(expected.iter()) {
             assert!((c.x - e.0).abs() <= 3.0 && (c.y - e.1).abs() <= 3.0, "{c:?} vs {e:?}");
@@ -180,11 +178,7 @@ mod tests {
     fn a_blank_image_is_a_lost_target_and_no_image_is_an_error() {
         let img = RgbImage::new(320, 240);
         let mut d = ClassicalDetector::default();
-        let r = d.detect(&Frame {
-            stamp: 0.0,
-            image: Some(&img),
-            ground_truth: None,
-        });
+        let r = d.detect(&Frame::rgb(0.0, &img));
         assert!(matches!(r, Err(DetectError::TargetLost(_))));
         let r = d.detect(&Frame {
             stamp: 0.0,

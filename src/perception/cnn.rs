@@ -16,7 +16,8 @@ use super::complete::{complete_corner, CompletionConfig};
 use super::decode::{check, SanityConfig};
 use super::preprocess::{InputSpec, PreprocessError, Preprocessor, RawImage, StageTimes};
 use super::refine::{refine_corners, GrayView, RefineConfig};
-use super::{CornerDetector, DetectError, Detection, Frame};
+use super::{CornerDetector, DetectError, DetectTimes, Detection, Frame};
+use crate::ibvs::PinholeCamera;
 
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum CnnError {
@@ -156,7 +157,6 @@ pub struct CnnDetector {
     pub times: CnnTimes,
     /// The architecture named in the model's metadata.
     pub arch: String,
-    last_latency: Option<f64>,
 }
 
 fn meta_f32(meta: &ort::session::ModelMetadata<'_>, key: &str, default: f32) -> Result<f32, String> {
@@ -244,7 +244,6 @@ impl CnnDetector {
             gray: opencv::core::Mat::default(),
             times: CnnTimes::default(),
             arch,
-            last_latency: None,
         })
     }
 
@@ -353,13 +352,23 @@ impl CornerDetector for CnnDetector {
 
     fn detect(&mut self, frame: &Frame<'_>) -> Result<Detection, DetectError> {
         let image = frame.image.ok_or(DetectError::NoImage)?;
-        let t = Instant::now();
-        let result = self.detect_raw(&RawImage::rgb8(image.width, image.height, &image.data));
-        self.last_latency = Some(t.elapsed().as_secs_f64());
-        result
+        self.times = CnnTimes::default();
+        self.detect_raw(&image)
     }
 
-    fn last_latency_s(&self) -> Option<f64> {
-        self.last_latency
+    fn times(&self) -> DetectTimes {
+        let t = &self.times;
+        DetectTimes {
+            convert: t.preprocess.convert_ms / 1000.0,
+            preprocess: (t.preprocess.equalize_ms + t.preprocess.resize_ms + t.preprocess.normalize_ms) / 1000.0,
+            infer: t.infer_ms / 1000.0,
+            decode: (t.decode_ms + t.refine_ms) / 1000.0,
+        }
+    }
+
+    fn set_camera(&mut self, camera: &PinholeCamera) {
+        if let Some(completion) = self.config.completion.as_mut() {
+            completion.camera = *camera;
+        }
     }
 }

@@ -7,16 +7,19 @@
 pub mod classical;
 pub mod cnn;
 pub mod complete;
+pub mod compressed;
 pub mod decode;
 pub mod preprocess;
 pub mod refine;
 pub mod track;
 pub mod truth;
+pub mod undistort;
 
 use thiserror::Error;
 
-use crate::ibvs::Corners;
+use crate::ibvs::{Corners, PinholeCamera};
 use crate::image::RgbImage;
+use preprocess::RawImage;
 
 /// What a detector can fail with; every variant leads the caller to command
 /// hover and report the reason.
@@ -46,14 +49,49 @@ pub struct GroundTruth {
     pub in_image: [bool; 4],
 }
 
-/// One camera frame as a detector sees it.
+/// One camera frame as a detector sees it: the driver's buffer as it came
+/// (any supported encoding, any row step), so that the node, the bag
+/// replay and the simulator hand the detector the same thing.
 #[derive(Debug, Clone, Copy)]
 pub struct Frame<'a> {
     /// Seconds (sim time or header stamp).
     pub stamp: f64,
-    pub image: Option<&'a RgbImage>,
+    pub image: Option<RawImage<'a>>,
     /// Present only in simulation and labelled data.
     pub ground_truth: Option<&'a GroundTruth>,
+}
+
+impl<'a> Frame<'a> {
+    /// A rendered or loaded RGB8 image without ground truth.
+    pub fn rgb(stamp: f64, image: &'a RgbImage) -> Self {
+        Self {
+            stamp,
+            image: Some(RawImage::rgb8(image.width, image.height, &image.data)),
+            ground_truth: None,
+        }
+    }
+
+    /// Ground truth only (the truth detector needs no pixels).
+    pub fn truth(stamp: f64, ground_truth: &'a GroundTruth) -> Self {
+        Self {
+            stamp,
+            image: None,
+            ground_truth: Some(ground_truth),
+        }
+    }
+}
+
+/// Wall time of the stages of the last detection, seconds (zero for the
+/// stages a detector does not have).
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct DetectTimes {
+    /// Encoding conversion to RGB.
+    pub convert: f64,
+    /// Equalization, resizing and scaling to the network's input.
+    pub preprocess: f64,
+    pub infer: f64,
+    /// Decoding the outputs, refinement, completion and the checks.
+    pub decode: f64,
 }
 
 /// Corners found in one frame.
@@ -76,9 +114,17 @@ pub trait CornerDetector {
         true
     }
     fn detect(&mut self, frame: &Frame<'_>) -> Result<Detection, DetectError>;
-    /// Wall-clock seconds the last `detect` took, for detectors whose cost
-    /// is real (the simulator then delays the command by it).
-    fn last_latency_s(&self) -> Option<f64> {
-        None
+    /// Where the last `detect` spent its time.
+    fn times(&self) -> DetectTimes {
+        DetectTimes::default()
     }
+    /// Whether the detector's wall time is part of the loop's delay (the
+    /// CNN and classical detectors; the truth detector costs nothing real),
+    /// so the simulator delays the command by it.
+    fn costs_real_time(&self) -> bool {
+        self.needs_image()
+    }
+    /// New intrinsics (from camera_info): detectors whose geometry depends
+    /// on them (the CNN's corner completion) follow.
+    fn set_camera(&mut self, _camera: &PinholeCamera) {}
 }

@@ -23,12 +23,14 @@ pub enum PreprocessError {
     ZeroSize { width: u32, height: u32 },
     #[error("image step {step} is smaller than a row ({row} bytes)")]
     BadStep { step: usize, row: usize },
-    #[error("image data is truncated: {got} bytes, expected at least {expected}")]
-    Truncated { got: usize, expected: usize },
+    #[error("image data is {got} bytes, but step x height is {expected} (cv_bridge's rule: exactly)")]
+    SizeMismatch { got: usize, expected: usize },
     #[error("image too large ({width}x{height})")]
     TooLarge { width: u32, height: u32 },
     #[error("OpenCV: {0}")]
     OpenCv(String),
+    #[error("compressed image: {0}")]
+    Compressed(String),
 }
 
 impl From<opencv::Error> for PreprocessError {
@@ -100,7 +102,10 @@ impl<'a> RawImage<'a> {
         }
     }
 
-    /// Checks size, step and length against each other.
+    /// Checks size, step and length against each other. The data must be
+    /// exactly `step * height` bytes, as cv_bridge demands: a longer buffer
+    /// means the header lies about the image (another size or encoding),
+    /// and whatever its first bytes show is not the frame it claims to be.
     pub fn validate(&self) -> Result<(), PreprocessError> {
         if self.width == 0 || self.height == 0 {
             return Err(PreprocessError::ZeroSize {
@@ -118,15 +123,42 @@ impl<'a> RawImage<'a> {
         if self.step < row {
             return Err(PreprocessError::BadStep { step: self.step, row });
         }
-        let expected = self.step * (self.height as usize - 1) + row;
-        if self.data.len() < expected {
-            return Err(PreprocessError::Truncated {
+        let expected = self.step.checked_mul(self.height as usize).unwrap_or(usize::MAX);
+        if self.data.len() != expected {
+            return Err(PreprocessError::SizeMismatch {
                 got: self.data.len(),
                 expected,
             });
         }
         Ok(())
     }
+}
+
+/// Standard deviation of the brightness over a grid of about 64 x 48
+/// samples, 0..255. A covered lens, a dark room or an over-exposed sensor
+/// gives a nearly uniform frame, on which a network still "finds" four
+/// corners; no target can be seen on it, so the servo must not move.
+pub fn brightness_spread(raw: &RawImage<'_>) -> Result<f64, PreprocessError> {
+    raw.validate()?;
+    let channels = raw.encoding.channels();
+    let colour = channels.min(3);
+    let (sx, sy) = ((raw.width / 64).max(1) as usize, (raw.height / 48).max(1) as usize);
+    let (mut n, mut sum, mut sum_sq) = (0.0f64, 0.0f64, 0.0f64);
+    for y in (sy / 2..raw.height as usize).step_by(sy) {
+        let row = &raw.data[y * raw.step..];
+        for x in (sx / 2..raw.width as usize).step_by(sx) {
+            let px = &row[x * channels..x * channels + colour];
+            let v = px.iter().map(|c| *c as f64).sum::<f64>() / colour as f64;
+            n += 1.0;
+            sum += v;
+            sum_sq += v * v;
+        }
+    }
+    if n == 0.0 {
+        return Ok(0.0);
+    }
+    let mean = sum / n;
+    Ok((sum_sq / n - mean * mean).max(0.0).sqrt())
 }
 
 /// The model's input format, read from the model's metadata.
@@ -194,8 +226,8 @@ impl Preprocessor {
     /// Converts a raw frame to an owned RGB8 Mat.
     pub fn to_rgb(raw: &RawImage<'_>, dst: &mut Mat) -> Result<(), PreprocessError> {
         raw.validate()?;
-        // SAFETY: `validate` checked that `data` holds `height` rows of
-        // `step` bytes (the last one at least a full row). The Mat borrows the
+        // SAFETY: `validate` checked that `data` holds exactly `height` rows
+        // of `step` bytes, each at least a full row. The Mat borrows the
         // slice only inside this function, and OpenCV reads it as an input
         // and never writes to it.
         let src = unsafe {
@@ -396,16 +428,45 @@ mod tests {
         };
         assert!(matches!(
             pre.run(&truncated, &spec),
-            Err(PreprocessError::Truncated {
+            Err(PreprocessError::SizeMismatch {
                 got: 100,
                 expected: 300
             })
+        ));
+        // One byte too many is as wrong as one too few.
+        let long = vec![0u8; 301];
+        let too_long = RawImage {
+            data: &long,
+            ..truncated
+        };
+        assert!(matches!(
+            pre.run(&too_long, &spec),
+            Err(PreprocessError::SizeMismatch { got: 301, .. })
         ));
         assert!(matches!(
             Encoding::parse("yuv422"),
             Err(PreprocessError::UnsupportedEncoding(_))
         ));
         assert_eq!(Encoding::parse("bgr8").unwrap(), Encoding::Bgr8);
+    }
+
+    #[test]
+    fn uniform_frames_have_no_spread_and_textured_ones_do() {
+        for level in [0u8, 128, 255] {
+            let flat = vec![level; 64 * 48 * 3];
+            assert_eq!(brightness_spread(&RawImage::rgb8(64, 48, &flat)).unwrap(), 0.0);
+        }
+        let g = gradient(64, 48, 3);
+        assert!(brightness_spread(&RawImage::rgb8(64, 48, &g)).unwrap() > 20.0);
+        let bgra: Vec<u8> = (0..64 * 48).flat_map(|i| [(i % 64 * 4) as u8, 0, 0, 255]).collect();
+        let raw = RawImage {
+            width: 64,
+            height: 48,
+            step: 64 * 4,
+            encoding: Encoding::Bgra8,
+            data: &bgra,
+        };
+        assert!(brightness_spread(&raw).unwrap() > 10.0, "alpha is not brightness");
     }
 
     #[test]

@@ -15,17 +15,17 @@ pub struct QuadParams {
     /// Mass in kg.
     pub mass: f64,
     /// Diagonal of the inertia tensor in the body frame, kg m^2.
-    #[serde(with = "crate::plant::serde_na::vec3")]
+    #[serde(with = "crate::ibvs::serde_na::vec3")]
     pub inertia: Vector3<f64>,
     /// Linear drag coefficients per body axis, N/(m/s): the force is
     /// `-R diag(drag) R^T v` (drag acts in the body frame, where the
     /// airframe's shape makes it anisotropic).
-    #[serde(with = "crate::plant::serde_na::vec3")]
+    #[serde(with = "crate::ibvs::serde_na::vec3")]
     pub drag: Vector3<f64>,
     /// Gravitational acceleration, m/s^2 (acts along world -z).
     pub gravity: f64,
     /// Airframe bounding box (length, width, height) in m, for reference.
-    #[serde(with = "crate::plant::serde_na::vec3")]
+    #[serde(with = "crate::ibvs::serde_na::vec3")]
     pub size: Vector3<f64>,
     /// Radius of the sphere around the body centre used for collision
     /// checks against the wall and the floor, m.
@@ -34,7 +34,7 @@ pub struct QuadParams {
     pub max_thrust: f64,
     /// Largest body torque magnitude per axis, N m (keeps a badly tuned or
     /// saturated controller from spinning the model unphysically fast).
-    #[serde(with = "crate::plant::serde_na::vec3")]
+    #[serde(with = "crate::ibvs::serde_na::vec3")]
     pub max_torque: Vector3<f64>,
 }
 
@@ -74,16 +74,16 @@ impl QuadParams {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct QuadState {
     /// Position of the body centre in the world (ENU), m.
-    #[serde(with = "crate::plant::serde_na::vec3")]
+    #[serde(with = "crate::ibvs::serde_na::vec3")]
     pub position: Vector3<f64>,
     /// Velocity of the body centre in the world frame, m/s.
-    #[serde(with = "crate::plant::serde_na::vec3")]
+    #[serde(with = "crate::ibvs::serde_na::vec3")]
     pub velocity: Vector3<f64>,
     /// Attitude, body (FLU) -> world.
-    #[serde(with = "crate::plant::serde_na::unit_quat")]
+    #[serde(with = "crate::ibvs::serde_na::unit_quat")]
     pub attitude: UnitQuaternion<f64>,
     /// Angular velocity in the body frame, rad/s.
-    #[serde(with = "crate::plant::serde_na::vec3")]
+    #[serde(with = "crate::ibvs::serde_na::vec3")]
     pub angular_velocity: Vector3<f64>,
 }
 

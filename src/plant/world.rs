@@ -17,9 +17,11 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::texture::{self, Texture, Wrap};
+use super::texgen;
+use super::texture::{Texture, Wrap};
 use super::PlantError;
 use crate::ibvs::camera::PinholeCamera;
+pub use crate::ibvs::target::TargetGeometry;
 
 /// Which test world.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -82,46 +84,6 @@ impl FromStr for WorldKind {
                 name: s,
                 expected: "ideal, occlusion, illumination, markers, clutter, background",
             })
-    }
-}
-
-/// The planar target on the wall: a `width` (along world x) by `height`
-/// (along world z) rectangle centred at `center`, in the plane y = 0.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct TargetGeometry {
-    #[serde(with = "crate::plant::serde_na::point3")]
-    pub center: Point3<f64>,
-    pub width: f64,
-    pub height: f64,
-}
-
-impl Default for TargetGeometry {
-    /// DESIGN section 2: 0.30 m x 0.20 m, centred at (0, 0, 1.0).
-    fn default() -> Self {
-        Self {
-            center: Point3::new(0.0, 0.0, 1.0),
-            width: 0.30,
-            height: 0.20,
-        }
-    }
-}
-
-impl TargetGeometry {
-    /// Corners in the target's own order: its printed top-left first, then
-    /// clockwise as seen by a viewer facing +y (TL, TR, BR, BL).
-    pub fn corners_world(&self) -> [Point3<f64>; 4] {
-        let (c, hw, hh) = (self.center, self.width / 2.0, self.height / 2.0);
-        [
-            Point3::new(c.x - hw, c.y, c.z + hh),
-            Point3::new(c.x + hw, c.y, c.z + hh),
-            Point3::new(c.x + hw, c.y, c.z - hh),
-            Point3::new(c.x - hw, c.y, c.z - hh),
-        ]
-    }
-
-    /// The corners in the camera optical frame, given wT_c.
-    pub fn corners_in_camera(&self, w_t_c: &Isometry3<f64>) -> [Point3<f64>; 4] {
-        self.corners_world().map(|p| w_t_c.inverse_transform_point(&p))
     }
 }
 
@@ -195,9 +157,9 @@ pub struct FloorSurface {
 /// with `w = 2 pi / period`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Occluder {
-    #[serde(with = "crate::plant::serde_na::point3")]
+    #[serde(with = "crate::ibvs::serde_na::point3")]
     pub base_center: Point3<f64>,
-    #[serde(with = "crate::plant::serde_na::vec3")]
+    #[serde(with = "crate::ibvs::serde_na::vec3")]
     pub half_extents: Vector3<f64>,
     /// Motion amplitude along x and z, m.
     pub amplitude: [f64; 2],
@@ -281,10 +243,10 @@ pub struct Lighting {
     pub diffuse: f32,
     /// Attenuation 1 / (1 + k d^2).
     pub attenuation: f32,
-    #[serde(with = "crate::plant::serde_na::point3")]
+    #[serde(with = "crate::ibvs::serde_na::point3")]
     pub light_position: Point3<f64>,
     /// The light drifts by `light_drift * sin(2 pi t / drift_period)`.
-    #[serde(with = "crate::plant::serde_na::vec3")]
+    #[serde(with = "crate::ibvs::serde_na::vec3")]
     pub light_drift: Vector3<f64>,
     pub drift_period: f64,
     pub specular: Option<Specular>,
@@ -390,27 +352,27 @@ fn cached_texture(
 
 fn target_tex() -> Arc<Texture> {
     static C: OnceLock<Arc<Texture>> = OnceLock::new();
-    Texture::cached(&C, || Texture::new(texture::target_texture(), Wrap::Clamp))
+    Texture::cached(&C, || Texture::new(texgen::target_texture(), Wrap::Clamp))
 }
 
 fn lookalike_tex() -> Arc<Texture> {
     static C: OnceLock<Arc<Texture>> = OnceLock::new();
-    cached_texture(&C, texture::generate_lookalike_texture, Wrap::Clamp)
+    cached_texture(&C, texgen::generate_lookalike_texture, Wrap::Clamp)
 }
 
 fn plain_wall_tex() -> Arc<Texture> {
     static C: OnceLock<Arc<Texture>> = OnceLock::new();
-    cached_texture(&C, texture::generate_plain_wall_texture, Wrap::Repeat)
+    cached_texture(&C, texgen::generate_plain_wall_texture, Wrap::Repeat)
 }
 
 fn brick_tex() -> Arc<Texture> {
     static C: OnceLock<Arc<Texture>> = OnceLock::new();
-    cached_texture(&C, texture::generate_brick_texture, Wrap::Repeat)
+    cached_texture(&C, texgen::generate_brick_texture, Wrap::Repeat)
 }
 
 fn floor_tex() -> Arc<Texture> {
     static C: OnceLock<Arc<Texture>> = OnceLock::new();
-    cached_texture(&C, texture::generate_floor_texture, Wrap::Repeat)
+    cached_texture(&C, texgen::generate_floor_texture, Wrap::Repeat)
 }
 
 /// Number of distinct poster designs.
@@ -420,7 +382,7 @@ fn poster_tex(i: u32) -> Arc<Texture> {
     static C: OnceLock<Vec<Arc<Texture>>> = OnceLock::new();
     let all = C.get_or_init(|| {
         (0..POSTER_DESIGNS as u32)
-            .map(|k| Arc::new(Texture::new(texture::generate_poster_texture(k), Wrap::Clamp)))
+            .map(|k| Arc::new(Texture::new(texgen::generate_poster_texture(k), Wrap::Clamp)))
             .collect()
     });
     Arc::clone(&all[i as usize % all.len()])
@@ -428,7 +390,7 @@ fn poster_tex(i: u32) -> Arc<Texture> {
 
 fn marker_tex(id: u32) -> Arc<Texture> {
     // Marker textures are tiny; no need to cache them.
-    Arc::new(Texture::new(texture::generate_marker_texture(id), Wrap::Clamp))
+    Arc::new(Texture::new(texgen::generate_marker_texture(id), Wrap::Clamp))
 }
 
 /// Side of a marker decal including its white margin, m (the black square
@@ -449,138 +411,29 @@ impl World {
     }
 
     fn build(kind: WorldKind, seed: Option<u64>) -> Self {
-        let mut j =
-            Jitter(seed.map(|s| ChaCha8Rng::seed_from_u64(s ^ (kind as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15))));
+        // The draw order below (wall, lighting, then the kind's extras) is
+        // what makes `with_seed` reproducible: do not reorder the calls.
+        let mut j = Jitter::for_world(kind, seed);
         let target = TargetGeometry::default();
-        let wall_tint = [
-            j.f(1.0, 0.9, 1.08) as f32,
-            j.f(1.0, 0.9, 1.08) as f32,
-            j.f(1.0, 0.9, 1.08) as f32,
-        ];
-        let (finish, wall_texture, tile) = if kind == WorldKind::Background {
-            (WallFinish::Brick, brick_tex(), texture::BRICK_TILE_METRES)
-        } else {
-            (WallFinish::Plain, plain_wall_tex(), texture::PLAIN_WALL_TILE_METRES)
-        };
-        // Brick courses are aligned so that a mortar joint does not run
-        // exactly along the target's edges in the canonical world.
-        let tile_offset = [j.f(0.03, 0.0, tile), j.f(0.02, 0.0, tile)];
-        let wall = WallSurface {
-            finish,
-            texture: wall_texture,
-            tile_metres: tile,
-            tile_offset,
-            tint: wall_tint,
-            half_width: 4.0,
-            height: 3.0,
-        };
+        let wall = wall_surface(kind, &mut j);
         let floor = FloorSurface {
             texture: floor_tex(),
-            tile_metres: texture::FLOOR_TILE_METRES,
+            tile_metres: texgen::FLOOR_TILE_METRES,
             tint: [1.0; 3],
         };
-        let mut lighting = Lighting {
-            ambient: j.f(0.65, 0.5, 0.75) as f32,
-            ..Lighting::default()
-        };
-        lighting.light_position += Vector3::new(j.f(0.0, -1.0, 1.0), j.f(0.0, -0.8, 0.8), j.f(0.0, -0.5, 0.3));
-
-        let mut decals = vec![Decal {
-            kind: DecalKind::Target,
-            center: [target.center.x, target.center.z],
-            size: [target.width, target.height],
-            texture: target_tex(),
-        }];
+        let mut lighting = room_lighting(&mut j);
+        let mut decals = vec![target_decal(&target)];
         let mut occluder = None;
         let mut effects = ImageEffects::default();
-
         match kind {
             WorldKind::Ideal | WorldKind::Background => {}
-            WorldKind::Occlusion => {
-                // A dark box 0.12 m wide swinging across the target's top
-                // edge every 20 s, 0.15 m in front of the wall: at the
-                // extremes of its swing it hides the TL or TR corner.
-                occluder = Some(Occluder {
-                    base_center: Point3::new(0.0, -0.15, 1.08),
-                    half_extents: Vector3::new(0.06, 0.05, 0.06),
-                    amplitude: [j.f(0.18, 0.14, 0.22), j.f(0.03, 0.0, 0.08)],
-                    period: j.f(20.0, 15.0, 25.0),
-                    phase: j.f(0.0, 0.0, 2.0 * PI),
-                    color: [70.0, 52.0, 40.0],
-                });
-            }
+            WorldKind::Occlusion => occluder = Some(swinging_occluder(&mut j)),
             WorldKind::Illumination => {
-                // A strong light near the drone's path: its mirror image puts
-                // a specular hotspot on or near the target along the whole
-                // flight, drifting with a 30 s period; the camera is
-                // over-exposed with a washed-out (low) contrast.
-                lighting.ambient = j.f(0.45, 0.35, 0.55) as f32;
-                lighting.diffuse = 0.7;
-                lighting.light_position = Point3::new(j.f(0.4, 0.1, 0.6), j.f(-1.5, -2.0, -1.0), j.f(1.3, 1.0, 1.6));
-                lighting.light_drift = Vector3::new(0.25, 0.0, 0.1);
-                lighting.drift_period = 30.0;
-                lighting.specular = Some(Specular {
-                    intensity: j.f(200.0, 140.0, 240.0) as f32,
-                    sigma: j.f(0.07, 0.05, 0.1),
-                });
-                effects = ImageEffects {
-                    exposure: j.f(1.25, 1.15, 1.45) as f32,
-                    exposure_wobble: 0.08,
-                    wobble_period: 17.0,
-                    contrast: j.f(0.6, 0.45, 0.75) as f32,
-                    contrast_pivot: 128.0,
-                    brightness: 0.0,
-                };
+                add_hotspot_light(&mut lighting, &mut j);
+                effects = over_exposure(&mut j);
             }
-            WorldKind::Markers => {
-                // Six markers framing the target, like the authors' earlier
-                // marker-based setup; all visible from the goal pose.
-                let slots = [
-                    (-0.31, 1.13),
-                    (0.31, 1.13),
-                    (-0.31, 0.87),
-                    (0.31, 0.87),
-                    (-0.05, 1.22),
-                    (0.10, 0.78),
-                ];
-                for (i, (x, z)) in slots.iter().enumerate() {
-                    let id = j.index(i as u32 + 1, 1000);
-                    let d = Decal {
-                        kind: DecalKind::Marker(id),
-                        center: [x + j.f(0.0, -0.03, 0.03), z + j.f(0.0, -0.02, 0.02)],
-                        size: [MARKER_SIZE, MARKER_SIZE],
-                        texture: marker_tex(id),
-                    };
-                    push_if_clear(&mut decals, d);
-                }
-            }
-            WorldKind::Clutter => {
-                // Five prints of the target's size around it; the look-alike
-                // sits right beside it.
-                let slots = [(-0.40, 1.0), (0.40, 1.04), (0.0, 1.30), (-0.26, 0.70), (0.30, 0.72)];
-                let mut designs: Vec<u32> = vec![u32::MAX, 0, 1, 2, 3];
-                for i in (1..designs.len()).rev() {
-                    let k = j.index(i as u32, i as u32 + 1) as usize;
-                    designs.swap(i, k);
-                }
-                for d in designs.iter_mut().filter(|d| **d != u32::MAX) {
-                    *d = j.index(*d, POSTER_DESIGNS as u32);
-                }
-                for ((x, z), design) in slots.iter().zip(designs) {
-                    let (kind, texture) = if design == u32::MAX {
-                        (DecalKind::Lookalike, lookalike_tex())
-                    } else {
-                        (DecalKind::Poster(design), poster_tex(design))
-                    };
-                    let d = Decal {
-                        kind,
-                        center: [x + j.f(0.0, -0.04, 0.04), z + j.f(0.0, -0.03, 0.03)],
-                        size: [target.width, target.height],
-                        texture,
-                    };
-                    push_if_clear(&mut decals, d);
-                }
-            }
+            WorldKind::Markers => place_markers(&mut decals, &mut j),
+            WorldKind::Clutter => place_clutter(&mut decals, &target, &mut j),
         }
         Self {
             kind,
@@ -623,11 +476,175 @@ impl World {
     }
 }
 
+// ------------------------------------------------------------ world parts
+//
+// Each helper below builds one part of a world. Those taking a `Jitter`
+// draw from it in the order written; `World::build` calls them in a fixed
+// order, so a seed always gives the same world.
+
+/// The wall: brick for the background world, plain paint otherwise, with
+/// a jittered tint and tiling offset.
+fn wall_surface(kind: WorldKind, j: &mut Jitter) -> WallSurface {
+    let wall_tint = [
+        j.f(1.0, 0.9, 1.08) as f32,
+        j.f(1.0, 0.9, 1.08) as f32,
+        j.f(1.0, 0.9, 1.08) as f32,
+    ];
+    let (finish, wall_texture, tile) = if kind == WorldKind::Background {
+        (WallFinish::Brick, brick_tex(), texgen::BRICK_TILE_METRES)
+    } else {
+        (WallFinish::Plain, plain_wall_tex(), texgen::PLAIN_WALL_TILE_METRES)
+    };
+    // Brick courses are aligned so that a mortar joint does not run
+    // exactly along the target's edges in the canonical world.
+    let tile_offset = [j.f(0.03, 0.0, tile), j.f(0.02, 0.0, tile)];
+    WallSurface {
+        finish,
+        texture: wall_texture,
+        tile_metres: tile,
+        tile_offset,
+        tint: wall_tint,
+        half_width: 4.0,
+        height: 3.0,
+    }
+}
+
+/// The default room light with a jittered ambient level and position.
+fn room_lighting(j: &mut Jitter) -> Lighting {
+    let mut lighting = Lighting {
+        ambient: j.f(0.65, 0.5, 0.75) as f32,
+        ..Lighting::default()
+    };
+    lighting.light_position += Vector3::new(j.f(0.0, -1.0, 1.0), j.f(0.0, -0.8, 0.8), j.f(0.0, -0.5, 0.3));
+    lighting
+}
+
+/// The target print itself (always `decals[0]`).
+fn target_decal(target: &TargetGeometry) -> Decal {
+    Decal {
+        kind: DecalKind::Target,
+        center: [target.center.x, target.center.z],
+        size: [target.width, target.height],
+        texture: target_tex(),
+    }
+}
+
+/// Occlusion world: a dark box 0.12 m wide swinging across the target's
+/// top edge every 20 s, 0.15 m in front of the wall: at the extremes of
+/// its swing it hides the TL or TR corner.
+fn swinging_occluder(j: &mut Jitter) -> Occluder {
+    Occluder {
+        base_center: Point3::new(0.0, -0.15, 1.08),
+        half_extents: Vector3::new(0.06, 0.05, 0.06),
+        amplitude: [j.f(0.18, 0.14, 0.22), j.f(0.03, 0.0, 0.08)],
+        period: j.f(20.0, 15.0, 25.0),
+        phase: j.f(0.0, 0.0, 2.0 * PI),
+        color: [70.0, 52.0, 40.0],
+    }
+}
+
+/// Illumination world: a strong light near the drone's path. Its mirror
+/// image puts a specular hotspot on or near the target along the whole
+/// flight, drifting with a 30 s period.
+fn add_hotspot_light(lighting: &mut Lighting, j: &mut Jitter) {
+    lighting.ambient = j.f(0.45, 0.35, 0.55) as f32;
+    lighting.diffuse = 0.7;
+    lighting.light_position = Point3::new(j.f(0.4, 0.1, 0.6), j.f(-1.5, -2.0, -1.0), j.f(1.3, 1.0, 1.6));
+    lighting.light_drift = Vector3::new(0.25, 0.0, 0.1);
+    lighting.drift_period = 30.0;
+    lighting.specular = Some(Specular {
+        intensity: j.f(200.0, 140.0, 240.0) as f32,
+        sigma: j.f(0.07, 0.05, 0.1),
+    });
+}
+
+/// Illumination world: the camera is over-exposed with a washed-out (low)
+/// contrast.
+fn over_exposure(j: &mut Jitter) -> ImageEffects {
+    ImageEffects {
+        exposure: j.f(1.25, 1.15, 1.45) as f32,
+        exposure_wobble: 0.08,
+        wobble_period: 17.0,
+        contrast: j.f(0.6, 0.45, 0.75) as f32,
+        contrast_pivot: 128.0,
+        brightness: 0.0,
+    }
+}
+
+/// Markers world: six markers framing the target, like the authors'
+/// earlier marker-based setup; all visible from the goal pose.
+fn place_markers(decals: &mut Vec<Decal>, j: &mut Jitter) {
+    let slots = [
+        (-0.31, 1.13),
+        (0.31, 1.13),
+        (-0.31, 0.87),
+        (0.31, 0.87),
+        (-0.05, 1.22),
+        (0.10, 0.78),
+    ];
+    for (i, (x, z)) in slots.iter().enumerate() {
+        let id = j.index(i as u32 + 1, 1000);
+        let d = Decal {
+            kind: DecalKind::Marker(id),
+            center: [x + j.f(0.0, -0.03, 0.03), z + j.f(0.0, -0.02, 0.02)],
+            size: [MARKER_SIZE, MARKER_SIZE],
+            texture: marker_tex(id),
+        };
+        push_if_clear(decals, d);
+    }
+}
+
+/// Marks the look-alike in [`clutter_designs`].
+const LOOKALIKE: u32 = u32::MAX;
+
+/// Clutter world: which print goes in each of the five slots, the
+/// look-alike ([`LOOKALIKE`]) or a poster design. Canonically the
+/// look-alike sits in the first slot, right beside the target; a seed
+/// shuffles the slots and picks the poster designs.
+fn clutter_designs(j: &mut Jitter) -> Vec<u32> {
+    let mut designs: Vec<u32> = vec![LOOKALIKE, 0, 1, 2, 3];
+    for i in (1..designs.len()).rev() {
+        let k = j.index(i as u32, i as u32 + 1) as usize;
+        designs.swap(i, k);
+    }
+    for d in designs.iter_mut().filter(|d| **d != LOOKALIKE) {
+        *d = j.index(*d, POSTER_DESIGNS as u32);
+    }
+    designs
+}
+
+/// Clutter world: five prints of the target's size around it, one of them
+/// the look-alike.
+fn place_clutter(decals: &mut Vec<Decal>, target: &TargetGeometry, j: &mut Jitter) {
+    let slots = [(-0.40, 1.0), (0.40, 1.04), (0.0, 1.30), (-0.26, 0.70), (0.30, 0.72)];
+    let designs = clutter_designs(j);
+    for ((x, z), design) in slots.iter().zip(designs) {
+        let (kind, texture) = if design == LOOKALIKE {
+            (DecalKind::Lookalike, lookalike_tex())
+        } else {
+            (DecalKind::Poster(design), poster_tex(design))
+        };
+        let d = Decal {
+            kind,
+            center: [x + j.f(0.0, -0.04, 0.04), z + j.f(0.0, -0.03, 0.03)],
+            size: [target.width, target.height],
+            texture,
+        };
+        push_if_clear(decals, d);
+    }
+}
+
 /// Draws the random parts of a seeded world; returns the canonical values
 /// when there is no seed.
 struct Jitter(Option<ChaCha8Rng>);
 
 impl Jitter {
+    /// The jitter of world `kind`: canonical values without a seed, else a
+    /// ChaCha8 stream seeded from both the seed and the kind.
+    fn for_world(kind: WorldKind, seed: Option<u64>) -> Self {
+        Jitter(seed.map(|s| ChaCha8Rng::seed_from_u64(s ^ (kind as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15))))
+    }
+
     /// Uniform in [lo, hi] when randomized, `canonical` otherwise.
     fn f(&mut self, canonical: f64, lo: f64, hi: f64) -> f64 {
         match self.0.as_mut() {
@@ -747,5 +764,161 @@ mod tests {
         assert_eq!(n, Vector3::new(0.0, -1.0, 0.0));
         assert!(ray_box(&o, &Vector3::new(0.0, -1.0, 0.0), &lo, &hi).is_none());
         assert!(ray_box(&o, &Vector3::new(1.0, 1.0, 0.0), &lo, &hi).is_none());
+    }
+}
+
+#[cfg(test)]
+mod regress_tmp {
+    use super::*;
+
+    fn old_build(kind: WorldKind, seed: Option<u64>) -> World {
+        let mut j =
+            Jitter(seed.map(|s| ChaCha8Rng::seed_from_u64(s ^ (kind as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15))));
+        let target = TargetGeometry::default();
+        let wall_tint = [
+            j.f(1.0, 0.9, 1.08) as f32,
+            j.f(1.0, 0.9, 1.08) as f32,
+            j.f(1.0, 0.9, 1.08) as f32,
+        ];
+        let (finish, wall_texture, tile) = if kind == WorldKind::Background {
+            (WallFinish::Brick, brick_tex(), texgen::BRICK_TILE_METRES)
+        } else {
+            (WallFinish::Plain, plain_wall_tex(), texgen::PLAIN_WALL_TILE_METRES)
+        };
+        let tile_offset = [j.f(0.03, 0.0, tile), j.f(0.02, 0.0, tile)];
+        let wall = WallSurface {
+            finish,
+            texture: wall_texture,
+            tile_metres: tile,
+            tile_offset,
+            tint: wall_tint,
+            half_width: 4.0,
+            height: 3.0,
+        };
+        let floor = FloorSurface {
+            texture: floor_tex(),
+            tile_metres: texgen::FLOOR_TILE_METRES,
+            tint: [1.0; 3],
+        };
+        let mut lighting = Lighting {
+            ambient: j.f(0.65, 0.5, 0.75) as f32,
+            ..Lighting::default()
+        };
+        lighting.light_position += Vector3::new(j.f(0.0, -1.0, 1.0), j.f(0.0, -0.8, 0.8), j.f(0.0, -0.5, 0.3));
+        let mut decals = vec![Decal {
+            kind: DecalKind::Target,
+            center: [target.center.x, target.center.z],
+            size: [target.width, target.height],
+            texture: target_tex(),
+        }];
+        let mut occluder = None;
+        let mut effects = ImageEffects::default();
+        match kind {
+            WorldKind::Ideal | WorldKind::Background => {}
+            WorldKind::Occlusion => {
+                occluder = Some(Occluder {
+                    base_center: Point3::new(0.0, -0.15, 1.08),
+                    half_extents: Vector3::new(0.06, 0.05, 0.06),
+                    amplitude: [j.f(0.18, 0.14, 0.22), j.f(0.03, 0.0, 0.08)],
+                    period: j.f(20.0, 15.0, 25.0),
+                    phase: j.f(0.0, 0.0, 2.0 * PI),
+                    color: [70.0, 52.0, 40.0],
+                });
+            }
+            WorldKind::Illumination => {
+                lighting.ambient = j.f(0.45, 0.35, 0.55) as f32;
+                lighting.diffuse = 0.7;
+                lighting.light_position = Point3::new(j.f(0.4, 0.1, 0.6), j.f(-1.5, -2.0, -1.0), j.f(1.3, 1.0, 1.6));
+                lighting.light_drift = Vector3::new(0.25, 0.0, 0.1);
+                lighting.drift_period = 30.0;
+                lighting.specular = Some(Specular {
+                    intensity: j.f(200.0, 140.0, 240.0) as f32,
+                    sigma: j.f(0.07, 0.05, 0.1),
+                });
+                effects = ImageEffects {
+                    exposure: j.f(1.25, 1.15, 1.45) as f32,
+                    exposure_wobble: 0.08,
+                    wobble_period: 17.0,
+                    contrast: j.f(0.6, 0.45, 0.75) as f32,
+                    contrast_pivot: 128.0,
+                    brightness: 0.0,
+                };
+            }
+            WorldKind::Markers => {
+                let slots = [
+                    (-0.31, 1.13),
+                    (0.31, 1.13),
+                    (-0.31, 0.87),
+                    (0.31, 0.87),
+                    (-0.05, 1.22),
+                    (0.10, 0.78),
+                ];
+                for (i, (x, z)) in slots.iter().enumerate() {
+                    let id = j.index(i as u32 + 1, 1000);
+                    let d = Decal {
+                        kind: DecalKind::Marker(id),
+                        center: [x + j.f(0.0, -0.03, 0.03), z + j.f(0.0, -0.02, 0.02)],
+                        size: [MARKER_SIZE, MARKER_SIZE],
+                        texture: marker_tex(id),
+                    };
+                    push_if_clear(&mut decals, d);
+                }
+            }
+            WorldKind::Clutter => {
+                let slots = [(-0.40, 1.0), (0.40, 1.04), (0.0, 1.30), (-0.26, 0.70), (0.30, 0.72)];
+                let mut designs: Vec<u32> = vec![u32::MAX, 0, 1, 2, 3];
+                for i in (1..designs.len()).rev() {
+                    let k = j.index(i as u32, i as u32 + 1) as usize;
+                    designs.swap(i, k);
+                }
+                for d in designs.iter_mut().filter(|d| **d != u32::MAX) {
+                    *d = j.index(*d, POSTER_DESIGNS as u32);
+                }
+                for ((x, z), design) in slots.iter().zip(designs) {
+                    let (kind, texture) = if design == u32::MAX {
+                        (DecalKind::Lookalike, lookalike_tex())
+                    } else {
+                        (DecalKind::Poster(design), poster_tex(design))
+                    };
+                    let d = Decal {
+                        kind,
+                        center: [x + j.f(0.0, -0.04, 0.04), z + j.f(0.0, -0.03, 0.03)],
+                        size: [target.width, target.height],
+                        texture,
+                    };
+                    push_if_clear(&mut decals, d);
+                }
+            }
+        }
+        World {
+            kind,
+            seed,
+            target,
+            wall,
+            floor,
+            decals,
+            occluder,
+            lighting,
+            effects,
+            backdrop: [[150.0, 158.0, 170.0], [95.0, 110.0, 135.0]],
+        }
+    }
+
+    #[test]
+    fn regress_tmp_build_is_unchanged() {
+        let mut n = 0;
+        for k in WorldKind::ALL {
+            for seed in std::iter::once(None).chain((0..300).map(Some)) {
+                let a = old_build(k, seed);
+                let b = World::build(k, seed);
+                assert_eq!(format!("{a:?}"), format!("{b:?}"), "{k} {seed:?}");
+                for (da, db) in a.decals.iter().zip(&b.decals) {
+                    assert!(da.texture.image() == db.texture.image());
+                }
+                assert!(Arc::ptr_eq(&a.wall.texture, &b.wall.texture));
+                n += 1;
+            }
+        }
+        eprintln!("regress_tmp: {n} worlds identical");
     }
 }

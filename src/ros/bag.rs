@@ -121,16 +121,17 @@ pub struct ReplayedStep {
     pub error_norm: Option<f64>,
 }
 
-/// Feeds every image of `image_topic` (and every camera_info of
-/// `info_topic`, in recording order) through a servo built from `params`,
-/// as `ibvs_node` does, and returns one step per image.
+/// Feeds every image of `image_topic` (sensor_msgs/Image or
+/// sensor_msgs/CompressedImage, told by the bag's own type) and every
+/// camera_info of `info_topic`, in recording order, through a servo built
+/// from `params`, as `ibvs_node` does, and returns one step per image.
 pub fn replay(
     path: &Path,
     params: &crate::servo::ServoParams,
     image_topic: &str,
     info_topic: &str,
 ) -> Result<Vec<ReplayedStep>, String> {
-    use rosrust_msg::sensor_msgs::{CameraInfo, Image};
+    use rosrust_msg::sensor_msgs::CameraInfo;
     let raw = read_raw(path, &[image_topic, info_topic]).map_err(|e| e.to_string())?;
     let config = params.to_config().map_err(|e| e.to_string())?;
     let mut core = crate::servo::ServoCore::new(config).map_err(|e| e.to_string())?;
@@ -140,17 +141,14 @@ pub fn replay(
         if m.topic == info_topic {
             let info: CameraInfo = decode_one(path, m).map_err(|e| e.to_string())?;
             // Rejected intrinsics keep the last good ones, as in the node.
-            let _ = core.set_camera(super::camera_from_info(&info));
+            if let Ok(lens) = super::calibration_from_info(&info).lens(params.rectified) {
+                let _ = core.set_lens(lens);
+            }
             continue;
         }
-        let image: Image = decode_one(path, m).map_err(|e| e.to_string())?;
-        let stamp = super::secs(&image.header.stamp);
-        let step = match super::raw_image(&image) {
-            Ok(r) => core.step(&r, stamp, &crate::servo::Measured::default()),
-            Err(e) => core.hover(stamp, crate::servo::ServoStatus::BadImage, e.to_string()),
-        };
+        let step = replay_image(path, m, &mut core)?;
         out.push(ReplayedStep {
-            stamp,
+            stamp: step.stamp,
             status: step.status as u8,
             command: step.command,
             corners: step.current_corners.iter().map(|v| finite(*v)).collect(),
@@ -158,4 +156,37 @@ pub fn replay(
         });
     }
     Ok(out)
+}
+
+/// One recorded image, raw or compressed, through the servo.
+fn replay_image(
+    path: &Path,
+    m: &RawBagMessage,
+    core: &mut crate::servo::ServoCore,
+) -> Result<crate::servo::ServoStep, String> {
+    use crate::perception::Frame;
+    use crate::servo::{Measured, ServoStatus};
+    use rosrust_msg::sensor_msgs::{CompressedImage, Image};
+    let frame = |stamp: f64, image| Frame {
+        stamp,
+        image: Some(image),
+        ground_truth: None,
+    };
+    if m.message_type == <CompressedImage as rosrust::Message>::msg_type() {
+        let msg: CompressedImage = decode_one(path, m).map_err(|e| e.to_string())?;
+        let stamp = super::secs(&msg.header.stamp);
+        let (w, h) = (core.camera().width, core.camera().height);
+        return Ok(
+            match crate::perception::compressed::decode_compressed(&msg.data, w, h) {
+                Ok(d) => core.step(&frame(stamp, d.raw()), &Measured::default()),
+                Err(e) => core.hover(stamp, ServoStatus::BadImage, e.to_string()),
+            },
+        );
+    }
+    let image: Image = decode_one(path, m).map_err(|e| e.to_string())?;
+    let stamp = super::secs(&image.header.stamp);
+    Ok(match super::raw_image(&image) {
+        Ok(r) => core.step(&frame(stamp, r), &Measured::default()),
+        Err(e) => core.hover(stamp, ServoStatus::BadImage, e.to_string()),
+    })
 }

@@ -1,40 +1,35 @@
-//! `ibvs_node`: bebop/image_raw -> bebop/cmd_vel, with ~state and
-//! ~debug_image. A thin shell: [`ServoCore`] does the work.
+//! `ibvs_node`: bebop/image_raw (or its compressed stream) -> bebop/cmd_vel,
+//! with ~state and ~debug_image. A thin shell: [`ServoShell`] holds the
+//! locking and the watchdog, [`crate::servo::ServoCore`] does the work.
 //!
 //! Safety, in order of precedence:
-//! - every command comes from [`ServoCore::step`], which saturates it and
-//!   returns the zero twist (hover) on any failure;
+//! - every command comes from [`crate::servo::ServoCore::step`], which
+//!   saturates it and returns the zero twist (hover) on any failure;
+//! - parameters of the wrong type or value stop the servo (hover, status
+//!   BAD_PARAMETER naming the parameter), never fall back to defaults;
 //! - a callback that panicked anyway publishes hover;
-//! - the watchdog publishes hover at `~watchdog_rate` while no image has
-//!   arrived for `~frame_timeout` (wall time, not /clock);
+//! - the watchdog publishes hover at `~watchdog_rate` while no frame has
+//!   been answered for `~frame_timeout` (wall time, not /clock), whether
+//!   no frame comes or one is stuck in processing;
 //! - SIGINT/SIGTERM publish hover before the node leaves.
 
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use rosrust_msg::deep_ibvs::ServoState;
 use rosrust_msg::geometry_msgs::Twist;
 use rosrust_msg::nav_msgs::Odometry;
-use rosrust_msg::sensor_msgs::{CameraInfo, Image};
+use rosrust_msg::sensor_msgs::{CameraInfo, CompressedImage, Image};
 use rosrust_msg::std_msgs::Header;
 
-use super::{camera_from_info, draw_servo_overlay, private_params, raw_image, secs, servo_state, twist};
-use crate::servo::{FrameWatchdog, Measured, ServoCore, ServoParams, ServoStatus, ServoStep};
-
-/// Odometry older than this is not used, s.
-const ODOM_MAX_AGE: Duration = Duration::from_millis(500);
-
-struct Shared {
-    core: Option<ServoCore>,
-    /// Why `core` is missing (bad parameters, missing model).
-    fault: String,
-    watchdog: FrameWatchdog,
-    odom: Option<(Measured, Instant)>,
-    /// Last header seen, for the watchdog's states.
-    frame_id: String,
-}
+use super::shell::{Outputs, ServoShell};
+use super::{calibration_from_info, draw_servo_overlay, private_params, raw_image, secs, servo_state, twist};
+use crate::perception::compressed::decode_compressed;
+use crate::perception::Frame;
+use crate::servo::params::{ImageTransport, NodeTiming};
+use crate::servo::{Measured, ServoCore, ServoParams, ServoStatus, ServoStep};
 
 struct Publishers {
     cmd: rosrust::Publisher<Twist>,
@@ -42,54 +37,26 @@ struct Publishers {
     debug: Option<rosrust::Publisher<Image>>,
 }
 
-impl Publishers {
-    fn hover(&self, step: &ServoStep, frame_id: &str) {
-        let header = Header {
-            stamp: rosrust::now(),
-            frame_id: frame_id.to_string(),
-            ..Default::default()
-        };
-        if let Err(e) = self.cmd.send(twist(&[0.0; 4])) {
+/// The publishers with the header of the frame being answered.
+struct FrameOutputs<'a> {
+    pubs: &'a Publishers,
+    header: Header,
+}
+
+impl Outputs for FrameOutputs<'_> {
+    fn command(&self, fields: &[f64; 4]) {
+        if let Err(e) = self.pubs.cmd.send(twist(fields)) {
             rosrust::ros_err_throttle!(1.0, "cannot publish cmd_vel: {e}");
         }
-        let _ = self.state.send(servo_state(step, header, f64::NAN));
+    }
+
+    fn state(&self, step: &ServoStep, image_age: f64) {
+        log_step(step);
+        let _ = self.pubs.state.send(servo_state(step, self.header.clone(), image_age));
     }
 }
 
-fn measured(shared: &Shared, now: Instant) -> Measured {
-    match shared.odom {
-        Some((m, at)) if now.saturating_duration_since(at) <= ODOM_MAX_AGE => m,
-        _ => Measured::default(),
-    }
-}
-
-fn on_image(shared: &Mutex<Shared>, pubs: &Publishers, msg: &Image) {
-    let arrived = Instant::now();
-    let age = secs(&rosrust::now()) - secs(&msg.header.stamp);
-    let mut guard = match shared.lock() {
-        Ok(g) => g,
-        Err(poisoned) => poisoned.into_inner(),
-    };
-    let shared = &mut *guard;
-    shared.watchdog.frame_arrived(arrived);
-    shared.frame_id = msg.header.frame_id.clone();
-    let m = measured(shared, arrived);
-    let stamp = secs(&msg.header.stamp);
-    let step = match shared.core.as_mut() {
-        None => ServoStep::hover(
-            stamp,
-            ServoStatus::NoCameraInfo,
-            shared.fault.clone(),
-            &[nalgebra::Point2::origin(); 4],
-        ),
-        Some(core) => match raw_image(msg) {
-            Ok(raw) => core.step(&raw, stamp, &m),
-            Err(e) => core.hover(stamp, ServoStatus::BadImage, e.to_string()),
-        },
-    };
-    if let Err(e) = pubs.cmd.send(twist(&step.command)) {
-        rosrust::ros_err_throttle!(1.0, "cannot publish cmd_vel: {e}");
-    }
+fn log_step(step: &ServoStep) {
     match step.status {
         ServoStatus::BadImage => {
             rosrust::ros_err_throttle!(1.0, "bad image, hovering: {}", step.status_text);
@@ -100,6 +67,12 @@ fn on_image(shared: &Mutex<Shared>, pubs: &Publishers, msg: &Image) {
         ServoStatus::LawError => {
             rosrust::ros_warn_throttle!(1.0, "law failed, hovering: {}", step.status_text);
         }
+        ServoStatus::BadParameter => {
+            rosrust::ros_err_throttle!(2.0, "servo not running, hovering: {}", step.status_text);
+        }
+        ServoStatus::NoFrame if step.status_text.starts_with("processing took") => {
+            rosrust::ros_warn_throttle!(1.0, "{}", step.status_text);
+        }
         _ => {}
     }
     if step.stamp_went_back {
@@ -108,19 +81,57 @@ fn on_image(shared: &Mutex<Shared>, pubs: &Publishers, msg: &Image) {
             "image stamps went backwards (a bag on loop?): carrying on from this frame"
         );
     }
-    let _ = pubs.state.send(servo_state(&step, msg.header.clone(), age));
-    if let Some(debug) = &pubs.debug {
+}
+
+fn on_image(shell: &ServoShell, pubs: &Publishers, msg: &Image) {
+    let age = secs(&rosrust::now()) - secs(&msg.header.stamp);
+    let frame = raw_image(msg).map(|raw| Frame {
+        stamp: secs(&msg.header.stamp),
+        image: Some(raw),
+        ground_truth: None,
+    });
+    let outputs = FrameOutputs {
+        pubs,
+        header: msg.header.clone(),
+    };
+    let step = shell.on_frame(frame.map_err(|e| e.to_string()), age, &outputs);
+    // Only a frame the servo accepted is worth converting for rviz: a
+    // rejected one may lie about its size (up to gigabytes).
+    if let (Some(debug), true) = (&pubs.debug, step.status.is_servoing()) {
         if debug.subscriber_count() > 0 {
             if let Ok(raw) = raw_image(msg) {
-                publish_debug(debug, msg, &raw, &step);
+                publish_debug(debug, &msg.header, &raw, &step);
             }
+        }
+    }
+}
+
+fn on_compressed(shell: &ServoShell, pubs: &Publishers, msg: &CompressedImage) {
+    let age = secs(&rosrust::now()) - secs(&msg.header.stamp);
+    let (w, h) = shell
+        .with_servo(|s| (s.camera().width, s.camera().height))
+        .unwrap_or((0, 0));
+    let decoded = decode_compressed(&msg.data, w, h).map_err(|e| format!("{} ({})", e, msg.format));
+    let frame = decoded.as_ref().map(|d| Frame {
+        stamp: secs(&msg.header.stamp),
+        image: Some(d.raw()),
+        ground_truth: None,
+    });
+    let outputs = FrameOutputs {
+        pubs,
+        header: msg.header.clone(),
+    };
+    let step = shell.on_frame(frame.map_err(|e| e.clone()), age, &outputs);
+    if let (Some(debug), true, Ok(d)) = (&pubs.debug, step.status.is_servoing(), &decoded) {
+        if debug.subscriber_count() > 0 {
+            publish_debug(debug, &msg.header, &d.raw(), &step);
         }
     }
 }
 
 fn publish_debug(
     debug: &rosrust::Publisher<Image>,
-    msg: &Image,
+    header: &Header,
     raw: &crate::perception::preprocess::RawImage<'_>,
     step: &ServoStep,
 ) {
@@ -133,7 +144,7 @@ fn publish_debug(
     let mut data = bytes.to_vec();
     draw_servo_overlay(&mut data, raw.width, raw.height, step);
     let _ = debug.send(Image {
-        header: msg.header.clone(),
+        header: header.clone(),
         height: raw.height,
         width: raw.width,
         encoding: "rgb8".into(),
@@ -143,40 +154,144 @@ fn publish_debug(
     });
 }
 
-fn on_camera_info(shared: &Mutex<Shared>, msg: &CameraInfo) {
-    let mut guard = match shared.lock() {
-        Ok(g) => g,
-        Err(poisoned) => poisoned.into_inner(),
-    };
-    let Some(core) = guard.core.as_mut() else { return };
-    match core.set_camera(camera_from_info(msg)) {
-        Ok(true) => {
-            rosrust::ros_info!("intrinsics from camera_info: {:?}", core.camera());
-        }
-        Ok(false) => {}
+fn on_camera_info(shell: &ServoShell, rectified: bool, msg: &CameraInfo) {
+    let lens = match calibration_from_info(msg).lens(rectified) {
+        Ok(lens) => lens,
         Err(e) => {
             rosrust::ros_err_throttle!(5.0, "camera_info rejected, keeping the last intrinsics: {e}");
+            return;
         }
+    };
+    match shell.set_lens(lens) {
+        Some(Ok(true)) => {
+            rosrust::ros_info!("intrinsics from camera_info: {:?}", lens);
+        }
+        Some(Err(e)) => {
+            rosrust::ros_err_throttle!(5.0, "camera_info rejected, keeping the last intrinsics: {e}");
+        }
+        _ => {}
     }
 }
 
-fn on_odom(shared: &Mutex<Shared>, msg: &Odometry) {
+fn on_odom(shell: &ServoShell, msg: &Odometry) {
     let q = &msg.pose.pose.orientation;
     let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q.w, q.x, q.y, q.z));
     let (roll, pitch, _) = q.euler_angles();
     // Odometry twist is in the child (body) frame; the heading frame is the
     // body frame levelled, which for small tilts is the same.
     let v = &msg.twist.twist.linear;
-    let m = Measured {
-        roll,
-        pitch,
-        velocity: Some([v.x, v.y]),
+    shell.on_odom(
+        Measured {
+            roll,
+            pitch,
+            velocity: Some([v.x, v.y]),
+        },
+        Instant::now(),
+    );
+}
+
+/// The parameters, checked; any error stops the servo (with the reason)
+/// rather than flying on defaults.
+fn load_servo() -> (ServoParams, Result<ServoCore, (ServoStatus, String)>) {
+    let params = match ServoParams::from_json_map(private_params()) {
+        Ok((params, unknown)) => {
+            for key in unknown {
+                rosrust::ros_warn!("unknown parameter ~{key} (ignored)");
+            }
+            params
+        }
+        Err(e) => {
+            rosrust::ros_err!("servo not started, hovering: {e}");
+            return (ServoParams::default(), Err((ServoStatus::BadParameter, e.to_string())));
+        }
     };
-    if [roll, pitch, v.x, v.y].iter().all(|x| x.is_finite()) {
-        if let Ok(mut g) = shared.lock() {
-            g.odom = Some((m, Instant::now()));
+    let servo = params
+        .timing()
+        .and_then(|_| params.to_config())
+        .and_then(ServoCore::new);
+    match servo {
+        Ok(core) => {
+            let c = core.config();
+            rosrust::ros_info!(
+                "servo ready: detector {:?}, model {}, gain {:?}, convention {:?}, transport {:?}",
+                c.detector,
+                c.model.display(),
+                c.law.gain,
+                c.convention,
+                params.image_transport
+            );
+            (params, Ok(core))
+        }
+        Err(e) => {
+            rosrust::ros_err!("servo not started, hovering: {e}");
+            (
+                params,
+                Err((ServoStatus::BadParameter, format!("servo not started: {e}"))),
+            )
         }
     }
+}
+
+fn advertise(params: &ServoParams) -> Result<Publishers, rosrust::error::Error> {
+    Ok(Publishers {
+        cmd: rosrust::publish("bebop/cmd_vel", 1)?,
+        state: rosrust::publish("~state", 10)?,
+        debug: if params.publish_debug_image {
+            Some(rosrust::publish("~debug_image", 1)?)
+        } else {
+            None
+        },
+    })
+}
+
+/// Subscriptions live as long as the returned handles.
+fn subscribe(
+    params: &ServoParams,
+    shell: &Arc<ServoShell>,
+    pubs: &Arc<Publishers>,
+) -> Result<Vec<rosrust::Subscriber>, rosrust::error::Error> {
+    let mut subs = Vec::new();
+    let guard_hover = |pubs: &Publishers, what: &str| {
+        let _ = pubs.cmd.send(twist(&[0.0; 4]));
+        rosrust::ros_err!("{what} callback panicked: hover published");
+    };
+    let (s, p) = (shell.clone(), pubs.clone());
+    subs.push(match params.image_transport {
+        ImageTransport::Raw => rosrust::subscribe("bebop/image_raw", 1, move |msg: Image| {
+            if catch_unwind(AssertUnwindSafe(|| on_image(&s, &p, &msg))).is_err() {
+                guard_hover(&p, "image");
+            }
+        })?,
+        ImageTransport::Compressed => {
+            rosrust::subscribe("bebop/image_raw/compressed", 1, move |msg: CompressedImage| {
+                if catch_unwind(AssertUnwindSafe(|| on_compressed(&s, &p, &msg))).is_err() {
+                    guard_hover(&p, "compressed image");
+                }
+            })?
+        }
+    });
+    let (s, rectified) = (shell.clone(), params.rectified);
+    subs.push(rosrust::subscribe("bebop/camera_info", 1, move |msg: CameraInfo| {
+        let _ = catch_unwind(AssertUnwindSafe(|| on_camera_info(&s, rectified, &msg)));
+    })?);
+    if params.use_odom {
+        let s = shell.clone();
+        subs.push(rosrust::subscribe("bebop/odom", 1, move |msg: Odometry| {
+            let _ = catch_unwind(AssertUnwindSafe(|| on_odom(&s, &msg)));
+        })?);
+    }
+    Ok(subs)
+}
+
+/// The node's timing, or a safe one (70 ms, 50 Hz) when the parameters
+/// are bad: the watchdog must run even then.
+fn timing_or_safe(params: &ServoParams) -> NodeTiming {
+    params.timing().unwrap_or_else(|_| {
+        ServoParams::default().timing().unwrap_or(NodeTiming {
+            frame_timeout: Duration::from_millis(70),
+            watchdog_period: Duration::from_millis(20),
+        })
+    })
 }
 
 /// Runs the node until SIGINT/SIGTERM or the master shuts it down.
@@ -192,111 +307,43 @@ pub fn main() -> i32 {
             rosrust::ros_warn!("no SIGINT handler ({e}): hover on exit is not guaranteed");
         }
     }
-    let (params, unknown) = match ServoParams::from_json_map(private_params()) {
-        Ok(p) => p,
-        Err(e) => {
-            rosrust::ros_err!("{e}; using the defaults");
-            (ServoParams::default(), Vec::new())
-        }
-    };
-    for key in unknown {
-        rosrust::ros_warn!("unknown parameter ~{key} (ignored)");
-    }
-    let (core, fault) = match params.to_config().and_then(ServoCore::new) {
-        Ok(core) => {
-            rosrust::ros_info!(
-                "servo ready: detector {:?}, model {}, gain {:?}, convention {:?}",
-                core.config().detector,
-                core.config().model.display(),
-                core.config().law.gain,
-                core.config().convention
-            );
-            (Some(core), String::new())
-        }
-        Err(e) => {
-            rosrust::ros_err!("servo cannot start, hovering: {e}");
-            (None, format!("servo cannot start: {e}"))
-        }
-    };
-    let shared = Arc::new(Mutex::new(Shared {
-        core,
-        fault,
-        watchdog: FrameWatchdog::new(params.frame_timeout.max(0.01)),
-        odom: None,
-        frame_id: String::new(),
-    }));
-    let pubs = match (|| -> Result<Publishers, rosrust::error::Error> {
-        Ok(Publishers {
-            cmd: rosrust::publish("bebop/cmd_vel", 1)?,
-            state: rosrust::publish("~state", 10)?,
-            debug: if params.publish_debug_image {
-                Some(rosrust::publish("~debug_image", 1)?)
-            } else {
-                None
-            },
-        })
-    })() {
+    let (params, servo) = load_servo();
+    let shell = Arc::new(ServoShell::new(servo, timing_or_safe(&params)));
+    let pubs = match advertise(&params) {
         Ok(p) => Arc::new(p),
         Err(e) => {
             eprintln!("ibvs_node: cannot advertise: {e}");
             return 1;
         }
     };
-    let image_sub = {
-        let (shared, pubs) = (shared.clone(), pubs.clone());
-        rosrust::subscribe("bebop/image_raw", 1, move |msg: Image| {
-            if catch_unwind(AssertUnwindSafe(|| on_image(&shared, &pubs, &msg))).is_err() {
-                let _ = pubs.cmd.send(twist(&[0.0; 4]));
-                rosrust::ros_err!("image callback panicked: hover published");
-            }
-        })
-    };
-    let info_sub = {
-        let shared = shared.clone();
-        rosrust::subscribe("bebop/camera_info", 1, move |msg: CameraInfo| {
-            let _ = catch_unwind(AssertUnwindSafe(|| on_camera_info(&shared, &msg)));
-        })
-    };
-    let odom_sub = if params.use_odom {
-        let shared = shared.clone();
-        Some(rosrust::subscribe("bebop/odom", 1, move |msg: Odometry| {
-            let _ = catch_unwind(AssertUnwindSafe(|| on_odom(&shared, &msg)));
-        }))
-    } else {
-        None
-    };
-    let (image_sub, info_sub) = match (image_sub, info_sub) {
-        (Ok(a), Ok(b)) => (a, b),
-        (Err(e), _) | (_, Err(e)) => {
+    let subs = match subscribe(&params, &shell, &pubs) {
+        Ok(s) => s,
+        Err(e) => {
             eprintln!("ibvs_node: cannot subscribe: {e}");
             return 1;
         }
     };
-    let period = Duration::from_secs_f64(1.0 / params.watchdog_rate.clamp(10.0, 1000.0));
+    let period = shell.timing().watchdog_period;
     while rosrust::is_ok() && !stop.load(Ordering::SeqCst) {
         std::thread::sleep(period);
-        let now = Instant::now();
-        let (expired, step, frame_id) = {
-            let g = match shared.lock() {
-                Ok(g) => g,
-                Err(poisoned) => poisoned.into_inner(),
-            };
-            let (stamp, text) = (secs(&rosrust::now()), "no image within ~frame_timeout");
-            let step = match &g.core {
-                Some(core) => core.hover(stamp, ServoStatus::NoFrame, text),
-                None => ServoStep::hover(stamp, ServoStatus::NoFrame, text, &[nalgebra::Point2::origin(); 4]),
-            };
-            (g.watchdog.expired(now), step, g.frame_id.clone())
+        let now = rosrust::now();
+        let outputs = FrameOutputs {
+            pubs: &pubs,
+            header: Header {
+                stamp: now,
+                ..Header::default()
+            },
         };
-        if expired {
-            rosrust::ros_warn_throttle!(2.0, "no image for {:?}: hovering", params.frame_timeout);
-            pubs.hover(&step, &frame_id);
+        if shell.watchdog_tick(Instant::now(), secs(&now), &outputs) {
+            rosrust::ros_warn_throttle!(
+                2.0,
+                "no frame answered within {:?}: hovering",
+                shell.timing().frame_timeout
+            );
         }
     }
     // Stop image processing first, so no late command follows the hover.
-    drop(image_sub);
-    drop(info_sub);
-    drop(odom_sub);
+    drop(subs);
     for _ in 0..3 {
         let _ = pubs.cmd.send(twist(&[0.0; 4]));
         std::thread::sleep(Duration::from_millis(20));

@@ -9,6 +9,7 @@
 pub mod bag;
 pub mod ibvs_node;
 pub mod plant_node;
+pub mod shell;
 
 use std::time::{SystemTime, UNIX_EPOCH};
 
@@ -20,7 +21,7 @@ use rosrust_msg::std_msgs::Header;
 
 use crate::ibvs::PinholeCamera;
 use crate::perception::preprocess::{Encoding, PreprocessError, RawImage};
-use crate::servo::ServoStep;
+use crate::servo::{CameraCalibration, ServoStep};
 
 /// A ROS time from seconds (negative or non-finite: zero).
 pub fn time_from_secs(t: f64) -> rosrust::Time {
@@ -54,15 +55,16 @@ pub fn raw_image(msg: &Image) -> Result<RawImage<'_>, PreprocessError> {
     })
 }
 
-/// The intrinsics of a sensor_msgs/CameraInfo (from K); validated by the caller.
-pub fn camera_from_info(info: &CameraInfo) -> PinholeCamera {
-    PinholeCamera {
+/// The fields of a sensor_msgs/CameraInfo the servo reads; checked by
+/// [`CameraCalibration::lens`].
+pub fn calibration_from_info(info: &CameraInfo) -> CameraCalibration {
+    CameraCalibration {
         width: info.width,
         height: info.height,
-        fx: info.K[0],
-        fy: info.K[4],
-        cx: info.K[2],
-        cy: info.K[5],
+        distortion_model: info.distortion_model.clone(),
+        d: info.D.clone(),
+        k: info.K,
+        p: info.P,
     }
 }
 

@@ -8,6 +8,7 @@
 //! `~real_time_factor`; a command older than the onboard timeout (0.2 s)
 //! makes the simulated drone hover, as the real driver does.
 
+use std::ops::RangeInclusive;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -16,7 +17,7 @@ use nalgebra::Vector3;
 use rosrust_msg::geometry_msgs::{PoseStamped, Twist};
 use rosrust_msg::nav_msgs::{Odometry, Path};
 use rosrust_msg::rosgraph_msgs::Clock;
-use rosrust_msg::sensor_msgs::Image;
+use rosrust_msg::sensor_msgs::{CameraInfo, Image};
 use rosrust_msg::std_msgs::{ColorRGBA, Empty, Header};
 use rosrust_msg::tf2_msgs::TFMessage;
 use rosrust_msg::visualization_msgs::Marker;
@@ -57,7 +58,7 @@ impl Default for PlantParams {
     /// (-1, -2.5, 1.5) facing the wall, 30 Hz camera, velocity convention,
     /// real time.
     fn default() -> Self {
-        let start = crate::sim::Pose4::paper_start();
+        let start = crate::ibvs::Pose4::paper_start();
         Self {
             world: "ideal".into(),
             world_seed: 0,
@@ -120,9 +121,26 @@ impl PlantParams {
             convention,
             frame_period: 1.0 / positive("frame_rate", self.frame_rate)?,
             physics_dt: 1.0 / positive("physics_rate", self.physics_rate)?,
-            real_time_factor: positive("real_time_factor", self.real_time_factor)?,
+            real_time_factor: real_time_factor(self.real_time_factor)?,
             start: QuadState::hovering_at(Vector3::new(x, y, z), yaw),
         })
+    }
+}
+
+/// The accepted `~real_time_factor`s: slower than 1/100 or faster than 100x
+/// real time is a typo, and would make the pacing's wall times absurd.
+pub const REAL_TIME_FACTOR_RANGE: RangeInclusive<f64> = 0.01..=100.0;
+
+/// Checks `~real_time_factor` against [`REAL_TIME_FACTOR_RANGE`] (NaN fails).
+fn real_time_factor(v: f64) -> Result<f64, String> {
+    if REAL_TIME_FACTOR_RANGE.contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!(
+            "~real_time_factor must be in [{}, {}], got {v}",
+            REAL_TIME_FACTOR_RANGE.start(),
+            REAL_TIME_FACTOR_RANGE.end()
+        ))
     }
 }
 
@@ -166,13 +184,11 @@ pub fn main() -> i32 {
     }
 }
 
+/// The simulation loop: one physics step per tick, the camera frame's
+/// messages every `frame_period` of simulated time, paced to the wall clock.
 fn run(params: &PlantParams, setup: &PlantSetup, sim_time: bool) -> Result<(), rosrust::error::Error> {
     let camera = PinholeCamera::paper();
     let mount = CameraMount::default();
-    let renderer = Renderer::new(RenderConfig {
-        camera,
-        ..RenderConfig::default()
-    });
     let make_plant = || {
         Plant::new(
             QuadParams::default(),
@@ -182,37 +198,11 @@ fn run(params: &PlantParams, setup: &PlantSetup, sim_time: bool) -> Result<(), r
         )
         .with_camera_mount(mount)
     };
-    let plant = Arc::new(Mutex::new(make_plant()));
-    let latest_cmd: Arc<Mutex<Option<BodyCommand>>> = Arc::new(Mutex::new(None));
-    let reset = Arc::new(AtomicBool::new(false));
-
-    let image_pub = rosrust::publish::<Image>("bebop/image_raw", 2)?;
-    let info_pub = rosrust::publish("bebop/camera_info", 2)?;
-    let odom_pub = rosrust::publish::<Odometry>("bebop/odom", 10)?;
-    let tf_pub = rosrust::publish::<TFMessage>("/tf", 10)?;
-    let path_pub = rosrust::publish::<Path>("~path", 1)?;
-    let target_pub = rosrust::publish::<Marker>("~target", 1)?;
-    let clock_pub = if sim_time {
-        Some(rosrust::publish::<Clock>("/clock", 10)?)
-    } else {
-        None
-    };
-    let _cmd_sub = {
-        let latest = latest_cmd.clone();
-        rosrust::subscribe("bebop/cmd_vel", 1, move |msg: Twist| {
-            let [vx, vy, vz, wz] = twist_fields(&msg);
-            if let Ok(mut c) = latest.lock() {
-                *c = Some(BodyCommand::new(vx, vy, vz, wz));
-            }
-        })?
-    };
-    let _reset_sub = {
-        let reset = reset.clone();
-        rosrust::subscribe("bebop/reset", 1, move |_: Empty| reset.store(true, Ordering::SeqCst))?
-    };
-    let mut image = RgbImage::new(camera.width, camera.height);
-    let mut path = Path::default();
-    let wall_start = Instant::now();
+    let mut plant = make_plant();
+    let mut out = FrameOutput::new(params, camera, mount, Publishers::advertise(sim_time)?);
+    let inbox = Inbox::default();
+    let _subscribers = inbox.subscribe()?;
+    let pacer = Pacer::start(setup.real_time_factor);
     let mut sim_offset = 0.0;
     let mut next_frame = 0.0;
     let mut crashed_reported = false;
@@ -225,96 +215,252 @@ fn run(params: &PlantParams, setup: &PlantSetup, sim_time: bool) -> Result<(), r
         if sim_time { ", publishing /clock" } else { "" }
     );
     while rosrust::is_ok() {
-        let mut p = match plant.lock() {
-            Ok(p) => p,
-            Err(poisoned) => poisoned.into_inner(),
-        };
-        if reset.swap(false, Ordering::SeqCst) {
-            sim_offset += p.time();
-            *p = make_plant();
+        if inbox.take_reset() {
+            sim_offset += plant.time();
+            plant = make_plant();
             next_frame = 0.0;
-            path.poses.clear();
+            out.path.poses.clear();
             crashed_reported = false;
             rosrust::ros_info!("plant_node: reset to the start pose");
         }
-        if let Some(cmd) = latest_cmd.lock().ok().and_then(|mut c| c.take()) {
-            p.command(cmd, setup.convention);
+        if let Some(cmd) = inbox.take_command() {
+            plant.command(cmd, setup.convention);
         }
-        let t = p.time();
-        let stamp_secs = if sim_time { sim_offset + t } else { wall_secs() };
-        let stamp = time_from_secs(stamp_secs);
-        if let Some(clock) = &clock_pub {
-            let _ = clock.send(Clock { clock: stamp });
-        }
+        let t = plant.time();
+        let stamp = time_from_secs(if sim_time { sim_offset + t } else { wall_secs() });
+        out.publish_clock(stamp);
         if t + 1e-9 >= next_frame {
             next_frame += setup.frame_period;
-            let w_t_c = p.camera_pose_world();
-            if renderer.render(p.world(), &w_t_c, t, &mut image).is_ok() {
-                let msg = Image {
-                    header: header(stamp, &params.camera_frame),
-                    height: image.height,
-                    width: image.width,
-                    encoding: "rgb8".into(),
-                    is_bigendian: 0,
-                    step: image.width * 3,
-                    data: image.data.clone(),
-                };
-                let _ = image_pub.send(msg);
-                let _ = info_pub.send(camera_info(&camera, header(stamp, &params.camera_frame)));
-            }
-            let state = *p.state();
-            let body = p.body_pose_world();
-            let v = state.body_velocity();
-            let w = state.angular_velocity;
-            let mut odom = Odometry {
-                header: header(stamp, &params.odom_frame),
-                child_frame_id: params.base_frame.clone(),
-                ..Default::default()
-            };
-            odom.pose.pose = pose(&body);
-            odom.twist.twist.linear.x = v.x;
-            odom.twist.twist.linear.y = v.y;
-            odom.twist.twist.linear.z = v.z;
-            odom.twist.twist.angular.x = w.x;
-            odom.twist.twist.angular.y = w.y;
-            odom.twist.twist.angular.z = w.z;
-            let _ = odom_pub.send(odom);
-            let _ = tf_pub.send(TFMessage {
-                transforms: vec![
-                    transform_stamped(&body, header(stamp, &params.odom_frame), &params.base_frame),
-                    transform_stamped(
-                        &mount.body_from_camera(),
-                        header(stamp, &params.base_frame),
-                        &params.camera_frame,
-                    ),
-                ],
-            });
-            path.header = header(stamp, &params.odom_frame);
-            path.poses.push(PoseStamped {
-                header: header(stamp, &params.odom_frame),
-                pose: pose(&body),
-            });
-            if path.poses.len() > 3000 {
-                path.poses.drain(..1000);
-            }
-            let _ = path_pub.send(path.clone());
-            let _ = target_pub.send(target_marker(p.world(), header(stamp, &params.odom_frame)));
-            if p.crashed() && !crashed_reported {
+            out.publish_frame(&plant, stamp);
+            if plant.crashed() && !crashed_reported {
                 crashed_reported = true;
-                rosrust::ros_err!("plant_node: the drone crashed at {:?}", p.crash_position());
+                rosrust::ros_err!("plant_node: the drone crashed at {:?}", plant.crash_position());
             }
         }
-        let _ = p.step(setup.physics_dt);
-        let sim_now = p.time() + sim_offset;
-        drop(p);
-        // Pace the simulation to the wall clock.
-        let due = Duration::from_secs_f64(sim_now / setup.real_time_factor);
-        let elapsed = wall_start.elapsed();
+        let _ = plant.step(setup.physics_dt);
+        pacer.wait_until(plant.time() + sim_offset);
+    }
+    Ok(())
+}
+
+/// The node's publishers.
+struct Publishers {
+    image: rosrust::Publisher<Image>,
+    info: rosrust::Publisher<CameraInfo>,
+    odom: rosrust::Publisher<Odometry>,
+    tf: rosrust::Publisher<TFMessage>,
+    path: rosrust::Publisher<Path>,
+    target: rosrust::Publisher<Marker>,
+    /// Only when /use_sim_time is set.
+    clock: Option<rosrust::Publisher<Clock>>,
+}
+
+impl Publishers {
+    fn advertise(sim_time: bool) -> Result<Self, rosrust::error::Error> {
+        Ok(Self {
+            image: rosrust::publish("bebop/image_raw", 2)?,
+            info: rosrust::publish("bebop/camera_info", 2)?,
+            odom: rosrust::publish("bebop/odom", 10)?,
+            tf: rosrust::publish("/tf", 10)?,
+            path: rosrust::publish("~path", 1)?,
+            target: rosrust::publish("~target", 1)?,
+            clock: if sim_time {
+                Some(rosrust::publish("/clock", 10)?)
+            } else {
+                None
+            },
+        })
+    }
+}
+
+/// What the subscriptions hand over to the simulation loop.
+#[derive(Default)]
+struct Inbox {
+    /// The latest bebop/cmd_vel, not yet given to the plant.
+    latest_cmd: Arc<Mutex<Option<BodyCommand>>>,
+    /// Set by bebop/reset.
+    reset: Arc<AtomicBool>,
+}
+
+impl Inbox {
+    /// Subscribes bebop/cmd_vel and bebop/reset; the subscriptions last as
+    /// long as the returned handles.
+    fn subscribe(&self) -> Result<[rosrust::Subscriber; 2], rosrust::error::Error> {
+        let latest = self.latest_cmd.clone();
+        let cmd_sub = rosrust::subscribe("bebop/cmd_vel", 1, move |msg: Twist| {
+            let [vx, vy, vz, wz] = twist_fields(&msg);
+            if let Ok(mut c) = latest.lock() {
+                *c = Some(BodyCommand::new(vx, vy, vz, wz));
+            }
+        })?;
+        let reset = self.reset.clone();
+        let reset_sub = rosrust::subscribe("bebop/reset", 1, move |_: Empty| reset.store(true, Ordering::SeqCst))?;
+        Ok([cmd_sub, reset_sub])
+    }
+
+    /// The command received since the last call, if any.
+    fn take_command(&self) -> Option<BodyCommand> {
+        self.latest_cmd.lock().ok().and_then(|mut c| c.take())
+    }
+
+    /// Whether a reset was requested since the last call.
+    fn take_reset(&self) -> bool {
+        self.reset.swap(false, Ordering::SeqCst)
+    }
+}
+
+/// Everything published once per camera frame: the rendered image and its
+/// camera_info, odometry, TF, and the rviz path and target.
+struct FrameOutput<'a> {
+    params: &'a PlantParams,
+    camera: PinholeCamera,
+    mount: CameraMount,
+    renderer: Renderer,
+    pubs: Publishers,
+    /// The render buffer, reused from frame to frame.
+    image: RgbImage,
+    /// The flown path (the last 2000 to 3000 poses).
+    path: Path,
+}
+
+impl<'a> FrameOutput<'a> {
+    fn new(params: &'a PlantParams, camera: PinholeCamera, mount: CameraMount, pubs: Publishers) -> Self {
+        Self {
+            params,
+            camera,
+            mount,
+            renderer: Renderer::new(RenderConfig {
+                camera,
+                ..RenderConfig::default()
+            }),
+            pubs,
+            image: RgbImage::new(camera.width, camera.height),
+            path: Path::default(),
+        }
+    }
+
+    /// /clock, when simulated time is on.
+    fn publish_clock(&self, stamp: rosrust::Time) {
+        if let Some(clock) = &self.pubs.clock {
+            let _ = clock.send(Clock { clock: stamp });
+        }
+    }
+
+    /// All of one camera frame's messages, stamped `stamp`.
+    fn publish_frame(&mut self, plant: &Plant, stamp: rosrust::Time) {
+        self.publish_image(plant, stamp);
+        self.publish_odom_and_tf(plant, stamp);
+        self.publish_path_and_target(plant, stamp);
+    }
+
+    /// Renders the camera view and publishes it with its camera_info (both
+    /// skipped if the render fails).
+    fn publish_image(&mut self, plant: &Plant, stamp: rosrust::Time) {
+        let w_t_c = plant.camera_pose_world();
+        if self
+            .renderer
+            .render(plant.world(), &w_t_c, plant.time(), &mut self.image)
+            .is_err()
+        {
+            return;
+        }
+        let frame = &self.params.camera_frame;
+        let msg = Image {
+            header: header(stamp, frame),
+            height: self.image.height,
+            width: self.image.width,
+            encoding: "rgb8".into(),
+            is_bigendian: 0,
+            step: self.image.width * 3,
+            data: self.image.data.clone(),
+        };
+        let _ = self.pubs.image.send(msg);
+        let _ = self.pubs.info.send(camera_info(&self.camera, header(stamp, frame)));
+    }
+
+    /// bebop/odom (twist in the body frame) and the odom -> base -> camera
+    /// transforms.
+    fn publish_odom_and_tf(&self, plant: &Plant, stamp: rosrust::Time) {
+        let params = self.params;
+        let state = *plant.state();
+        let body = plant.body_pose_world();
+        let v = state.body_velocity();
+        let w = state.angular_velocity;
+        let mut odom = Odometry {
+            header: header(stamp, &params.odom_frame),
+            child_frame_id: params.base_frame.clone(),
+            ..Default::default()
+        };
+        odom.pose.pose = pose(&body);
+        odom.twist.twist.linear.x = v.x;
+        odom.twist.twist.linear.y = v.y;
+        odom.twist.twist.linear.z = v.z;
+        odom.twist.twist.angular.x = w.x;
+        odom.twist.twist.angular.y = w.y;
+        odom.twist.twist.angular.z = w.z;
+        let _ = self.pubs.odom.send(odom);
+        let _ = self.pubs.tf.send(TFMessage {
+            transforms: vec![
+                transform_stamped(&body, header(stamp, &params.odom_frame), &params.base_frame),
+                transform_stamped(
+                    &self.mount.body_from_camera(),
+                    header(stamp, &params.base_frame),
+                    &params.camera_frame,
+                ),
+            ],
+        });
+    }
+
+    /// ~path (the flown path, trimmed to its last poses) and ~target.
+    fn publish_path_and_target(&mut self, plant: &Plant, stamp: rosrust::Time) {
+        let odom_frame = &self.params.odom_frame;
+        self.path.header = header(stamp, odom_frame);
+        self.path.poses.push(PoseStamped {
+            header: header(stamp, odom_frame),
+            pose: pose(&plant.body_pose_world()),
+        });
+        if self.path.poses.len() > 3000 {
+            self.path.poses.drain(..1000);
+        }
+        let _ = self.pubs.path.send(self.path.clone());
+        let _ = self
+            .pubs
+            .target
+            .send(target_marker(plant.world(), header(stamp, odom_frame)));
+    }
+}
+
+/// Paces the simulation to the wall clock.
+struct Pacer {
+    wall_start: Instant,
+    real_time_factor: f64,
+}
+
+impl Pacer {
+    /// Starts the wall clock now; `real_time_factor` is a validated one
+    /// (see [`PlantParams::to_setup`]).
+    fn start(real_time_factor: f64) -> Self {
+        Self {
+            wall_start: Instant::now(),
+            real_time_factor,
+        }
+    }
+
+    /// Sleeps until `sim_now` simulated seconds are due on the wall clock.
+    fn wait_until(&self, sim_now: f64) {
+        let due = wall_time_due(sim_now, self.real_time_factor);
+        let elapsed = self.wall_start.elapsed();
         if due > elapsed {
             std::thread::sleep(due - elapsed);
         }
     }
-    Ok(())
+}
+
+/// The wall time at which `sim_secs` simulated seconds are due at
+/// `real_time_factor`; zero (do not wait) when that is negative, not a
+/// number or too large for a [`Duration`], so it never panics.
+fn wall_time_due(sim_secs: f64, real_time_factor: f64) -> Duration {
+    Duration::try_from_secs_f64(sim_secs / real_time_factor).unwrap_or(Duration::ZERO)
 }
 
 fn target_marker(world: &World, header: Header) -> Marker {
@@ -341,4 +487,42 @@ fn target_marker(world: &World, header: Header) -> Marker {
         a: 1.0,
     };
     m
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_params_are_valid() {
+        let setup = PlantParams::default().to_setup().unwrap();
+        assert_eq!(setup.real_time_factor, 1.0);
+    }
+
+    #[test]
+    fn bad_real_time_factor_is_rejected() {
+        for bad in [0.0, 1e-300, -1.0, f64::NAN, f64::INFINITY, f64::NEG_INFINITY, 1e9] {
+            let params = PlantParams {
+                real_time_factor: bad,
+                ..PlantParams::default()
+            };
+            let err = params.to_setup().map(|_| ()).unwrap_err();
+            assert!(err.contains("real_time_factor"), "{bad}: {err}");
+        }
+        for good in [0.01, 0.5, 1.0, 100.0] {
+            let params = PlantParams {
+                real_time_factor: good,
+                ..PlantParams::default()
+            };
+            assert_eq!(params.to_setup().map(|s| s.real_time_factor), Ok(good));
+        }
+    }
+
+    #[test]
+    fn wall_time_due_never_panics() {
+        assert_eq!(wall_time_due(3.0, 2.0), Duration::from_secs_f64(1.5));
+        for (sim, rtf) in [(1.0, 1e-300), (1e300, 0.01), (f64::NAN, 1.0), (-1.0, 1.0), (1.0, 0.0)] {
+            assert_eq!(wall_time_due(sim, rtf), Duration::ZERO, "{sim} / {rtf}");
+        }
+    }
 }

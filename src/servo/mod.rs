@@ -1,39 +1,46 @@
-//! The servo as a plain algorithm: one camera image in, one command out,
-//! plus the state that explains it. `ibvs_node` is a thin ROS shell around
-//! [`ServoCore`]; the in-process bag replay tests call it directly.
+//! The servo as a plain algorithm: one camera frame in, one command out,
+//! plus the state that explains it. This is the one pipeline from corners
+//! to command: `ibvs_node`, `deep_ibvs replay` and `deep_ibvs sim` (with
+//! the truth, CNN or classical detector) all call [`ServoCore::step`], so
+//! every closed-loop figure is a figure of the code that flies.
 //!
-//! Every failure (a malformed image, a lost target, a NaN, a singular
-//! interaction matrix) yields the zero command (hover) and a status code,
-//! never a panic.
+//! It depends on `ibvs` (the law) and `perception` (the detectors) only:
+//! the target's geometry and the desired view are parameters, not the
+//! simulator's world.
+//!
+//! Every failure (a malformed image, a uniform frame, a lost target, a
+//! NaN, a singular interaction matrix) yields the zero command (hover) and
+//! a status code, never a panic.
 
+pub mod calibration;
 pub mod params;
 
 use std::path::PathBuf;
 use std::time::Instant;
 
 use nalgebra::{Point2, Vector4};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::ibvs::depth::{corner_depths, DepthMode};
 use crate::ibvs::features::normalize_corners;
-use crate::ibvs::law::{LawConfig, ServoInput};
+use crate::ibvs::law::{corner_weights, LawConfig, ServoInput, ServoOutput};
 use crate::ibvs::output::{to_command, BebopScaling, OutputConvention, Saturation};
-use crate::ibvs::{Corners, PinholeCamera};
+use crate::ibvs::{Corners, PinholeCamera, Pose4, TargetGeometry};
 use crate::perception::classical::{ClassicalConfig, ClassicalDetector};
 use crate::perception::cnn::{CnnConfig, CnnDetector};
 use crate::perception::complete::CompletionConfig;
-use crate::perception::preprocess::RawImage;
-use crate::perception::track::CornerTracker;
-use crate::perception::{DetectError, Detection};
-use crate::plant::world::{World, WorldKind};
-use crate::sim::{corner_weights, Pose4};
+use crate::perception::preprocess::brightness_spread;
+use crate::perception::track::{CornerTracker, TrackerConfig};
+use crate::perception::undistort::Lens;
+use crate::perception::{CornerDetector, DetectError, Detection, Frame};
 
+pub use calibration::CameraCalibration;
 pub use params::ServoParams;
 
 #[derive(Debug, Error)]
 pub enum ServoError {
-    #[error("parameter: {0}")]
+    #[error("parameter {0}")]
     Param(String),
     #[error("detector: {0}")]
     Detector(String),
@@ -41,8 +48,10 @@ pub enum ServoError {
     Camera(String),
 }
 
-/// Which detector the servo runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+/// Which detector [`ServoCore::new`] loads (the simulator may hand the
+/// servo any other [`CornerDetector`], such as the truth).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum DetectorKind {
     Cnn,
     Classical,
@@ -51,15 +60,15 @@ pub enum DetectorKind {
 /// Where the desired features come from.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum DesiredView {
-    /// Taught corners, pixels, target order.
+    /// Taught corners, pixels of the (raw) image, target order.
     Corners(Corners),
-    /// The target of the paper's world seen from this drone pose; follows
-    /// the intrinsics when camera_info changes them.
+    /// The target seen from this drone pose; follows the intrinsics when
+    /// camera_info changes them.
     Pose(Pose4),
 }
 
 /// Everything the servo needs, checked (see [`ServoParams::to_config`]).
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct ServoConfig {
     pub detector: DetectorKind,
     pub model: PathBuf,
@@ -67,6 +76,9 @@ pub struct ServoConfig {
     pub cuda: bool,
     pub law: LawConfig,
     pub depth: DepthMode,
+    /// The printed target: its size (for depth and the corner completion)
+    /// and, for [`DesiredView::Pose`], where it hangs.
+    pub target: TargetGeometry,
     pub desired: DesiredView,
     /// Intrinsics until a valid camera_info replaces them.
     pub camera: PinholeCamera,
@@ -75,9 +87,42 @@ pub struct ServoConfig {
     pub bebop_scaling: BebopScaling,
     pub min_corner_confidence: f64,
     pub complete_corners: bool,
-    pub track_corners: bool,
+    /// Frame-to-frame check of the corners; `None` turns it off.
+    pub track: Option<TrackerConfig>,
     pub convergence_threshold: f64,
-    pub frame_timeout_s: f64,
+    /// A frame whose brightness varies less than this (0..255, see
+    /// [`brightness_spread`]) shows no target: hover.
+    pub min_brightness_spread: f64,
+}
+
+impl ServoConfig {
+    /// The paper's setup (the defaults of [`ServoParams`]).
+    pub fn paper() -> Self {
+        let target = TargetGeometry::default();
+        Self {
+            detector: DetectorKind::Cnn,
+            model: crate::perception::cnn::default_model_path(),
+            intra_threads: 1,
+            cuda: false,
+            law: LawConfig::default(),
+            depth: DepthMode::TargetSize {
+                width: target.width,
+                height: target.height,
+                fallback: 0.7,
+            },
+            target,
+            desired: DesiredView::Pose(Pose4::paper_goal()),
+            camera: PinholeCamera::paper(),
+            convention: OutputConvention::Velocity,
+            saturation: Saturation::default(),
+            bebop_scaling: BebopScaling::default(),
+            min_corner_confidence: 0.5,
+            complete_corners: true,
+            track: Some(TrackerConfig::default()),
+            convergence_threshold: 0.01,
+            min_brightness_spread: 2.0,
+        }
+    }
 }
 
 /// The status codes of deep_ibvs/ServoState (same numbers).
@@ -91,6 +136,7 @@ pub enum ServoStatus {
     LawError = 4,
     NoFrame = 5,
     NoCameraInfo = 6,
+    BadParameter = 7,
 }
 
 impl ServoStatus {
@@ -158,6 +204,14 @@ impl ServoStep {
             stamp_went_back: false,
         }
     }
+
+    /// The detected corners (pixels), if this step had a detection.
+    pub fn detected_corners(&self) -> Option<Corners> {
+        let c = self.current_corners;
+        c.iter()
+            .all(|v| v.is_finite())
+            .then(|| [0, 1, 2, 3].map(|i| Point2::new(c[2 * i], c[2 * i + 1])))
+    }
 }
 
 fn flatten(c: &Corners) -> [f64; 8] {
@@ -178,78 +232,113 @@ pub struct Measured {
     pub velocity: Option<[f64; 2]>,
 }
 
-enum Detector {
-    Cnn(Box<CnnDetector>),
-    Classical(ClassicalDetector),
+/// The desired view, computed once per intrinsics.
+#[derive(Debug, Clone, Copy)]
+struct Desired {
+    /// Pixels, for the state and the overlay.
+    pixels: Corners,
+    normalized: Corners,
+    depths: [f64; 4],
 }
 
-/// The servo: detector, law, saturation and output convention.
+/// A detector that may be handed to the servo (it runs in ROS callbacks).
+pub type BoxedDetector = Box<dyn CornerDetector + Send>;
+
+/// The servo: detector, frame checks, tracker, law, saturation and output
+/// convention.
 pub struct ServoCore {
     config: ServoConfig,
-    detector: Detector,
-    camera: PinholeCamera,
-    desired_px: Corners,
+    detector: BoxedDetector,
+    lens: Lens,
+    desired: Desired,
     last_stamp: Option<f64>,
     tracker: Option<CornerTracker>,
 }
 
 /// The corner completion for `camera` and the configured target's shape.
 fn completion_for(config: &ServoConfig, camera: &PinholeCamera) -> CompletionConfig {
-    let defaults = CompletionConfig::default();
     CompletionConfig {
         camera: *camera,
-        target_aspect: match config.depth {
-            DepthMode::TargetSize { width, height, .. } if width > 0.0 && height > 0.0 => width / height,
-            _ => defaults.target_aspect,
-        },
-        ..defaults
+        target_aspect: config.target.width / config.target.height,
+        ..CompletionConfig::default()
     }
 }
 
-/// The desired corners for `camera` (pixels).
-pub fn desired_pixels(desired: &DesiredView, camera: &PinholeCamera, law: &LawConfig) -> Result<Corners, ServoError> {
-    match desired {
-        DesiredView::Corners(c) => Ok(*c),
+/// Loads the detector `config` names (the ONNX model for `cnn`). A missing
+/// or corrupt model is an error here, at start.
+pub fn load_detector(config: &ServoConfig) -> Result<BoxedDetector, ServoError> {
+    Ok(match config.detector {
+        DetectorKind::Cnn => Box::new(
+            CnnDetector::load(CnnConfig {
+                model: config.model.clone(),
+                intra_threads: config.intra_threads,
+                cuda: config.cuda,
+                completion: config.complete_corners.then(|| completion_for(config, &config.camera)),
+                ..CnnConfig::default()
+            })
+            .map_err(|e| ServoError::Detector(e.to_string()))?,
+        ),
+        DetectorKind::Classical => Box::new(ClassicalDetector::new(ClassicalConfig::default())),
+    })
+}
+
+/// The desired view for `lens`: the taught pixels (undistorted by the lens)
+/// or the configured target seen from the desired pose.
+fn desired_view(config: &ServoConfig, lens: &Lens) -> Result<Desired, ServoError> {
+    let camera = &lens.camera;
+    let (pixels, ideal) = match &config.desired {
+        DesiredView::Corners(c) => {
+            let ideal = lens.undistort(c).map_err(|e| ServoError::Camera(e.to_string()))?;
+            (*c, ideal)
+        }
         DesiredView::Pose(pose) => {
-            let world = World::new(WorldKind::Ideal);
-            let in_cam = world.target_corners_in_camera(&pose.camera_pose(&law.camera_mount));
+            let in_cam = config
+                .target
+                .corners_in_camera(&pose.camera_pose(&config.law.camera_mount));
             let mut out = [Point2::origin(); 4];
             for (o, p) in out.iter_mut().zip(in_cam.iter()) {
-                *o = camera
-                    .project(p)
-                    .filter(|px| camera.contains(px, 0.0))
-                    .ok_or_else(|| ServoError::Param("the target is not fully in view from ~desired_pose".into()))?;
+                *o = camera.project(p).filter(|px| camera.contains(px, 0.0)).ok_or_else(|| {
+                    ServoError::Param("~desired_pose: the target is not fully in view from it".into())
+                })?;
             }
-            Ok(out)
+            (out, out)
         }
-    }
+    };
+    let normalized = normalize_corners(camera, &ideal);
+    let depths =
+        corner_depths(&normalized, &config.depth).map_err(|e| ServoError::Param(format!("desired view: {e}")))?;
+    Ok(Desired {
+        pixels,
+        normalized,
+        depths,
+    })
 }
 
 impl ServoCore {
-    /// Loads the detector (the ONNX model for `cnn`) and computes the
-    /// desired view. A missing or corrupt model is an error here, at start.
+    /// The servo with the detector its configuration names.
     pub fn new(config: ServoConfig) -> Result<Self, ServoError> {
-        let detector = match config.detector {
-            DetectorKind::Cnn => Detector::Cnn(Box::new(
-                CnnDetector::load(CnnConfig {
-                    model: config.model.clone(),
-                    intra_threads: config.intra_threads,
-                    cuda: config.cuda,
-                    completion: config.complete_corners.then(|| completion_for(&config, &config.camera)),
-                    ..CnnConfig::default()
-                })
-                .map_err(|e| ServoError::Detector(e.to_string()))?,
-            )),
-            DetectorKind::Classical => Detector::Classical(ClassicalDetector::new(ClassicalConfig::default())),
-        };
-        let camera = config.camera;
-        let desired_px = desired_pixels(&config.desired, &camera, &config.law)?;
+        let detector = load_detector(&config)?;
+        Self::with_detector(config, detector)
+    }
+
+    /// The servo around any detector (the simulator's truth detector, a
+    /// test's). `config.detector` and the model fields are then unused.
+    pub fn with_detector(config: ServoConfig, mut detector: BoxedDetector) -> Result<Self, ServoError> {
+        config
+            .law
+            .validate()
+            .and_then(|_| config.saturation.validate())
+            .and_then(|_| config.camera.validate())
+            .map_err(|e| ServoError::Param(e.to_string()))?;
+        let lens = Lens::pinhole(config.camera);
+        let desired = desired_view(&config, &lens)?;
+        detector.set_camera(&config.camera);
         Ok(Self {
             detector,
-            camera,
-            desired_px,
+            lens,
+            desired,
             last_stamp: None,
-            tracker: config.track_corners.then(CornerTracker::default),
+            tracker: config.track.map(CornerTracker::new),
             config,
         })
     }
@@ -259,316 +348,177 @@ impl ServoCore {
     }
 
     pub fn camera(&self) -> &PinholeCamera {
-        &self.camera
+        &self.lens.camera
+    }
+
+    pub fn lens(&self) -> &Lens {
+        &self.lens
+    }
+
+    pub fn detector_name(&self) -> &str {
+        self.detector.name()
+    }
+
+    /// Whether the detector's wall time is part of the loop's delay.
+    pub fn detector_costs_real_time(&self) -> bool {
+        self.detector.costs_real_time()
+    }
+
+    /// Whether the detector needs pixels (the truth detector does not).
+    pub fn detector_needs_image(&self) -> bool {
+        self.detector.needs_image()
     }
 
     pub fn desired_pixels(&self) -> &Corners {
-        &self.desired_px
+        &self.desired.pixels
     }
 
-    /// Replaces the intrinsics (from camera_info). Zeros, NaN or a desired
-    /// view that no longer fits are rejected and the old ones kept.
-    pub fn set_camera(&mut self, camera: PinholeCamera) -> Result<bool, ServoError> {
-        camera.validate().map_err(|e| ServoError::Camera(e.to_string()))?;
-        if camera.width == 0 || camera.height == 0 {
-            return Err(ServoError::Camera(format!(
-                "image size {}x{}",
-                camera.width, camera.height
-            )));
-        }
-        if camera == self.camera {
+    /// Replaces the intrinsics and distortion (from a camera_info, checked
+    /// by [`CameraCalibration::lens`]). A desired view that no longer fits
+    /// is rejected and the old lens kept. Returns whether anything changed.
+    pub fn set_lens(&mut self, lens: Lens) -> Result<bool, ServoError> {
+        lens.camera.validate().map_err(|e| ServoError::Camera(e.to_string()))?;
+        if lens == self.lens {
             return Ok(false);
         }
-        let desired = desired_pixels(&self.config.desired, &camera, &self.config.law)?;
-        self.camera = camera;
-        self.desired_px = desired;
-        if let Detector::Cnn(cnn) = &mut self.detector {
-            cnn.set_completion(
-                self.config
-                    .complete_corners
-                    .then(|| completion_for(&self.config, &camera)),
-            );
-        }
+        let desired = desired_view(&self.config, &lens)?;
+        self.lens = lens;
+        self.desired = desired;
+        self.detector.set_camera(&lens.camera);
         Ok(true)
+    }
+
+    /// Replaces the intrinsics of an undistorted camera.
+    pub fn set_camera(&mut self, camera: PinholeCamera) -> Result<bool, ServoError> {
+        self.set_lens(Lens::pinhole(camera))
     }
 
     /// A hover step with this core's desired corners.
     pub fn hover(&self, stamp: f64, status: ServoStatus, text: impl Into<String>) -> ServoStep {
-        ServoStep::hover(stamp, status, text, &self.desired_px)
+        ServoStep::hover(stamp, status, text, &self.desired.pixels)
     }
 
-    /// One image in, one step out.
-    pub fn step(&mut self, raw: &RawImage<'_>, stamp: f64, measured: &Measured) -> ServoStep {
+    /// One frame in, one step out.
+    pub fn step(&mut self, frame: &Frame<'_>, measured: &Measured) -> ServoStep {
         let start = Instant::now();
-        let stamp_went_back = self.last_stamp.is_some_and(|last| stamp < last);
-        self.last_stamp = Some(stamp);
-        let mut step = self.step_inner(raw, stamp, measured);
+        let stamp_went_back = self.last_stamp.is_some_and(|last| frame.stamp < last);
+        self.last_stamp = Some(frame.stamp);
+        let mut latency = StageLatency::default();
+        let detection = self.detect(frame, &mut latency);
+        let mut step = match CornerTracker::check(self.tracker.as_mut(), frame.stamp, detection) {
+            Ok(det) => {
+                let t = Instant::now();
+                let step = self.control(frame.stamp, &det, measured);
+                latency.control = t.elapsed().as_secs_f64();
+                step
+            }
+            Err(e) => {
+                let status = match e {
+                    DetectError::BadImage(_) | DetectError::NoImage => ServoStatus::BadImage,
+                    _ => ServoStatus::TargetLost,
+                };
+                self.hover(frame.stamp, status, e.to_string())
+            }
+        };
         step.stamp_went_back = stamp_went_back;
+        step.latency = latency;
         step.latency.total = start.elapsed().as_secs_f64();
         step
     }
 
-    fn detect(&mut self, raw: &RawImage<'_>, latency: &mut StageLatency) -> Result<Detection, DetectError> {
-        if raw.width != self.camera.width || raw.height != self.camera.height {
-            return Err(DetectError::BadImage(format!(
-                "{}x{} image, but the camera is {}x{}",
-                raw.width, raw.height, self.camera.width, self.camera.height
-            )));
-        }
-        raw.validate().map_err(|e| DetectError::BadImage(e.to_string()))?;
-        match &mut self.detector {
-            Detector::Cnn(cnn) => {
-                let result = cnn.detect_raw(raw);
-                let t = &cnn.times;
-                latency.convert = t.preprocess.convert_ms / 1000.0;
-                latency.preprocess =
-                    (t.preprocess.equalize_ms + t.preprocess.resize_ms + t.preprocess.normalize_ms) / 1000.0;
-                latency.infer = t.infer_ms / 1000.0;
-                latency.decode = (t.decode_ms + t.refine_ms) / 1000.0;
-                result
+    /// The frame's checks, then the detector.
+    fn detect(&mut self, frame: &Frame<'_>, latency: &mut StageLatency) -> Result<Detection, DetectError> {
+        if let Some(raw) = &frame.image {
+            let camera = &self.lens.camera;
+            if raw.width != camera.width || raw.height != camera.height {
+                return Err(DetectError::BadImage(format!(
+                    "{}x{} image, but the camera is {}x{}",
+                    raw.width, raw.height, camera.width, camera.height
+                )));
             }
-            Detector::Classical(classical) => {
-                let t = Instant::now();
-                let result = classical.detect_raw(raw);
-                latency.decode = t.elapsed().as_secs_f64();
-                result
+            let spread = brightness_spread(raw).map_err(|e| DetectError::BadImage(e.to_string()))?;
+            if !(spread >= self.config.min_brightness_spread) {
+                return Err(DetectError::TargetLost(format!(
+                    "uniform frame (brightness spread {spread:.2} < {}): covered lens, dark or saturated",
+                    self.config.min_brightness_spread
+                )));
             }
         }
+        let result = self.detector.detect(frame);
+        let t = self.detector.times();
+        latency.convert = t.convert;
+        latency.preprocess = t.preprocess;
+        latency.infer = t.infer;
+        latency.decode = t.decode;
+        result
     }
 
-    fn step_inner(&mut self, raw: &RawImage<'_>, stamp: f64, measured: &Measured) -> ServoStep {
-        let mut latency = StageLatency::default();
-        let detection = self.detect(raw, &mut latency);
-        let det = match CornerTracker::check(self.tracker.as_mut(), stamp, detection) {
-            Ok(det) => det,
-            Err(e) => {
-                let status = match e {
-                    DetectError::BadImage(_) => ServoStatus::BadImage,
-                    _ => ServoStatus::TargetLost,
-                };
-                let mut step = self.hover(stamp, status, e.to_string());
-                step.latency = latency;
-                return step;
-            }
-        };
-        let t = Instant::now();
+    /// Corners to command: depth, law, saturation, output convention, and
+    /// a finite check of everything that reaches the drone.
+    fn control(&self, stamp: f64, det: &Detection, measured: &Measured) -> ServoStep {
         let mut step = self.hover(stamp, ServoStatus::Ok, "");
         step.current_corners = flatten(&det.corners);
         step.confidence = det.confidence;
-        let current = normalize_corners(&self.camera, &det.corners);
-        let desired = normalize_corners(&self.camera, &self.desired_px);
+        let law = self.law_output(det, measured, &mut step.depths);
+        let out = match law {
+            Ok(out) if out.body_twist.iter().all(|v| v.is_finite()) => out,
+            Ok(_) => return self.law_error(step, "non-finite twist".into()),
+            Err(e) => return self.law_error(step, e),
+        };
+        let twist: Vector4<f64> = self.config.saturation.apply(&out.body_twist);
+        let command = to_command(
+            &twist,
+            self.config.convention,
+            &self.config.bebop_scaling,
+            measured.velocity,
+        );
+        if !command.iter().all(|v| v.is_finite()) {
+            return self.law_error(step, "non-finite command".into());
+        }
+        step.body_twist = [twist[0], twist[1], twist[2], twist[3]];
+        step.command = command;
+        step.error.copy_from_slice(out.error.as_slice());
+        step.error_norm = out.error_norm;
+        step.condition_number = out.condition_number;
+        step.lambda = out.lambda;
+        if out.error_norm < self.config.convergence_threshold {
+            step.status = ServoStatus::Converged;
+            step.status_text = "converged".into();
+        }
+        step
+    }
+
+    fn law_output(&self, det: &Detection, measured: &Measured, depths: &mut [f64; 4]) -> Result<ServoOutput, String> {
+        let ideal = self.lens.undistort(&det.corners).map_err(|e| e.to_string())?;
+        let current = normalize_corners(&self.lens.camera, &ideal);
+        let current_depths = corner_depths(&current, &self.config.depth).map_err(|e| e.to_string())?;
+        *depths = current_depths;
         let weights = corner_weights(&det.confidence, self.config.min_corner_confidence);
-        let result = corner_depths(&current, &self.config.depth).and_then(|current_depths| {
-            let desired_depths = corner_depths(&desired, &self.config.depth)?;
-            step.depths = current_depths;
-            self.config.law.compute_weighted(
+        self.config
+            .law
+            .compute_weighted(
                 &ServoInput {
                     current,
-                    desired,
+                    desired: self.desired.normalized,
                     current_depths,
-                    desired_depths,
+                    desired_depths: self.desired.depths,
                     roll: measured.roll,
                     pitch: measured.pitch,
                 },
                 &weights,
             )
-        });
-        match result {
-            Ok(out) if out.body_twist.iter().all(|v| v.is_finite()) => {
-                let twist: Vector4<f64> = self.config.saturation.apply(&out.body_twist);
-                let command = to_command(
-                    &twist,
-                    self.config.convention,
-                    &self.config.bebop_scaling,
-                    measured.velocity,
-                );
-                if command.iter().all(|v| v.is_finite()) {
-                    step.body_twist = [twist[0], twist[1], twist[2], twist[3]];
-                    step.command = command;
-                    for i in 0..8 {
-                        step.error[i] = out.error[i];
-                    }
-                    step.error_norm = out.error_norm;
-                    step.condition_number = out.condition_number;
-                    step.lambda = out.lambda;
-                    if out.error_norm < self.config.convergence_threshold {
-                        step.status = ServoStatus::Converged;
-                        step.status_text = "converged".into();
-                    }
-                } else {
-                    step.status = ServoStatus::LawError;
-                    step.status_text = "non-finite command".into();
-                }
-            }
-            Ok(_) => {
-                step.status = ServoStatus::LawError;
-                step.status_text = "non-finite twist".into();
-            }
-            Err(e) => {
-                step.status = ServoStatus::LawError;
-                step.status_text = e.to_string();
-            }
-        }
-        step.latency = latency;
-        step.latency.control = t.elapsed().as_secs_f64();
+            .map_err(|e| e.to_string())
+    }
+
+    /// Hover, keeping what the step knew (the corners) for the state.
+    fn law_error(&self, mut step: ServoStep, why: String) -> ServoStep {
+        step.status = ServoStatus::LawError;
+        step.status_text = why;
+        step.body_twist = [0.0; 4];
+        step.command = [0.0; 4];
         step
     }
 }
 
-/// Hover when no image has arrived for `timeout` of wall time (sim time may
-/// stand still at 0 until /clock arrives, so it cannot be trusted here).
-#[derive(Debug, Clone, Copy)]
-pub struct FrameWatchdog {
-    timeout: std::time::Duration,
-    last_frame: Option<Instant>,
-}
-
-impl FrameWatchdog {
-    pub fn new(timeout_s: f64) -> Self {
-        Self {
-            timeout: std::time::Duration::from_secs_f64(timeout_s.max(0.0)),
-            last_frame: None,
-        }
-    }
-
-    pub fn frame_arrived(&mut self, at: Instant) {
-        self.last_frame = Some(at);
-    }
-
-    /// Whether the servo must hover at `now`: no image yet, or none for
-    /// longer than the timeout.
-    pub fn expired(&self, now: Instant) -> bool {
-        self.last_frame
-            .map_or(true, |last| now.saturating_duration_since(last) > self.timeout)
-    }
-}
-
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::image::RgbImage;
-    use crate::plant::render::render;
-    use std::time::Duration;
-
-    fn core(detector: &str) -> ServoCore {
-        let params = ServoParams {
-            detector: detector.into(),
-            ..ServoParams::default()
-        };
-        ServoCore::new(params.to_config().unwrap()).unwrap()
-    }
-
-    fn rendered(pose: Pose4) -> RgbImage {
-        let camera = PinholeCamera::paper();
-        let world = World::new(WorldKind::Ideal);
-        let mut img = RgbImage::new(camera.width, camera.height);
-        render(
-            &world,
-            &camera,
-            &pose.camera_pose(&LawConfig::default().camera_mount),
-            0.0,
-            &mut img,
-        )
-        .unwrap();
-        img
-    }
-
-    #[test]
-    fn the_start_view_gives_a_saturated_command_towards_the_goal() {
-        let mut servo = core("cnn");
-        let img = rendered(Pose4::paper_start());
-        let step = servo.step(
-            &RawImage::rgb8(img.width, img.height, &img.data),
-            1.0,
-            &Measured::default(),
-        );
-        assert_eq!(step.status, ServoStatus::Ok, "{}", step.status_text);
-        // The start is behind, left of and above the goal (world x -1, y -2.5
-        // vs -0.8, z 1.5 vs 1): in body FLU, forward, right, down.
-        let [vx, vy, vz, _] = step.command;
-        assert!(vx > 0.05 && vy < 0.0 && vz < 0.0, "{:?}", step.command);
-        let horizontal = (vx * vx + vy * vy).sqrt();
-        assert!(horizontal <= 0.5 + 1e-9);
-        assert!(step.latency.total >= step.latency.infer && step.latency.infer > 0.0);
-    }
-
-    #[test]
-    fn the_goal_view_is_converged_and_nearly_still() {
-        let mut servo = core("cnn");
-        let img = rendered(Pose4::paper_goal());
-        let step = servo.step(
-            &RawImage::rgb8(img.width, img.height, &img.data),
-            1.0,
-            &Measured::default(),
-        );
-        assert_eq!(
-            step.status,
-            ServoStatus::Converged,
-            "{} {}",
-            step.status_text,
-            step.error_norm
-        );
-        assert!(step.command.iter().all(|v| v.abs() < 0.01), "{:?}", step.command);
-    }
-
-    #[test]
-    fn bad_images_hover_with_a_reason() {
-        let mut servo = core("cnn");
-        let img = rendered(Pose4::paper_start());
-        let m = Measured::default();
-        let truncated = RawImage::rgb8(img.width, img.height, &img.data[..1000]);
-        let step = servo.step(&truncated, 1.0, &m);
-        assert_eq!((step.status, step.command), (ServoStatus::BadImage, [0.0; 4]));
-        let small = RawImage::rgb8(320, 240, &img.data);
-        assert_eq!(servo.step(&small, 1.0, &m).status, ServoStatus::BadImage);
-        let blank = vec![90u8; img.data.len()];
-        let step = servo.step(&RawImage::rgb8(img.width, img.height, &blank), 1.0, &m);
-        assert_eq!((step.status, step.command), (ServoStatus::TargetLost, [0.0; 4]));
-    }
-
-    #[test]
-    fn stamps_going_back_are_flagged_and_servoing_goes_on() {
-        let mut servo = core("cnn");
-        let img = rendered(Pose4::paper_start());
-        let raw = RawImage::rgb8(img.width, img.height, &img.data);
-        let m = Measured::default();
-        assert!(!servo.step(&raw, 10.0, &m).stamp_went_back);
-        let back = servo.step(&raw, 2.0, &m);
-        assert!(back.stamp_went_back);
-        assert_eq!(back.status, ServoStatus::Ok);
-        assert!(!servo.step(&raw, 2.1, &m).stamp_went_back);
-    }
-
-    #[test]
-    fn camera_info_with_zeros_or_nan_is_rejected_and_the_old_one_kept() {
-        let mut servo = core("classical");
-        let good = *servo.camera();
-        for bad in [
-            PinholeCamera { fx: 0.0, ..good },
-            PinholeCamera { fy: f64::NAN, ..good },
-            PinholeCamera { width: 0, ..good },
-        ] {
-            assert!(servo.set_camera(bad).is_err());
-            assert_eq!(*servo.camera(), good);
-        }
-        let zoomed = PinholeCamera {
-            fx: 500.0,
-            fy: 500.0,
-            ..good
-        };
-        let before = *servo.desired_pixels();
-        assert!(servo.set_camera(zoomed).unwrap());
-        // The desired view from a pose follows the new focal length.
-        assert!((servo.desired_pixels()[0].x - before[0].x).abs() > 1.0);
-    }
-
-    #[test]
-    fn the_watchdog_fires_after_the_timeout_only() {
-        let mut w = FrameWatchdog::new(0.1);
-        let t0 = Instant::now();
-        assert!(w.expired(t0), "no frame yet");
-        w.frame_arrived(t0);
-        assert!(!w.expired(t0 + Duration::from_millis(99)));
-        assert!(w.expired(t0 + Duration::from_millis(101)));
-    }
-}
+mod tests;

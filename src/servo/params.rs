@@ -1,6 +1,12 @@
 //! The servo's parameters as users set them: flat, named like the private
 //! ROS parameters of `ibvs_node` (and the keys of `config/ibvs.yaml`), each
 //! with the paper's value as its default.
+//!
+//! A parameter of the wrong type or value is an error that names it, never
+//! a silent default: a node that flew on defaults after a typo in one key
+//! would send m/s to a driver that reads tilt fractions.
+
+use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
 
@@ -11,9 +17,42 @@ use crate::ibvs::interaction::InteractionKind;
 use crate::ibvs::law::{LawConfig, Reduction};
 use crate::ibvs::linalg::DEFAULT_PINV_THRESHOLD;
 use crate::ibvs::output::{BebopScaling, OutputConvention, Saturation};
-use crate::sim::Pose4;
+use crate::ibvs::{Pose4, TargetGeometry};
+use crate::perception::track::TrackerConfig;
 
 use super::{DesiredView, DetectorKind, ServoConfig, ServoError};
+
+/// `~gain`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GainKind {
+    /// The paper's constant `~lambda`.
+    Constant,
+    /// ViSP's adaptive gain (`~gain_at_zero`, `~gain_at_infinity`, `~gain_slope`).
+    Adaptive,
+}
+
+/// `~depth`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DepthKind {
+    /// From the planar pose of the target of known size.
+    #[serde(alias = "target-size")]
+    TargetSize,
+    /// `~fixed_depth` for every corner.
+    Fixed,
+}
+
+/// `~image_transport`: which stream ibvs_node subscribes to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ImageTransport {
+    /// sensor_msgs/Image on `bebop/image_raw`.
+    Raw,
+    /// sensor_msgs/CompressedImage on `bebop/image_raw/compressed`
+    /// (image_transport's name for it), JPEG or PNG.
+    Compressed,
+}
 
 /// Every private parameter of `ibvs_node`. Unknown keys are ignored (the
 /// node warns about them), missing keys take these defaults.
@@ -22,33 +61,33 @@ use super::{DesiredView, DetectorKind, ServoConfig, ServoError};
 pub struct ServoParams {
     /// ONNX model; empty: the shipped models/corners.onnx.
     pub model: String,
-    /// `cnn` or `classical`.
-    pub detector: String,
+    pub detector: DetectorKind,
     /// ONNX Runtime intra-op threads.
     pub intra_threads: usize,
     /// CUDA execution provider (needs the `cuda` cargo feature).
     pub cuda: bool,
-    /// `constant` (the paper's) or `adaptive`.
-    pub gain: String,
+    pub gain: GainKind,
     pub lambda: f64,
     pub gain_at_zero: f64,
     pub gain_at_infinity: f64,
     pub gain_slope: f64,
     /// `current` (the paper's), `desired` or `mean`.
-    pub interaction: String,
+    pub interaction: InteractionKind,
     /// `least_squares` or `virtual_camera` (needs `~use_odom`).
-    pub reduction: String,
-    /// `target_size` (planar pose from the corners) or `fixed`.
-    pub depth: String,
+    pub reduction: Reduction,
+    pub depth: DepthKind,
     /// Depth used by `fixed`, and by `target_size` when the pose fails, m.
     pub fixed_depth: f64,
     pub target_width: f64,
     pub target_height: f64,
+    /// Centre of the target in the world of `~desired_pose`, m (on a wall
+    /// parallel to the world's x-z plane, facing -y).
+    pub target_center: Vec<f64>,
     /// Desired corners in pixels, u0 v0 .. u3 v3 in the target's order
     /// (`deep_ibvs teach` writes them); empty: from the desired pose.
     pub desired_corners: Vec<f64>,
-    /// Desired pose of the drone (x, y, z, yaw) in the paper's world, used
-    /// when `desired_corners` is empty.
+    /// Desired pose of the drone (x, y, z, yaw) relative to the target at
+    /// `~target_center`, used when `desired_corners` is empty.
     pub desired_pose: Vec<f64>,
     /// Camera origin in the body frame, m, and its extra roll, pitch, yaw.
     pub camera_xyz: Vec<f64>,
@@ -60,8 +99,11 @@ pub struct ServoParams {
     pub fy: f64,
     pub cx: f64,
     pub cy: f64,
+    /// The image stream is rectified: take camera_info's P, ignore D.
+    pub rectified: bool,
+    pub image_transport: ImageTransport,
     /// `velocity` (m/s, rad/s) or `bebop` (bebop_autonomy's [-1, 1] fields).
-    pub convention: String,
+    pub convention: OutputConvention,
     pub max_linear_speed: f64,
     pub max_vertical_speed: f64,
     pub max_yaw_rate: f64,
@@ -78,14 +120,18 @@ pub struct ServoParams {
     pub track_corners: bool,
     /// ||e|| below which the state says converged.
     pub convergence_threshold: f64,
-    /// Hover when no image has arrived for this long (wall time), s.
+    /// A frame whose brightness varies less than this (0..255) is uniform
+    /// (covered lens, dark room, saturated sensor): target lost.
+    pub min_brightness_spread: f64,
+    /// Hover when no frame has been answered for this long (wall time), s.
     pub frame_timeout: f64,
-    /// Rate of the watchdog, which publishes hover while no image arrives, Hz.
+    /// Rate of the watchdog, which publishes hover while no frame is
+    /// answered, Hz.
     pub watchdog_rate: f64,
     /// Subscribe to odometry for roll and pitch (virtual camera) and the
     /// measured velocity (bebop convention feedback).
     pub use_odom: bool,
-    /// Publish ~debug_image.
+    /// Publish ~debug_image (only for frames the servo accepted).
     pub publish_debug_image: bool,
 }
 
@@ -98,25 +144,27 @@ impl Default for ServoParams {
     fn default() -> Self {
         let camera = PinholeCamera::paper();
         let goal = Pose4::paper_goal();
+        let target = TargetGeometry::default();
         let mount = CameraMount::default();
         let saturation = Saturation::default();
         let bebop = BebopScaling::default();
         Self {
             model: String::new(),
-            detector: "cnn".into(),
+            detector: DetectorKind::Cnn,
             intra_threads: 1,
             cuda: false,
-            gain: "constant".into(),
+            gain: GainKind::Constant,
             lambda: 0.1,
             gain_at_zero: 2.0,
             gain_at_infinity: 0.5,
             gain_slope: 30.0,
-            interaction: "current".into(),
-            reduction: "least_squares".into(),
-            depth: "target_size".into(),
+            interaction: InteractionKind::Current,
+            reduction: Reduction::LeastSquares,
+            depth: DepthKind::TargetSize,
             fixed_depth: 0.7,
-            target_width: 0.30,
-            target_height: 0.20,
+            target_width: target.width,
+            target_height: target.height,
+            target_center: target.center.coords.as_slice().to_vec(),
             desired_corners: Vec::new(),
             desired_pose: vec![goal.position[0], goal.position[1], goal.position[2], goal.yaw],
             camera_xyz: mount.translation.to_vec(),
@@ -127,7 +175,9 @@ impl Default for ServoParams {
             fy: camera.fy,
             cx: camera.cx,
             cy: camera.cy,
-            convention: "velocity".into(),
+            rectified: false,
+            image_transport: ImageTransport::Raw,
+            convention: OutputConvention::Velocity,
             max_linear_speed: saturation.max_horizontal_speed,
             max_vertical_speed: saturation.max_vertical_speed,
             max_yaw_rate: saturation.max_yaw_rate,
@@ -139,6 +189,7 @@ impl Default for ServoParams {
             complete_corners: true,
             track_corners: true,
             convergence_threshold: 0.01,
+            min_brightness_spread: 2.0,
             frame_timeout: 0.07,
             watchdog_rate: 50.0,
             use_odom: false,
@@ -166,175 +217,229 @@ fn positive(name: &str, v: f64) -> Result<f64, ServoError> {
     }
 }
 
+fn in_range(name: &str, v: f64, range: std::ops::RangeInclusive<f64>) -> Result<f64, ServoError> {
+    if range.contains(&v) {
+        Ok(v)
+    } else {
+        Err(ServoError::Param(format!(
+            "~{name} must be in {}..={}, got {v}",
+            range.start(),
+            range.end()
+        )))
+    }
+}
+
+/// A duration parameter in seconds, bounded before it becomes a
+/// [`Duration`] (whose constructor panics on NaN, negatives and overflow).
+pub fn bounded_duration(
+    name: &str,
+    seconds: f64,
+    range: std::ops::RangeInclusive<f64>,
+) -> Result<Duration, ServoError> {
+    let s = in_range(name, seconds, range)?;
+    Duration::try_from_secs_f64(s).map_err(|e| ServoError::Param(format!("~{name}: {e}")))
+}
+
+/// The node's own timing, checked like the servo's parameters.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NodeTiming {
+    /// Hover when no frame has been answered for this long.
+    pub frame_timeout: Duration,
+    /// How often the watchdog looks.
+    pub watchdog_period: Duration,
+}
+
 impl ServoParams {
     /// Checks every value and builds the servo's configuration.
     pub fn to_config(&self) -> Result<ServoConfig, ServoError> {
-        let detector = match self.detector.as_str() {
-            "cnn" => DetectorKind::Cnn,
-            "classical" => DetectorKind::Classical,
-            other => {
-                return Err(ServoError::Param(format!(
-                    "~detector '{other}': expected cnn or classical"
-                )))
-            }
+        let fixed_depth = positive("fixed_depth", self.fixed_depth)?;
+        let target = self.target()?;
+        let config = ServoConfig {
+            detector: self.detector,
+            model: if self.model.is_empty() {
+                crate::perception::cnn::default_model_path()
+            } else {
+                self.model.clone().into()
+            },
+            intra_threads: self.intra_threads.clamp(1, 64),
+            cuda: self.cuda,
+            law: self.law()?,
+            depth: match self.depth {
+                DepthKind::TargetSize => DepthMode::TargetSize {
+                    width: target.width,
+                    height: target.height,
+                    fallback: fixed_depth,
+                },
+                DepthKind::Fixed => DepthMode::Fixed { depth: fixed_depth },
+            },
+            target,
+            desired: self.desired()?,
+            camera: PinholeCamera::new(self.width, self.height, self.fx, self.fy, self.cx, self.cy)
+                .map_err(|e| ServoError::Param(format!("~width/~height/~fx/~fy/~cx/~cy: {e}")))?,
+            convention: self.convention,
+            saturation: Saturation {
+                max_horizontal_speed: positive("max_linear_speed", self.max_linear_speed)?,
+                max_vertical_speed: positive("max_vertical_speed", self.max_vertical_speed)?,
+                max_yaw_rate: positive("max_yaw_rate", self.max_yaw_rate)?,
+            },
+            bebop_scaling: BebopScaling {
+                speed_at_full_tilt: positive("bebop_speed_at_full_tilt", self.bebop_speed_at_full_tilt)?,
+                max_vertical_speed: positive("bebop_max_vertical_speed", self.bebop_max_vertical_speed)?,
+                max_yaw_rate: positive("bebop_max_yaw_rate", self.bebop_max_yaw_rate)?,
+                velocity_feedback: in_range("bebop_velocity_feedback", self.bebop_velocity_feedback, 0.0..=100.0)?,
+            },
+            min_corner_confidence: in_range("min_corner_confidence", self.min_corner_confidence, 0.0..=1.0)?,
+            complete_corners: self.complete_corners,
+            track: self.track_corners.then(TrackerConfig::default),
+            convergence_threshold: positive("convergence_threshold", self.convergence_threshold)?,
+            min_brightness_spread: in_range("min_brightness_spread", self.min_brightness_spread, 0.0..=128.0)?,
         };
-        let gain = match self.gain.as_str() {
-            "constant" => Gain::Constant {
+        self.timing()?;
+        Ok(config)
+    }
+
+    /// The watchdog's timeout and period, bounded: a timeout of 1 ms to
+    /// 10 s, a rate of 10 to 1000 Hz.
+    pub fn timing(&self) -> Result<NodeTiming, ServoError> {
+        let rate = in_range("watchdog_rate", self.watchdog_rate, 10.0..=1000.0)?;
+        Ok(NodeTiming {
+            frame_timeout: bounded_duration("frame_timeout", self.frame_timeout, 0.001..=10.0)?,
+            watchdog_period: bounded_duration("watchdog_rate", 1.0 / rate, 0.001..=0.1)?,
+        })
+    }
+
+    fn target(&self) -> Result<TargetGeometry, ServoError> {
+        let [x, y, z] = array::<3>("target_center", &self.target_center)?;
+        Ok(TargetGeometry {
+            center: nalgebra::Point3::new(x, y, z),
+            width: positive("target_width", self.target_width)?,
+            height: positive("target_height", self.target_height)?,
+        })
+    }
+
+    fn law(&self) -> Result<LawConfig, ServoError> {
+        let gain = match self.gain {
+            GainKind::Constant => Gain::Constant {
                 lambda: positive("lambda", self.lambda)?,
             },
-            "adaptive" => Gain::Adaptive {
+            GainKind::Adaptive => Gain::Adaptive {
                 at_zero: positive("gain_at_zero", self.gain_at_zero)?,
                 at_infinity: positive("gain_at_infinity", self.gain_at_infinity)?,
                 slope_at_zero: positive("gain_slope", self.gain_slope)?,
             },
-            other => {
-                return Err(ServoError::Param(format!(
-                    "~gain '{other}': expected constant or adaptive"
-                )))
-            }
         };
-        let interaction = match self.interaction.as_str() {
-            "current" => InteractionKind::Current,
-            "desired" => InteractionKind::Desired,
-            "mean" => InteractionKind::Mean,
-            other => {
-                return Err(ServoError::Param(format!(
-                    "~interaction '{other}': expected current, desired or mean"
-                )))
-            }
-        };
-        let reduction = match self.reduction.as_str() {
-            "least_squares" => Reduction::LeastSquares,
-            "virtual_camera" => Reduction::VirtualCamera,
-            other => {
-                return Err(ServoError::Param(format!(
-                    "~reduction '{other}': expected least_squares or virtual_camera"
-                )))
-            }
-        };
-        let fixed_depth = positive("fixed_depth", self.fixed_depth)?;
-        let depth = match self.depth.as_str() {
-            "target_size" | "target-size" => DepthMode::TargetSize {
-                width: positive("target_width", self.target_width)?,
-                height: positive("target_height", self.target_height)?,
-                fallback: fixed_depth,
-            },
-            "fixed" => DepthMode::Fixed { depth: fixed_depth },
-            other => {
-                return Err(ServoError::Param(format!(
-                    "~depth '{other}': expected target_size or fixed"
-                )))
-            }
-        };
-        let desired = if self.desired_corners.is_empty() {
-            let [x, y, z, yaw] = array::<4>("desired_pose", &self.desired_pose)?;
-            DesiredView::Pose(Pose4 {
-                position: [x, y, z],
-                yaw,
-            })
-        } else {
-            let c = array::<8>("desired_corners", &self.desired_corners)?;
-            DesiredView::Corners([0, 1, 2, 3].map(|i| nalgebra::Point2::new(c[2 * i], c[2 * i + 1])))
-        };
-        let convention = match self.convention.as_str() {
-            "velocity" => OutputConvention::Velocity,
-            "bebop" => OutputConvention::Bebop,
-            other => {
-                return Err(ServoError::Param(format!(
-                    "~convention '{other}': expected velocity or bebop"
-                )))
-            }
-        };
-        let saturation = Saturation {
-            max_horizontal_speed: positive("max_linear_speed", self.max_linear_speed)?,
-            max_vertical_speed: positive("max_vertical_speed", self.max_vertical_speed)?,
-            max_yaw_rate: positive("max_yaw_rate", self.max_yaw_rate)?,
-        };
-        let bebop_scaling = BebopScaling {
-            speed_at_full_tilt: positive("bebop_speed_at_full_tilt", self.bebop_speed_at_full_tilt)?,
-            max_vertical_speed: positive("bebop_max_vertical_speed", self.bebop_max_vertical_speed)?,
-            max_yaw_rate: positive("bebop_max_yaw_rate", self.bebop_max_yaw_rate)?,
-            velocity_feedback: if self.bebop_velocity_feedback.is_finite() && self.bebop_velocity_feedback >= 0.0 {
-                self.bebop_velocity_feedback
-            } else {
-                return Err(ServoError::Param("~bebop_velocity_feedback must be >= 0".into()));
+        let law = LawConfig {
+            gain,
+            interaction: self.interaction,
+            reduction: self.reduction,
+            pinv_threshold: DEFAULT_PINV_THRESHOLD,
+            camera_mount: CameraMount {
+                translation: array::<3>("camera_xyz", &self.camera_xyz)?,
+                rpy: array::<3>("camera_rpy", &self.camera_rpy)?,
             },
         };
-        let camera = PinholeCamera::new(self.width, self.height, self.fx, self.fy, self.cx, self.cy)
-            .map_err(|e| ServoError::Param(format!("camera fallback: {e}")))?;
-        let model = if self.model.is_empty() {
-            crate::perception::cnn::default_model_path()
-        } else {
-            self.model.clone().into()
-        };
-        let config = ServoConfig {
-            detector,
-            model,
-            intra_threads: self.intra_threads.max(1),
-            cuda: self.cuda,
-            law: LawConfig {
-                gain,
-                interaction,
-                reduction,
-                pinv_threshold: DEFAULT_PINV_THRESHOLD,
-                camera_mount: CameraMount {
-                    translation: array::<3>("camera_xyz", &self.camera_xyz)?,
-                    rpy: array::<3>("camera_rpy", &self.camera_rpy)?,
-                },
-            },
-            depth,
-            desired,
-            camera,
-            convention,
-            saturation,
-            bebop_scaling,
-            min_corner_confidence: self.min_corner_confidence.clamp(0.0, 1.0),
-            complete_corners: self.complete_corners,
-            track_corners: self.track_corners,
-            convergence_threshold: positive("convergence_threshold", self.convergence_threshold)?,
-            frame_timeout_s: positive("frame_timeout", self.frame_timeout)?,
-        };
-        Ok(config)
+        law.validate().map_err(|e| ServoError::Param(format!("~gain: {e}")))?;
+        Ok(law)
     }
 
-    /// Reads the parameters from YAML (the keys of `config/ibvs.yaml`).
+    fn desired(&self) -> Result<DesiredView, ServoError> {
+        if self.desired_corners.is_empty() {
+            let [x, y, z, yaw] = array::<4>("desired_pose", &self.desired_pose)?;
+            Ok(DesiredView::Pose(Pose4 {
+                position: [x, y, z],
+                yaw,
+            }))
+        } else {
+            let c = array::<8>("desired_corners", &self.desired_corners)?;
+            Ok(DesiredView::Corners(
+                [0, 1, 2, 3].map(|i| nalgebra::Point2::new(c[2 * i], c[2 * i + 1])),
+            ))
+        }
+    }
+
+    /// Reads the parameters from YAML (the keys of `config/ibvs.yaml`);
+    /// an unknown key is an error (a file is written by hand: a typo must
+    /// not pass as a default).
     pub fn from_yaml(text: &str) -> Result<Self, ServoError> {
         if text.trim().is_empty() {
             return Ok(Self::default());
         }
-        serde_yaml::from_str(text).map_err(|e| ServoError::Param(format!("YAML: {e}")))
+        let value: serde_yaml::Value =
+            serde_yaml::from_str(text).map_err(|e| ServoError::Param(format!("in YAML: {e}")))?;
+        let json = serde_json::to_value(value).map_err(|e| ServoError::Param(format!("in YAML: {e}")))?;
+        let serde_json::Value::Object(map) = json else {
+            return Err(ServoError::Param(
+                "file: expected a mapping of parameter names to values".into(),
+            ));
+        };
+        let (params, unknown) = Self::from_json_map(map)?;
+        match unknown.first() {
+            Some(key) => Err(ServoError::Param(format!("~{key}: unknown parameter"))),
+            None => Ok(params),
+        }
     }
 
     /// Reads the parameters from a JSON object (what the ROS node collects
     /// from the parameter server); keys that are not parameters are
-    /// returned so that the caller can warn about them.
+    /// returned so that the caller can warn about them. A value of the
+    /// wrong type is an error that names its key (a NaN or infinity, which
+    /// JSON cannot hold, arrives as null and is named too).
     pub fn from_json_map(map: serde_json::Map<String, serde_json::Value>) -> Result<(Self, Vec<String>), ServoError> {
-        let known = serde_json::to_value(Self::default())
-            .map_err(|e| ServoError::Param(e.to_string()))?
-            .as_object()
-            .map(|o| o.keys().cloned().collect::<Vec<_>>())
-            .unwrap_or_default();
-        let unknown = map.keys().filter(|k| !known.contains(k)).cloned().collect();
-        let params = serde_json::from_value(serde_json::Value::Object(map))
+        let defaults = serde_json::to_value(Self::default()).map_err(|e| ServoError::Param(e.to_string()))?;
+        let serde_json::Value::Object(mut merged) = defaults else {
+            return Err(ServoError::Param("defaults are not an object".into()));
+        };
+        let mut unknown = Vec::new();
+        // One key at a time, so that the error names the key.
+        for (key, value) in map {
+            if !merged.contains_key(&key) {
+                unknown.push(key);
+                continue;
+            }
+            if value.is_null() {
+                return Err(ServoError::Param(format!(
+                    "~{key}: not a finite value (NaN, inf or empty)"
+                )));
+            }
+            merged.insert(key.clone(), value);
+            if let Err(e) = serde_json::from_value::<Self>(serde_json::Value::Object(merged.clone())) {
+                return Err(ServoError::Param(format!(
+                    "~{key}: {}",
+                    strip_serde_position(&e.to_string())
+                )));
+            }
+        }
+        let params = serde_json::from_value(serde_json::Value::Object(merged))
             .map_err(|e| ServoError::Param(format!("parameters: {e}")))?;
         Ok((params, unknown))
     }
 }
 
+/// serde_json's messages end in " at line 1 column 0", which means nothing
+/// for a parameter server.
+fn strip_serde_position(message: &str) -> &str {
+    message.split(" at line ").next().unwrap_or(message)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::prelude::*;
+    use serde_json::json;
 
     #[test]
     fn defaults_are_the_papers_setup() {
-        let config = ServoParams::default().to_config().unwrap();
+        let params = ServoParams::default();
+        let config = params.to_config().unwrap();
+        assert_eq!(config, ServoConfig::paper());
         assert_eq!(config.law.gain, Gain::Constant { lambda: 0.1 });
         assert_eq!(config.camera, PinholeCamera::paper());
         assert_eq!(config.desired, DesiredView::Pose(Pose4::paper_goal()));
         assert_eq!(config.convention, OutputConvention::Velocity);
+        let timing = params.timing().unwrap();
         assert!(
-            config.frame_timeout_s <= 0.1 - 0.02,
-            "hover must follow within 100 ms at 50 Hz"
+            timing.frame_timeout + timing.watchdog_period <= Duration::from_millis(100),
+            "hover must follow within 100 ms"
         );
         assert!(config.model.ends_with("models/corners.onnx"));
     }
@@ -344,7 +449,7 @@ mod tests {
         let p =
             ServoParams::from_yaml("gain: adaptive\nconvention: bebop\ndesired_corners: [1, 2, 3, 4, 5, 6, 7, 8]\n")
                 .unwrap();
-        assert_eq!(p.gain, "adaptive");
+        assert_eq!(p.gain, GainKind::Adaptive);
         assert_eq!(p.fx, ServoParams::default().fx);
         let c = p.to_config().unwrap();
         assert_eq!(c.convention, OutputConvention::Bebop);
@@ -359,14 +464,36 @@ mod tests {
         for (yaml, needle) in [
             ("gain: fast", "~gain"),
             ("lambda: -1\n", "~lambda"),
+            ("lambda: fast\n", "~lambda"),
             ("desired_corners: [1, 2, 3]", "~desired_corners"),
-            ("fx: .nan", "camera fallback"),
+            ("fx: .nan", "~fx"),
             ("convention: mavlink", "~convention"),
             ("frame_timeout: 0", "~frame_timeout"),
+            ("frame_timeout: 1e20", "~frame_timeout"),
+            ("watchdog_rate: 0.001", "~watchdog_rate"),
+            ("min_corner_confidence: .nan", "~min_corner_confidence"),
+            ("min_corner_confidence: 1.5", "~min_corner_confidence"),
+            ("width: -3", "~width"),
+            ("image_transport: theora", "~image_transport"),
+            ("lamda: 0.3", "~lamda: unknown parameter"),
         ] {
             let err = ServoParams::from_yaml(yaml).and_then(|p| p.to_config()).unwrap_err();
             assert!(err.to_string().contains(needle), "{yaml}: {err}");
         }
+    }
+
+    #[test]
+    fn a_wrong_type_from_the_parameter_server_names_its_key_and_is_not_replaced_by_defaults() {
+        let mut map = serde_json::Map::new();
+        map.insert("convention".into(), json!("bebop"));
+        map.insert("max_linear_speed".into(), json!("fast"));
+        let err = ServoParams::from_json_map(map).unwrap_err().to_string();
+        assert!(err.contains("~max_linear_speed"), "{err}");
+        // A NaN double arrives from XML-RPC as null.
+        let mut map = serde_json::Map::new();
+        map.insert("lambda".into(), serde_json::Value::Null);
+        let err = ServoParams::from_json_map(map).unwrap_err().to_string();
+        assert!(err.contains("~lambda") && err.contains("finite"), "{err}");
     }
 
     #[test]
@@ -375,7 +502,51 @@ mod tests {
         map.insert("gain".into(), "adaptive".into());
         map.insert("lamda".into(), 0.3.into());
         let (p, unknown) = ServoParams::from_json_map(map).unwrap();
-        assert_eq!(p.gain, "adaptive");
+        assert_eq!(p.gain, GainKind::Adaptive);
         assert_eq!(unknown, vec!["lamda".to_string()]);
+    }
+
+    fn any_json() -> impl Strategy<Value = serde_json::Value> {
+        let leaf = prop_oneof![
+            Just(serde_json::Value::Null),
+            any::<bool>().prop_map(serde_json::Value::from),
+            any::<i64>().prop_map(serde_json::Value::from),
+            any::<f64>().prop_map(
+                |v| serde_json::Number::from_f64(v).map_or(serde_json::Value::Null, serde_json::Value::Number)
+            ),
+            "[a-z_]{0,12}".prop_map(serde_json::Value::from),
+        ];
+        leaf.prop_recursive(2, 12, 6, |inner| {
+            proptest::collection::vec(inner, 0..9).prop_map(serde_json::Value::from)
+        })
+    }
+
+    proptest! {
+        /// Any parameter map either gives a configuration every value of
+        /// which is usable, or an error that names a parameter.
+        #[test]
+        fn any_parameter_map_is_a_usable_config_or_a_named_error(
+            entries in proptest::collection::vec(
+                (prop_oneof![
+                    Just("lambda"), Just("gain"), Just("frame_timeout"), Just("watchdog_rate"),
+                    Just("min_corner_confidence"), Just("fx"), Just("width"), Just("desired_pose"),
+                    Just("desired_corners"), Just("convention"), Just("max_linear_speed"),
+                    Just("target_center"), Just("intra_threads"), Just("image_transport"), Just("other"),
+                ], any_json()),
+                0..6,
+            )
+        ) {
+            let map: serde_json::Map<String, serde_json::Value> =
+                entries.into_iter().map(|(k, v)| (k.to_string(), v)).collect();
+            match ServoParams::from_json_map(map).and_then(|(p, _)| p.to_config().map(|c| (p, c))) {
+                Ok((p, c)) => {
+                    prop_assert!((0.0..=1.0).contains(&c.min_corner_confidence));
+                    prop_assert!(c.saturation.validate().is_ok());
+                    prop_assert!(c.camera.validate().is_ok());
+                    prop_assert!(p.timing().is_ok());
+                }
+                Err(e) => prop_assert!(e.to_string().contains('~'), "{e}"),
+            }
+        }
     }
 }

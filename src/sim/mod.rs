@@ -1,6 +1,7 @@
 //! The paper's closed-loop experiment in one process, on virtual time: the
-//! plant flies, the camera fires at its frame rate, a detector finds the
-//! corners, the IBVS law computes a twist that reaches the plant after the
+//! plant flies, the camera fires at its frame rate, and [`ServoCore`] (the
+//! same servo ibvs_node runs, around the truth, CNN or classical detector)
+//! answers each frame with a command that reaches the plant after the
 //! perception delay. Runs as fast as the CPU allows.
 
 pub mod plots;
@@ -10,24 +11,20 @@ use std::collections::VecDeque;
 use std::io::Write;
 use std::path::Path;
 
-use nalgebra::{Isometry3, Point2, Translation3, Vector3, Vector4};
+use nalgebra::{Isometry3, Point2, Vector3};
 use serde::Serialize;
 use thiserror::Error;
 
-use crate::ibvs::camera::CameraMount;
-use crate::ibvs::depth::corner_depths;
-use crate::ibvs::features::normalize_corners;
-use crate::ibvs::{
-    BebopScaling, Corners, DepthMode, IbvsError, LawConfig, OutputConvention, PinholeCamera, Saturation, ServoInput,
-};
+use crate::ibvs::{Corners, IbvsError, OutputConvention, PinholeCamera, Pose4};
 use crate::image::RgbImage;
-use crate::perception::track::{CornerTracker, TrackerConfig};
-use crate::perception::{CornerDetector, Frame, GroundTruth};
+use crate::perception::preprocess::RawImage;
+use crate::perception::{Frame, GroundTruth};
 use crate::plant::controller::{BodyCommand, CommandConvention, OnboardLimits};
 use crate::plant::dynamics::{QuadParams, QuadState};
 use crate::plant::render::render;
 use crate::plant::world::{World, WorldKind};
 use crate::plant::{Plant, StepOutcome};
+use crate::servo::{BoxedDetector, DesiredView, Measured, ServoConfig, ServoCore, ServoStatus, ServoStep};
 
 #[derive(Debug, Error)]
 pub enum SimError {
@@ -43,39 +40,9 @@ pub enum SimError {
     Plot(String),
 }
 
-/// A position and yaw in the world frame.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Pose4 {
-    pub position: [f64; 3],
-    pub yaw: f64,
-}
-
-impl Pose4 {
-    /// The paper's start: (-1, -2.5, 1.5), facing the wall.
-    pub fn paper_start() -> Self {
-        Self {
-            position: [-1.0, -2.5, 1.5],
-            yaw: std::f64::consts::FRAC_PI_2,
-        }
-    }
-
-    /// The paper's goal: (0, -0.8, 1), facing the wall.
-    pub fn paper_goal() -> Self {
-        Self {
-            position: [0.0, -0.8, 1.0],
-            yaw: std::f64::consts::FRAC_PI_2,
-        }
-    }
-
-    fn state(&self) -> QuadState {
-        QuadState::hovering_at(Vector3::from(self.position), self.yaw)
-    }
-
-    /// wT_c of a drone hovering level at this pose with the camera `mount`.
-    pub fn camera_pose(&self, mount: &CameraMount) -> Isometry3<f64> {
-        let state = self.state();
-        Isometry3::from_parts(Translation3::from(state.position), state.attitude) * mount.body_from_camera()
-    }
+/// A drone hovering level at `pose`.
+fn hovering_at(pose: &Pose4) -> QuadState {
+    QuadState::hovering_at(Vector3::from(pose.position), pose.yaw)
 }
 
 /// Everything one run needs.
@@ -85,33 +52,26 @@ pub struct SimConfig {
     /// Seed of the world's randomised details (0 = the canonical world).
     pub world_seed: u64,
     pub start: Pose4,
+    /// Where the servo is to take the drone: the run sets the servo's
+    /// desired view to the target seen from here, and its target to the
+    /// world's.
     pub goal: Pose4,
     /// Simulated seconds.
     pub duration: f64,
-    pub camera: PinholeCamera,
     pub frame_rate: f64,
     /// Time from a frame's capture to its command reaching the drone, s.
     pub perception_delay: f64,
-    /// Add the detector's measured wall-clock time per frame to the delay
-    /// (the CNN and classical detectors measure themselves).
+    /// Add the servo's measured wall-clock time per frame to the delay
+    /// (for detectors whose cost is real: CNN, classical).
     pub measured_delay: bool,
     /// Physics step between camera frames, s (the plant substeps further).
     pub physics_dt: f64,
-    pub law: LawConfig,
-    pub depth: DepthMode,
-    pub saturation: Saturation,
-    pub convention: OutputConvention,
-    pub bebop_scaling: BebopScaling,
+    /// The servo that flies: the same configuration ibvs_node builds from
+    /// its parameters (camera, law, depth, saturation, output convention,
+    /// confidence gating, tracker).
+    pub servo: ServoConfig,
     pub quad: QuadParams,
     pub onboard: OnboardLimits,
-    /// ||e|| below which the servo counts as converged.
-    pub convergence_threshold: f64,
-    /// Corners the detector is less sure of than this are left out of the
-    /// law (see [`corner_weights`]).
-    pub min_corner_confidence: f64,
-    /// Frame-to-frame consistency check of the detected corners (a corner
-    /// that jumps on its own is left out of the law); `None` turns it off.
-    pub track: Option<TrackerConfig>,
     /// Stop early once converged for this long (None: run the full duration).
     pub stop_after_converged_s: Option<f64>,
     /// Render every frame even when the detector does not need images.
@@ -120,8 +80,9 @@ pub struct SimConfig {
 
 impl Default for SimConfig {
     /// The paper's experiment: ideal world, start and goal of section IV,
-    /// lambda = 0.1, 30 Hz camera, one frame of perception delay, depth from
-    /// the target's known size, velocity convention.
+    /// the servo of [`ServoConfig::paper`] (lambda = 0.1, depth from the
+    /// target's known size, velocity convention), a 30 Hz camera and one
+    /// frame of perception delay.
     fn default() -> Self {
         Self {
             world: WorldKind::Ideal,
@@ -129,25 +90,13 @@ impl Default for SimConfig {
             start: Pose4::paper_start(),
             goal: Pose4::paper_goal(),
             duration: 90.0,
-            camera: PinholeCamera::paper(),
             frame_rate: 30.0,
             perception_delay: 1.0 / 30.0,
             measured_delay: false,
             physics_dt: 1.0 / 200.0,
-            law: LawConfig::default(),
-            depth: DepthMode::TargetSize {
-                width: 0.30,
-                height: 0.20,
-                fallback: 0.7,
-            },
-            saturation: Saturation::default(),
-            convention: OutputConvention::Velocity,
-            bebop_scaling: BebopScaling::default(),
+            servo: ServoConfig::paper(),
             quad: QuadParams::default(),
             onboard: OnboardLimits::default(),
-            convergence_threshold: 0.01,
-            min_corner_confidence: 0.5,
-            track: Some(TrackerConfig::default()),
             stop_after_converged_s: None,
             always_render: false,
         }
@@ -259,10 +208,11 @@ pub fn ground_truth(world: &World, camera: &PinholeCamera, w_t_c: &Isometry3<f64
 
 /// The desired features: the target seen from the goal pose.
 pub fn desired_corners(config: &SimConfig, world: &World) -> Result<Corners, SimError> {
+    let camera = &config.servo.camera;
     let gt = ground_truth(
         world,
-        &config.camera,
-        &config.goal.camera_pose(&config.law.camera_mount),
+        camera,
+        &config.goal.camera_pose(&config.servo.law.camera_mount),
         0.0,
     );
     if !gt.in_image.iter().all(|v| *v) {
@@ -271,18 +221,6 @@ pub fn desired_corners(config: &SimConfig, world: &World) -> Result<Corners, Sim
         ));
     }
     Ok(gt.corners)
-}
-
-/// Per-corner weights of the law from the detector's confidences: corners
-/// below `min_confidence` (hidden, by the detector's own account) are left
-/// out, as long as three remain; otherwise all four are used.
-pub fn corner_weights(confidence: &[f64; 4], min_confidence: f64) -> [f64; 4] {
-    let w = confidence.map(|c| if c >= min_confidence { 1.0 } else { 0.0 });
-    if w.iter().sum::<f64>() >= 3.0 {
-        w
-    } else {
-        [1.0; 4]
-    }
 }
 
 /// Mean pixel distance of `corners` from the truth over the corners inside
@@ -343,186 +281,224 @@ pub fn convergence_time(records: &[SimRecord], threshold: f64) -> Option<f64> {
     }
 }
 
-/// Runs one closed-loop experiment.
-pub fn run(config: &SimConfig, detector: &mut dyn CornerDetector) -> Result<SimResult, SimError> {
-    config.law.validate()?;
-    config.saturation.validate()?;
-    config.camera.validate()?;
+/// The servo the run flies: the configured one, aimed at the world's
+/// target from the goal pose, around `detector`.
+fn servo_for(config: &SimConfig, world: &World, detector: BoxedDetector) -> Result<ServoCore, SimError> {
+    desired_corners(config, world)?;
+    let servo = ServoConfig {
+        target: world.target,
+        desired: DesiredView::Pose(config.goal),
+        ..config.servo.clone()
+    };
+    ServoCore::with_detector(servo, detector).map_err(|e| SimError::Config(e.to_string()))
+}
+
+fn validate(config: &SimConfig) -> Result<(), SimError> {
     if !(config.frame_rate > 0.0 && config.duration > 0.0 && config.perception_delay >= 0.0 && config.physics_dt > 0.0)
     {
         return Err(SimError::Config(
             "frame rate, duration and physics step must be > 0, delay >= 0".into(),
         ));
     }
+    if !(config.frame_rate.is_finite() && config.duration.is_finite() && config.perception_delay.is_finite()) {
+        return Err(SimError::Config("frame rate, duration and delay must be finite".into()));
+    }
+    Ok(())
+}
+
+/// The camera frame at the plant's present: rendered (when the detector
+/// needs pixels), through the servo, into a record and a command that is
+/// to reach the drone after the delay.
+struct FrameLoop {
+    world: World,
+    servo: ServoCore,
+    image: RgbImage,
+    needs_image: bool,
+    pending: VecDeque<(f64, BodyCommand)>,
+    records: Vec<SimRecord>,
+    servo_time_sum: f64,
+}
+
+impl FrameLoop {
+    fn frame(&mut self, config: &SimConfig, plant: &Plant) -> Result<(), SimError> {
+        let now = plant.time();
+        let camera = *self.servo.camera();
+        let w_t_c = plant.camera_pose_world();
+        let gt = ground_truth(&self.world, &camera, &w_t_c, now);
+        if self.needs_image {
+            render(&self.world, &camera, &w_t_c, now, &mut self.image).map_err(|e| SimError::Render(e.to_string()))?;
+        }
+        let frame = Frame {
+            stamp: now,
+            image: self
+                .needs_image
+                .then(|| RawImage::rgb8(self.image.width, self.image.height, &self.image.data)),
+            ground_truth: Some(&gt),
+        };
+        let state = plant.state();
+        let [roll, pitch, _] = state.euler();
+        let heading = state.heading_velocity();
+        let measured = Measured {
+            roll,
+            pitch,
+            velocity: Some([heading.x, heading.y]),
+        };
+        let step = self.servo.step(&frame, &measured);
+        let delay = if config.measured_delay { step.latency.total } else { 0.0 };
+        self.servo_time_sum += delay;
+        let c = step.command;
+        self.pending.push_back((
+            now + config.perception_delay + delay,
+            BodyCommand::new(c[0], c[1], c[2], c[3]),
+        ));
+        self.records.push(record(now, &state, &step, &gt));
+        Ok(())
+    }
+}
+
+/// One row of the log from the servo's step.
+fn record(now: f64, state: &QuadState, step: &ServoStep, gt: &GroundTruth) -> SimRecord {
+    let v = state.body_velocity();
+    let detected = step.detected_corners();
+    SimRecord {
+        time: now,
+        position: state.position.into(),
+        euler: state.euler(),
+        command: step.body_twist,
+        velocity: [v.x, v.y, v.z, state.angular_velocity.z],
+        corners: if detected.is_some() {
+            step.current_corners
+        } else {
+            [f64::NAN; 8]
+        },
+        error_norm: step.error_norm,
+        condition_number: step.condition_number,
+        lambda: step.lambda,
+        status: match step.status {
+            ServoStatus::Ok | ServoStatus::Converged => FrameStatus::Ok,
+            ServoStatus::LawError => FrameStatus::LawError,
+            _ => FrameStatus::Lost,
+        },
+        corner_error_px: detected.map_or(f64::NAN, |c| mean_corner_error(&c, gt)),
+    }
+}
+
+/// Runs one closed-loop experiment: the plant flies, the camera fires at
+/// its frame rate, [`ServoCore`] (the node's servo) answers each frame, and
+/// its command reaches the plant after the delay.
+pub fn run(config: &SimConfig, detector: BoxedDetector) -> Result<SimResult, SimError> {
+    validate(config)?;
     let wall_clock = std::time::Instant::now();
     let world = World::with_seed(config.world, config.world_seed);
-    let desired_px = desired_corners(config, &world)?;
-    let desired = normalize_corners(&config.camera, &desired_px);
-    let desired_depths = corner_depths(&desired, &config.depth)?;
-
+    let servo = servo_for(config, &world, detector)?;
+    let detector_name = servo.detector_name().to_string();
     // The simulated camera sits where the law believes it is.
-    let mut plant = Plant::new(config.quad, config.onboard, world.clone(), config.start.state())
-        .with_camera_mount(config.law.camera_mount);
-    let mut image = RgbImage::new(config.camera.width, config.camera.height);
+    let mut plant = Plant::new(config.quad, config.onboard, world.clone(), hovering_at(&config.start))
+        .with_camera_mount(config.servo.law.camera_mount);
+    let camera = config.servo.camera;
+    let mut frames = FrameLoop {
+        needs_image: servo.detector_needs_image() || config.always_render,
+        world,
+        servo,
+        image: RgbImage::new(camera.width, camera.height),
+        pending: VecDeque::new(),
+        records: Vec::new(),
+        servo_time_sum: 0.0,
+    };
     let frame_period = 1.0 / config.frame_rate;
-    let mut frame_index: u64 = 0;
-    let mut next_frame = 0.0;
-    let mut pending: VecDeque<(f64, BodyCommand)> = VecDeque::new();
-    let mut records = Vec::new();
+    let (mut frame_index, mut next_frame) = (0u64, 0.0);
     let mut converged_since: Option<f64> = None;
     let mut max_speed: f64 = 0.0;
-    let mut perception_time_sum = 0.0;
-    let convention = to_plant_convention(config.convention);
-    let needs_image = detector.needs_image() || config.always_render;
-    let mut tracker = config.track.map(CornerTracker::new);
-
-    let goal = Vector3::from(config.goal.position);
+    let convention = to_plant_convention(config.servo.convention);
+    let threshold = config.servo.convergence_threshold;
     while plant.time() < config.duration - 1e-9 && !plant.crashed() {
         let now = plant.time();
         if now + 1e-9 >= next_frame {
             frame_index += 1;
             next_frame = frame_index as f64 * frame_period;
-            let w_t_c = plant.camera_pose_world();
-            let gt = ground_truth(&world, &config.camera, &w_t_c, now);
-            if needs_image {
-                render(&world, &config.camera, &w_t_c, now, &mut image).map_err(|e| SimError::Render(e.to_string()))?;
-            }
-            let frame = Frame {
-                stamp: now,
-                image: needs_image.then_some(&image),
-                ground_truth: Some(&gt),
-            };
-            let state = plant.state();
-            let [roll, pitch, _] = state.euler();
-            let mut record = SimRecord {
-                time: now,
-                position: state.position.into(),
-                euler: state.euler(),
-                command: [0.0; 4],
-                velocity: {
-                    let v = state.body_velocity();
-                    [v.x, v.y, v.z, state.angular_velocity.z]
-                },
-                corners: [f64::NAN; 8],
-                error_norm: f64::NAN,
-                condition_number: f64::NAN,
-                lambda: f64::NAN,
-                status: FrameStatus::Lost,
-                corner_error_px: f64::NAN,
-            };
-            let detection = CornerTracker::check(tracker.as_mut(), now, detector.detect(&frame));
-            let twist = match detection {
-                Ok(det) => {
-                    for i in 0..4 {
-                        record.corners[2 * i] = det.corners[i].x;
-                        record.corners[2 * i + 1] = det.corners[i].y;
-                    }
-                    record.corner_error_px = mean_corner_error(&det.corners, &gt);
-                    let current = normalize_corners(&config.camera, &det.corners);
-                    let weights = corner_weights(&det.confidence, config.min_corner_confidence);
-                    let result = corner_depths(&current, &config.depth).and_then(|current_depths| {
-                        config.law.compute_weighted(
-                            &ServoInput {
-                                current,
-                                desired,
-                                current_depths,
-                                desired_depths,
-                                roll,
-                                pitch,
-                            },
-                            &weights,
-                        )
-                    });
-                    match result {
-                        Ok(out) => {
-                            record.error_norm = out.error_norm;
-                            record.condition_number = out.condition_number;
-                            record.lambda = out.lambda;
-                            record.status = FrameStatus::Ok;
-                            config.saturation.apply(&out.body_twist)
-                        }
-                        Err(_) => {
-                            record.status = FrameStatus::LawError;
-                            Vector4::zeros()
-                        }
-                    }
-                }
-                Err(_) => Vector4::zeros(),
-            };
-            record.command = [twist[0], twist[1], twist[2], twist[3]];
-            let measured = state.heading_velocity();
-            let fields = crate::ibvs::output::to_command(
-                &twist,
-                config.convention,
-                &config.bebop_scaling,
-                Some([measured.x, measured.y]),
-            );
-            let measured = if config.measured_delay {
-                detector.last_latency_s().unwrap_or(0.0)
-            } else {
-                0.0
-            };
-            perception_time_sum += measured;
-            pending.push_back((
-                now + config.perception_delay + measured,
-                BodyCommand::new(fields[0], fields[1], fields[2], fields[3]),
-            ));
-
-            let ok = record.status == FrameStatus::Ok && record.error_norm < config.convergence_threshold;
+            frames.frame(config, &plant)?;
+            let ok = frames
+                .records
+                .last()
+                .is_some_and(|r| r.status == FrameStatus::Ok && r.error_norm < threshold);
             converged_since = if ok { converged_since.or(Some(now)) } else { None };
-            records.push(record);
             if let (Some(since), Some(hold)) = (converged_since, config.stop_after_converged_s) {
                 if now - since >= hold {
                     break;
                 }
             }
         }
-        while let Some(&(at, cmd)) = pending.front() {
+        while let Some(&(at, cmd)) = frames.pending.front() {
             if at > plant.time() + 1e-9 {
                 break;
             }
             plant.command(cmd, convention);
-            pending.pop_front();
+            frames.pending.pop_front();
         }
         // Step to whichever comes first: the next frame or the next command.
         let mut until = next_frame.min(plant.time() + config.physics_dt);
-        if let Some(&(at, _)) = pending.front() {
+        if let Some(&(at, _)) = frames.pending.front() {
             until = until.min(at);
         }
-        let dt = (until - plant.time()).max(1e-6);
-        if let StepOutcome::Crashed { .. } = plant.step(dt) {
+        if let StepOutcome::Crashed { .. } = plant.step((until - plant.time()).max(1e-6)) {
             break;
         }
         max_speed = max_speed.max(plant.state().velocity.norm());
     }
+    let summary = summarize(
+        config,
+        &plant,
+        &frames.records,
+        detector_name,
+        max_speed,
+        frames.servo_time_sum,
+        wall_clock.elapsed().as_secs_f64(),
+    );
+    Ok(SimResult {
+        records: frames.records,
+        summary,
+    })
+}
 
+/// The run's figures from its log.
+fn summarize(
+    config: &SimConfig,
+    plant: &Plant,
+    records: &[SimRecord],
+    detector: String,
+    max_speed: f64,
+    servo_time_sum: f64,
+    elapsed: f64,
+) -> SimSummary {
+    let threshold = config.servo.convergence_threshold;
+    let goal = Vector3::from(config.goal.position);
     let state = plant.state();
-    let final_error_norm = records
-        .iter()
-        .rev()
-        .find(|r| r.status == FrameStatus::Ok)
-        .map_or(f64::NAN, |r| r.error_norm);
+    let first_ok = |mut it: Box<dyn Iterator<Item = &SimRecord> + '_>| {
+        it.find(|r| r.status == FrameStatus::Ok)
+            .map_or(f64::NAN, |r| r.error_norm)
+    };
     let convergence_time_s = if plant.crashed() {
         None
     } else {
-        convergence_time(&records, config.convergence_threshold)
+        convergence_time(records, threshold)
     };
-    let goal_wall_distance = goal.y.abs();
-    let elapsed = wall_clock.elapsed().as_secs_f64();
-    let summary = SimSummary {
+    let window = last_window(records, 10.0);
+    let errors: Vec<f64> = records
+        .iter()
+        .map(|r| r.corner_error_px)
+        .filter(|e| e.is_finite())
+        .collect();
+    SimSummary {
         world: config.world.to_string(),
-        detector: detector.name().to_string(),
-        gain: format!("{:?}", config.law.gain),
+        detector,
+        gain: format!("{:?}", config.servo.law.gain),
         converged: convergence_time_s.is_some() && !plant.crashed(),
         convergence_time_s,
-        final_error_norm,
-        initial_error_norm: records
-            .iter()
-            .find(|r| r.status == FrameStatus::Ok)
-            .map_or(f64::NAN, |r| r.error_norm),
+        final_error_norm: first_ok(Box::new(records.iter().rev())),
+        initial_error_norm: first_ok(Box::new(records.iter())),
         final_position_error_m: (state.position - goal).norm(),
         min_wall_distance_m: plant.min_wall_distance(),
-        wall_overshoot_m: (goal_wall_distance - plant.min_wall_distance()).max(0.0),
+        wall_overshoot_m: (goal.y.abs() - plant.min_wall_distance()).max(0.0),
         crashed: plant.crashed(),
         simulated_s: plant.time(),
         frames: records.len(),
@@ -537,31 +513,20 @@ pub fn run(config: &SimConfig, detector: &mut dyn CornerDetector) -> Result<SimR
         mean_perception_ms: if records.is_empty() {
             0.0
         } else {
-            1000.0 * perception_time_sum / records.len() as f64
+            1000.0 * servo_time_sum / records.len() as f64
         },
-        median_error_norm_last_10s: median(&last_window(&records, 10.0)),
-        share_converged_last_10s: {
-            let window = last_window(&records, 10.0);
-            if window.is_empty() {
-                0.0
-            } else {
-                window.iter().filter(|e| **e < config.convergence_threshold).count() as f64 / window.len() as f64
-            }
+        median_error_norm_last_10s: median(&window),
+        share_converged_last_10s: if window.is_empty() {
+            0.0
+        } else {
+            window.iter().filter(|e| **e < threshold).count() as f64 / window.len() as f64
         },
-        mean_corner_error_px: {
-            let errors: Vec<f64> = records
-                .iter()
-                .map(|r| r.corner_error_px)
-                .filter(|e| e.is_finite())
-                .collect();
-            if errors.is_empty() {
-                f64::NAN
-            } else {
-                errors.iter().sum::<f64>() / errors.len() as f64
-            }
+        mean_corner_error_px: if errors.is_empty() {
+            f64::NAN
+        } else {
+            errors.iter().sum::<f64>() / errors.len() as f64
         },
-    };
-    Ok(SimResult { records, summary })
+    }
 }
 
 /// Writes the run as CSV: one row per camera frame.

@@ -5,9 +5,10 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use super::{desired_corners, ground_truth, run, Pose4, SimConfig, SimError, SimSummary};
-use crate::perception::CornerDetector;
+use super::{desired_corners, ground_truth, run, SimConfig, SimError, SimSummary};
+use crate::ibvs::Pose4;
 use crate::plant::world::World;
+use crate::servo::BoxedDetector;
 
 /// Ranges the random starts are drawn from (DESIGN section 6).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -51,8 +52,17 @@ pub fn random_start(config: &SimConfig, dist: &StartDistribution, seed: u64) -> 
             ],
             yaw: std::f64::consts::FRAC_PI_2 + rng.gen_range(-dist.yaw..=dist.yaw),
         };
-        let gt = ground_truth(&world, &config.camera, &pose.camera_pose(&config.law.camera_mount), 0.0);
-        if gt.corners.iter().all(|c| config.camera.contains(c, dist.margin_px)) {
+        let gt = ground_truth(
+            &world,
+            &config.servo.camera,
+            &pose.camera_pose(&config.servo.law.camera_mount),
+            0.0,
+        );
+        if gt
+            .corners
+            .iter()
+            .all(|c| config.servo.camera.contains(c, dist.margin_px))
+        {
             return Ok(pose);
         }
     }
@@ -88,7 +98,7 @@ pub fn sweep(
     dist: &StartDistribution,
     runs: usize,
     seed: u64,
-    make_detector: &(dyn Fn(u64) -> Result<Box<dyn CornerDetector>, SimError> + Sync),
+    make_detector: &(dyn Fn(u64) -> Result<BoxedDetector, SimError> + Sync),
 ) -> Result<(SweepSummary, Vec<SweepRun>), SimError> {
     // Fail early if the goal itself is unusable.
     desired_corners(base, &World::with_seed(base.world, base.world_seed))?;
@@ -107,8 +117,8 @@ pub fn sweep(
                         .map(|&s| {
                             let start = random_start(base, dist, s)?;
                             let config = SimConfig { start, ..base.clone() };
-                            let mut detector = make_detector(s)?;
-                            let result = run(&config, detector.as_mut())?;
+                            let detector = make_detector(s)?;
+                            let result = run(&config, detector)?;
                             Ok(SweepRun {
                                 seed: s,
                                 start,

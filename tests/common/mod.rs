@@ -10,10 +10,10 @@ use std::process::{Child, Command, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
+use deep_ibvs::ibvs::Pose4;
 use deep_ibvs::image::RgbImage;
 use deep_ibvs::plant::render::render;
 use deep_ibvs::plant::world::{World, WorldKind};
-use deep_ibvs::sim::Pose4;
 
 /// ROS tests of one binary run one at a time: each is about timing on a
 /// 2-core machine, and the others' nodes would eat its CPU.

@@ -11,8 +11,9 @@ uint8 STATUS_CONVERGED=1     # ||e|| below the convergence threshold: still serv
 uint8 STATUS_TARGET_LOST=2   # no plausible target in the image: hover
 uint8 STATUS_BAD_IMAGE=3     # wrong encoding, step or size, truncated data: hover
 uint8 STATUS_LAW_ERROR=4     # singular interaction matrix, NaN, bad depth: hover
-uint8 STATUS_NO_FRAME=5      # no image for longer than the timeout: hover
+uint8 STATUS_NO_FRAME=5      # no frame answered within the timeout (none came, or processing stalled): hover
 uint8 STATUS_NO_CAMERA_INFO=6 # no valid intrinsics yet: hover
+uint8 STATUS_BAD_PARAMETER=7 # a parameter of the wrong type or value (named in status_text): hover
 uint8 status
 string status_text
 

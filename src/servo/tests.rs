@@ -1,0 +1,240 @@
+use super::*;
+use crate::image::RgbImage;
+use crate::perception::preprocess::{Encoding, RawImage};
+use crate::perception::truth::TruthDetector;
+use crate::perception::GroundTruth;
+use crate::plant::render::render;
+use crate::plant::world::{World, WorldKind};
+
+fn core(detector: DetectorKind) -> ServoCore {
+    ServoCore::new(ServoConfig {
+        detector,
+        ..ServoConfig::paper()
+    })
+    .unwrap()
+}
+
+fn rendered(pose: Pose4) -> RgbImage {
+    let camera = PinholeCamera::paper();
+    let world = World::new(WorldKind::Ideal);
+    let mut img = RgbImage::new(camera.width, camera.height);
+    render(
+        &world,
+        &camera,
+        &pose.camera_pose(&LawConfig::default().camera_mount),
+        0.0,
+        &mut img,
+    )
+    .unwrap();
+    img
+}
+
+fn step_on(servo: &mut ServoCore, img: &RgbImage, stamp: f64) -> ServoStep {
+    servo.step(&Frame::rgb(stamp, img), &Measured::default())
+}
+
+#[test]
+fn the_start_view_gives_a_saturated_command_towards_the_goal() {
+    let mut servo = core(DetectorKind::Cnn);
+    let step = step_on(&mut servo, &rendered(Pose4::paper_start()), 1.0);
+    assert_eq!(step.status, ServoStatus::Ok, "{}", step.status_text);
+    // The start is behind, left of and above the goal (world x -1, y -2.5
+    // vs -0.8, z 1.5 vs 1): in body FLU, forward, right, down.
+    let [vx, vy, vz, _] = step.command;
+    assert!(vx > 0.05 && vy < 0.0 && vz < 0.0, "{:?}", step.command);
+    let horizontal = (vx * vx + vy * vy).sqrt();
+    assert!(horizontal <= 0.5 + 1e-9);
+    assert!(step.latency.total >= step.latency.infer && step.latency.infer > 0.0);
+}
+
+#[test]
+fn the_goal_view_is_converged_and_nearly_still() {
+    let mut servo = core(DetectorKind::Cnn);
+    let step = step_on(&mut servo, &rendered(Pose4::paper_goal()), 1.0);
+    assert_eq!(
+        step.status,
+        ServoStatus::Converged,
+        "{} {}",
+        step.status_text,
+        step.error_norm
+    );
+    assert!(step.command.iter().all(|v| v.abs() < 0.01), "{:?}", step.command);
+}
+
+#[test]
+fn the_desired_view_from_the_pose_is_the_configured_target_seen_from_it() {
+    // The servo computes it from its own target geometry; the simulator's
+    // world puts the same target in the same place.
+    let servo = core(DetectorKind::Classical);
+    let camera = PinholeCamera::paper();
+    let mount = LawConfig::default().camera_mount;
+    let in_cam = World::new(WorldKind::Ideal).target_corners_in_camera(&Pose4::paper_goal().camera_pose(&mount));
+    for (d, p) in servo.desired_pixels().iter().zip(in_cam.iter()) {
+        assert!((d - camera.project(p).unwrap()).norm() < 1e-9);
+    }
+    // A target hung elsewhere moves the desired view.
+    let moved = ServoCore::new(ServoConfig {
+        detector: DetectorKind::Classical,
+        target: TargetGeometry {
+            center: nalgebra::Point3::new(0.1, 0.0, 1.0),
+            ..TargetGeometry::default()
+        },
+        ..ServoConfig::paper()
+    })
+    .unwrap();
+    assert!(moved.desired_pixels()[0].x > servo.desired_pixels()[0].x + 10.0);
+}
+
+#[test]
+fn bad_images_hover_with_a_reason() {
+    let mut servo = core(DetectorKind::Cnn);
+    let img = rendered(Pose4::paper_start());
+    let m = Measured::default();
+    let frame = |raw| Frame {
+        stamp: 1.0,
+        image: Some(raw),
+        ground_truth: None,
+    };
+    let truncated = RawImage::rgb8(img.width, img.height, &img.data[..1000]);
+    let step = servo.step(&frame(truncated), &m);
+    assert_eq!((step.status, step.command), (ServoStatus::BadImage, [0.0; 4]));
+    let small = RawImage::rgb8(320, 240, &img.data);
+    assert_eq!(servo.step(&frame(small), &m).status, ServoStatus::BadImage);
+    // Longer than step * height: cv_bridge rejects it, so does the servo.
+    let mut long = img.data.clone();
+    long.extend_from_slice(&[0; 3]);
+    let step = servo.step(&frame(RawImage::rgb8(img.width, img.height, &long)), &m);
+    assert_eq!((step.status, step.command), (ServoStatus::BadImage, [0.0; 4]));
+    assert!(step.status_text.contains("exactly"), "{}", step.status_text);
+    let blank = vec![90u8; img.data.len()];
+    let step = servo.step(&frame(RawImage::rgb8(img.width, img.height, &blank)), &m);
+    assert_eq!((step.status, step.command), (ServoStatus::TargetLost, [0.0; 4]));
+    // The frame is still good after all that.
+    assert_eq!(servo.step(&Frame::rgb(2.0, &img), &m).status, ServoStatus::Ok);
+}
+
+#[test]
+fn uniform_frames_of_any_encoding_never_move_the_drone() {
+    let mut servo = core(DetectorKind::Cnn);
+    let (w, h) = (640u32, 480u32);
+    for encoding in [
+        Encoding::Rgb8,
+        Encoding::Bgr8,
+        Encoding::Rgba8,
+        Encoding::Bgra8,
+        Encoding::Mono8,
+    ] {
+        for level in [0u8, 1, 128, 254, 255] {
+            let data = vec![level; (w * h) as usize * encoding.channels()];
+            let raw = RawImage {
+                width: w,
+                height: h,
+                step: w as usize * encoding.channels(),
+                encoding,
+                data: &data,
+            };
+            let step = servo.step(
+                &Frame {
+                    stamp: 1.0,
+                    image: Some(raw),
+                    ground_truth: None,
+                },
+                &Measured::default(),
+            );
+            assert_eq!(step.command, [0.0; 4], "{encoding:?} {level}: {}", step.status_text);
+            assert_eq!(step.status, ServoStatus::TargetLost, "{encoding:?} {level}");
+        }
+    }
+}
+
+#[test]
+fn stamps_going_back_are_flagged_and_servoing_goes_on() {
+    let mut servo = core(DetectorKind::Cnn);
+    let img = rendered(Pose4::paper_start());
+    assert!(!step_on(&mut servo, &img, 10.0).stamp_went_back);
+    let back = step_on(&mut servo, &img, 2.0);
+    assert!(back.stamp_went_back);
+    assert_eq!(back.status, ServoStatus::Ok);
+    assert!(!step_on(&mut servo, &img, 2.1).stamp_went_back);
+}
+
+#[test]
+fn camera_info_with_zeros_or_nan_is_rejected_and_the_old_one_kept() {
+    let mut servo = core(DetectorKind::Classical);
+    let good = *servo.camera();
+    for bad in [
+        PinholeCamera { fx: 0.0, ..good },
+        PinholeCamera { fy: f64::NAN, ..good },
+        PinholeCamera { width: 0, ..good },
+    ] {
+        assert!(servo.set_camera(bad).is_err());
+        assert_eq!(*servo.camera(), good);
+    }
+    let zoomed = PinholeCamera {
+        fx: 500.0,
+        fy: 500.0,
+        ..good
+    };
+    let before = *servo.desired_pixels();
+    assert!(servo.set_camera(zoomed).unwrap());
+    // The desired view from a pose follows the new focal length.
+    assert!((servo.desired_pixels()[0].x - before[0].x).abs() > 1.0);
+}
+
+/// The truth of the paper's goal view, for the law-only tests.
+fn goal_truth() -> GroundTruth {
+    let camera = PinholeCamera::paper();
+    let mount = LawConfig::default().camera_mount;
+    let in_cam = TargetGeometry::default().corners_in_camera(&Pose4::paper_goal().camera_pose(&mount));
+    GroundTruth {
+        corners: in_cam.map(|p| camera.project(&p).unwrap()),
+        visible: [true; 4],
+        in_image: [true; 4],
+    }
+}
+
+#[test]
+fn the_distortion_of_camera_info_is_applied_to_the_corners() {
+    let servo_with = |lens: Option<Lens>| {
+        let mut servo = ServoCore::with_detector(ServoConfig::paper(), Box::new(TruthDetector::default())).unwrap();
+        if let Some(lens) = lens {
+            servo.set_lens(lens).unwrap();
+        }
+        servo
+    };
+    let truth = goal_truth();
+    let m = Measured::default();
+    let mut pinhole = servo_with(None);
+    let at_goal = pinhole.step(&Frame::truth(1.0, &truth), &m);
+    assert_eq!(at_goal.status, ServoStatus::Converged);
+    // The same pixels through a barrel-distorted lens are not where a
+    // pinhole would have seen them: the servo must see an error.
+    let lens = Lens::new(PinholeCamera::paper(), "plumb_bob", &[-0.3, 0.1, 0.0, 0.0, 0.0]).unwrap();
+    let mut distorted = servo_with(Some(lens));
+    let step = distorted.step(&Frame::truth(1.0, &truth), &m);
+    assert!(
+        step.error_norm > 10.0 * at_goal.error_norm.max(1e-4),
+        "{}",
+        step.error_norm
+    );
+    // And pixels distorted by that lens are servoed to the goal.
+    let seen = truth.corners.map(|px| {
+        let n = PinholeCamera::paper().pixel_to_normalized(px);
+        let r2 = n.x * n.x + n.y * n.y;
+        let k = 1.0 - 0.3 * r2 + 0.1 * r2 * r2;
+        PinholeCamera::paper().normalized_to_pixel(Point2::new(n.x * k, n.y * k))
+    });
+    let bent = GroundTruth { corners: seen, ..truth };
+    let step = distorted.step(&Frame::truth(2.0, &bent), &m);
+    assert_eq!(step.status, ServoStatus::Converged, "{}", step.error_norm);
+}
+
+#[test]
+fn a_non_finite_law_output_is_hover_with_the_corners_kept() {
+    let mut servo = ServoCore::with_detector(ServoConfig::paper(), Box::new(TruthDetector::default())).unwrap();
+    let mut truth = goal_truth();
+    truth.corners[2] = Point2::new(f64::NAN, 3.0);
+    let step = servo.step(&Frame::truth(1.0, &truth), &Measured::default());
+    assert_eq!(step.command, [0.0; 4]);
+    assert!(!step.status.is_servoing(), "{:?}", step.status);
+}
