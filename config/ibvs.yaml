@@ -1,6 +1,8 @@
 # ibvs_node's private parameters (loaded by the launch files into ~).
 # Every key is optional: a missing key takes the default shown here, which
-# is the paper's setup. `deep_ibvs teach IMAGE --config config/ibvs.yaml`
+# is the paper's setup. A key of the wrong type or value stops the servo
+# (it hovers, ~state says BAD_PARAMETER and names the key); it never falls
+# back to the defaults. `deep_ibvs teach IMAGE --config config/ibvs.yaml`
 # rewrites the desired_corners line from an image of the desired view.
 
 # Perception: cnn (models/corners.onnx when model is empty) or classical.
@@ -26,6 +28,9 @@ depth: target_size
 target_width: 0.30
 target_height: 0.20
 fixed_depth: 0.7
+# Where the target hangs, for desired_pose (x, y, z of its centre, m, on a
+# wall parallel to the world's x-z plane, facing -y).
+target_center: [0.0, 0.0, 1.0]
 
 # Desired view: taught corners (pixels, target order u0 v0 .. u3 v3), or,
 # when empty, the target seen from desired_pose (x, y, z, yaw in the
@@ -34,7 +39,15 @@ desired_corners: []
 desired_pose: [0.0, -0.8, 1.0, 1.5707963267948966]
 
 # Camera: its mount on the body (FLU, metres and radians), and the
-# intrinsics used until a valid camera_info arrives.
+# intrinsics used until a valid camera_info arrives. A camera_info is taken
+# only with a plausible size (16..8192 px a side) and finite, positive
+# intrinsics with the principal point inside the image; its distortion D
+# (plumb_bob or rational_polynomial) is applied to the detected corners.
+# rectified: true for an image_rect stream: camera_info's P is used, D not.
+# image_transport: raw (bebop/image_raw, sensor_msgs/Image) or compressed
+# (bebop/image_raw/compressed, sensor_msgs/CompressedImage, JPEG or PNG).
+rectified: false
+image_transport: raw
 camera_xyz: [0.1, 0.0, 0.0]
 camera_rpy: [0.0, 0.0, 0.0]
 width: 640
@@ -65,9 +78,14 @@ complete_corners: true
 # taken back after 15 frames in a row, or when it moves with the others).
 track_corners: true
 convergence_threshold: 0.01
+# A frame whose brightness varies less than this (std over a grid, 0..255)
+# shows nothing (covered lens, dark room, saturated sensor): target lost.
+min_brightness_spread: 2.0
 
-# Safety: hover when no image has arrived for frame_timeout seconds (wall
-# time); the watchdog checks at watchdog_rate.
+# Safety: hover when no frame has been answered for frame_timeout seconds
+# (wall time: none came, or one is stuck in processing; 0.001..10); the
+# watchdog checks at watchdog_rate (10..1000 Hz). A frame whose processing
+# took longer than frame_timeout is answered with hover, not its command.
 frame_timeout: 0.07
 watchdog_rate: 50.0
 use_odom: false

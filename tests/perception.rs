@@ -96,7 +96,7 @@ fn bad_frames_are_errors_and_the_detector_keeps_working() {
     };
     let err = d.detect_raw(&truncated).err().unwrap();
     assert!(
-        matches!(err, DetectError::BadImage(ref m) if m.contains("truncated")),
+        matches!(err, DetectError::BadImage(ref m) if m.contains("step x height")),
         "{err}"
     );
     let zero = RawImage {

@@ -139,8 +139,8 @@ fn stamps_going_backwards_are_handled() {
 }
 
 #[test]
-fn camera_info_with_zeros_or_nan_is_rejected() {
-    for kind in ["zeros", "nan"] {
+fn camera_info_with_zeros_nan_or_a_lying_size_is_rejected() {
+    for kind in ["zeros", "nan", "huge"] {
         let master = Master::start(&format!("info_{kind}"));
         let raw = raw_frame(&master.home, Pose4::paper_start());
         let pid = start_node(&master);
@@ -162,6 +162,39 @@ fn camera_info_with_zeros_or_nan_is_rejected() {
 }
 
 #[test]
+fn a_parameter_of_the_wrong_type_stops_the_servo_with_its_name_never_the_defaults() {
+    let master = Master::start("bad_param");
+    let raw = raw_frame(&master.home, Pose4::paper_start());
+    // bebop.launch sets the convention; a typo elsewhere must not send the
+    // driver m/s on the defaults.
+    let pid = master.spawn(
+        "ibvs_node",
+        master.ibvs_node(&[("convention", "bebop"), ("max_linear_speed", "fast")]),
+    );
+    master.wait_for_publisher(CMD, Duration::from_secs(20));
+    let echo = Echo::start(&master, 4.0, &[CMD, STATE]);
+    publish_frames(&master, &raw, 30.0, "good*30", &[]);
+    let seen = echo.finish();
+    let states: Vec<_> = seen.iter().filter(|e| e.topic == STATE && status(e) != 5).collect();
+    assert!(states.len() >= 20, "{} states", states.len());
+    for s in &states {
+        assert_eq!(status(s), 7, "{}", s.msg);
+        assert!(
+            s.msg["status_text"]
+                .as_str()
+                .unwrap_or("")
+                .contains("~max_linear_speed"),
+            "{}",
+            s.msg
+        );
+    }
+    let cmds: Vec<_> = seen.iter().filter(|e| e.topic == CMD).collect();
+    assert!(!cmds.is_empty() && cmds.iter().all(|c| cmd_fields(c) == [0.0; 4]));
+    assert!(master.log("ibvs_node").contains("~max_linear_speed"));
+    assert!(master.alive(pid));
+}
+
+#[test]
 fn sigint_publishes_hover_before_the_node_leaves() {
     let master = Master::start("sigint");
     let raw = raw_frame(&master.home, Pose4::paper_start());
@@ -172,6 +205,8 @@ fn sigint_publishes_hover_before_the_node_leaves() {
         let m = &master;
         std::thread::scope(|s| {
             let h = s.spawn(|| publish_frames(m, &raw, 30.0, "good*60", &[]));
+            // Scenario time, not a wait: SIGINT arrives mid-stream, 1.2 s
+            // (36 frames) into the 2 s of frames.
             std::thread::sleep(Duration::from_millis(1200));
             m.signal(pid, "INT");
             h.join().unwrap()
@@ -185,8 +220,11 @@ fn sigint_publishes_hover_before_the_node_leaves() {
         [0.0; 4],
         "the last command was not hover"
     );
-    std::thread::sleep(Duration::from_millis(500));
-    assert!(!master.alive(pid), "ibvs_node did not exit on SIGINT");
+    let deadline = std::time::Instant::now() + Duration::from_secs(2);
+    while master.alive(pid) && std::time::Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(!master.alive(pid), "ibvs_node did not exit on SIGINT within 2 s");
 }
 
 #[test]

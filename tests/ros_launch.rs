@@ -41,6 +41,8 @@ fn roslaunch_experiment_records_a_bag_that_report_plots() {
         .args(["deep_ibvs", "experiments.launch", "world:=ideal", "gain:=adaptive"])
         .arg(format!("bag:={}", bag.display()));
     let pid = master.spawn("roslaunch", launch);
+    // Scenario time, not a wait: the experiment flies for 15 s (the
+    // adaptive gain converges in about 7), then the launch is interrupted.
     std::thread::sleep(Duration::from_secs(15));
     master.signal(pid, "INT");
     let deadline = std::time::Instant::now() + Duration::from_secs(15);

@@ -40,6 +40,8 @@ enum Command {
     Replay(deep_ibvs::cli::replay::ReplayArgs),
     /// Teach by showing: write the desired corners of an image into ibvs_node's YAML.
     Teach(deep_ibvs::cli::teach::TeachArgs),
+    /// Write the target print (the PNG the servo verifies detections against).
+    Print(deep_ibvs::cli::print::PrintArgs),
 }
 
 /// Maps a subcommand's result to the exit code, printing the error.
@@ -67,6 +69,7 @@ fn main() -> ExitCode {
         Command::Report(args) => report("report", deep_ibvs::cli::report::main(&args, &mut out)),
         Command::Replay(args) => report("replay", deep_ibvs::cli::replay::main(&args, &mut out)),
         Command::Teach(args) => report("teach", deep_ibvs::cli::teach::main(&args, &mut out)),
+        Command::Print(args) => report("print", deep_ibvs::cli::print::main(&args, &mut out)),
         Command::Law => {
             let stdin = std::io::stdin();
             for (i, line) in stdin.lock().lines().enumerate() {

@@ -7,6 +7,7 @@ pub mod dataset;
 pub mod detect;
 pub mod eval;
 pub mod law;
+pub mod print;
 pub mod replay;
 pub mod report;
 pub mod sim;

@@ -41,9 +41,33 @@ pub fn compressed_size(bytes: &[u8]) -> Result<(u32, u32), PreprocessError> {
         .map_err(|e| PreprocessError::Compressed(format!("not a JPEG or PNG image: {e}")))
 }
 
-/// Decodes `bytes` if its header says `width` x `height`.
+/// A JPEG that stops before its end-of-image marker, or a PNG before its
+/// IEND chunk, was cut in transit (a dropped packet of a WiFi stream):
+/// libjpeg would fill the missing rows with grey and call it a frame.
+fn check_complete(bytes: &[u8]) -> Result<(), PreprocessError> {
+    const PNG_END: [u8; 8] = [0x49, 0x45, 0x4E, 0x44, 0xAE, 0x42, 0x60, 0x82];
+    let complete = if bytes.starts_with(&[0xFF, 0xD8]) {
+        bytes.ends_with(&[0xFF, 0xD9])
+    } else if bytes.starts_with(&[0x89, b'P', b'N', b'G']) {
+        bytes.ends_with(&PNG_END)
+    } else {
+        false
+    };
+    if complete {
+        Ok(())
+    } else {
+        Err(PreprocessError::Compressed(format!(
+            "{} bytes that are not a complete JPEG or PNG (cut short?)",
+            bytes.len()
+        )))
+    }
+}
+
+/// Decodes `bytes` if it is a complete JPEG or PNG whose header says
+/// `width` x `height`.
 pub fn decode_compressed(bytes: &[u8], width: u32, height: u32) -> Result<DecodedImage, PreprocessError> {
     let (w, h) = compressed_size(bytes)?;
+    check_complete(bytes)?;
     if (w, h) != (width, height) {
         return Err(PreprocessError::Compressed(format!(
             "{w}x{h} compressed image, but the camera is {width}x{height}"
@@ -126,7 +150,13 @@ mod tests {
     #[test]
     fn truncated_and_garbage_payloads_are_bad_images() {
         let jpeg = encode_jpeg(&picture(64, 48), 64, 48, 90).unwrap();
-        for bad in [&jpeg[..jpeg.len() / 3], &jpeg[..20], &[][..], b"not an image at all"] {
+        for bad in [
+            &jpeg[..jpeg.len() / 3],
+            &jpeg[..jpeg.len() - 2],
+            &jpeg[..20],
+            &[][..],
+            b"not an image at all",
+        ] {
             assert!(decode_compressed(bad, 64, 48).is_err(), "{} bytes", bad.len());
         }
     }

@@ -14,6 +14,7 @@ pub mod refine;
 pub mod track;
 pub mod truth;
 pub mod undistort;
+pub mod verify;
 
 use thiserror::Error;
 

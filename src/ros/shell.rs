@@ -87,10 +87,17 @@ impl ServoShell {
         }))
     }
 
+    /// Takes odometry that a flying Bebop can produce (tilts under 90
+    /// degrees, speeds under 30 m/s); anything else is ignored and the last
+    /// good one kept until it is too old.
     pub fn on_odom(&self, measured: Measured, at: Instant) {
-        let finite = [measured.roll, measured.pitch].iter().all(|v| v.is_finite())
-            && measured.velocity.map_or(true, |v| v.iter().all(|x| x.is_finite()));
-        if finite {
+        let tilt_ok = [measured.roll, measured.pitch]
+            .iter()
+            .all(|v| v.is_finite() && v.abs() < std::f64::consts::FRAC_PI_2);
+        let speed_ok = measured
+            .velocity
+            .map_or(true, |v| v.iter().all(|x| x.is_finite() && x.abs() < 30.0));
+        if tilt_ok && speed_ok {
             *lock(&self.odom) = Some((measured, at));
         }
     }

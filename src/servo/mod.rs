@@ -29,10 +29,11 @@ use crate::ibvs::output::{to_command, BebopScaling, OutputConvention, Saturation
 use crate::ibvs::{Corners, PinholeCamera, Pose4, TargetGeometry};
 use crate::perception::classical::{ClassicalConfig, ClassicalDetector};
 use crate::perception::cnn::{CnnConfig, CnnDetector};
-use crate::perception::complete::CompletionConfig;
+use crate::perception::complete::{rectangle_corners, CompletionConfig};
 use crate::perception::preprocess::brightness_spread;
 use crate::perception::track::{CornerTracker, TrackerConfig};
 use crate::perception::undistort::Lens;
+use crate::perception::verify::{PrintTemplate, VerifyConfig};
 use crate::perception::{CornerDetector, DetectError, Detection, Frame};
 
 pub use calibration::CameraCalibration;
@@ -93,6 +94,9 @@ pub struct ServoConfig {
     /// A frame whose brightness varies less than this (0..255, see
     /// [`brightness_spread`]) shows no target: hover.
     pub min_brightness_spread: f64,
+    /// The print every detection on a frame is verified against (see
+    /// [`crate::perception::verify`]); `None` turns the check off.
+    pub verify: Option<(PathBuf, VerifyConfig)>,
 }
 
 impl ServoConfig {
@@ -121,6 +125,10 @@ impl ServoConfig {
             track: Some(TrackerConfig::default()),
             convergence_threshold: 0.01,
             min_brightness_spread: 2.0,
+            verify: Some((
+                crate::perception::verify::default_template_path(),
+                VerifyConfig::default(),
+            )),
         }
     }
 }
@@ -253,6 +261,7 @@ pub struct ServoCore {
     desired: Desired,
     last_stamp: Option<f64>,
     tracker: Option<CornerTracker>,
+    template: Option<PrintTemplate>,
 }
 
 /// The corner completion for `camera` and the configured target's shape.
@@ -333,12 +342,19 @@ impl ServoCore {
         let lens = Lens::pinhole(config.camera);
         let desired = desired_view(&config, &lens)?;
         detector.set_camera(&config.camera);
+        let template = match &config.verify {
+            Some((path, verify)) => {
+                Some(PrintTemplate::load(path, *verify).map_err(|e| ServoError::Param(format!("~template: {e}")))?)
+            }
+            None => None,
+        };
         Ok(Self {
             detector,
             lens,
             desired,
             last_stamp: None,
             tracker: config.track.map(CornerTracker::new),
+            template,
             config,
         })
     }
@@ -405,7 +421,9 @@ impl ServoCore {
         self.last_stamp = Some(frame.stamp);
         let mut latency = StageLatency::default();
         let detection = self.detect(frame, &mut latency);
-        let mut step = match CornerTracker::check(self.tracker.as_mut(), frame.stamp, detection) {
+        let checked = CornerTracker::check(self.tracker.as_mut(), frame.stamp, detection)
+            .and_then(|det| self.verify(frame, &det).map(|_| det));
+        let mut step = match checked {
             Ok(det) => {
                 let t = Instant::now();
                 let step = self.control(frame.stamp, &det, measured);
@@ -451,6 +469,37 @@ impl ServoCore {
         latency.infer = t.infer;
         latency.decode = t.decode;
         result
+    }
+
+    /// Whether the frame shows the print where the corners the law flies
+    /// on say. A corner the law leaves out (its confidence below the
+    /// minimum, e.g. one the tracker caught jumping behind an occluder) is
+    /// not held against the frame: the print is checked with that corner
+    /// where a rectangle through the other three puts it.
+    fn verify(&self, frame: &Frame<'_>, det: &Detection) -> Result<(), DetectError> {
+        let (Some(template), Some(raw)) = (&self.template, &frame.image) else {
+            return Ok(());
+        };
+        let mut score = template.best_score(raw, &det.corners);
+        let weights = corner_weights(&det.confidence, self.config.min_corner_confidence);
+        if score < template.min_score() {
+            if let Some(left_out) = weights.iter().position(|w| *w == 0.0) {
+                let aspect = self.config.target.width / self.config.target.height;
+                for candidate in rectangle_corners(&self.lens.camera, &det.corners, left_out, aspect) {
+                    let mut corners = det.corners;
+                    corners[left_out] = candidate;
+                    score = score.max(template.best_score(raw, &corners));
+                }
+            }
+        }
+        if score >= template.min_score() {
+            Ok(())
+        } else {
+            Err(DetectError::TargetLost(format!(
+                "the detected quadrilateral does not look like the print (score {score:.2} < {:.2})",
+                template.min_score()
+            )))
+        }
     }
 
     /// Corners to command: depth, law, saturation, output convention, and

@@ -19,6 +19,7 @@ use crate::ibvs::linalg::DEFAULT_PINV_THRESHOLD;
 use crate::ibvs::output::{BebopScaling, OutputConvention, Saturation};
 use crate::ibvs::{Pose4, TargetGeometry};
 use crate::perception::track::TrackerConfig;
+use crate::perception::verify::VerifyConfig;
 
 use super::{DesiredView, DetectorKind, ServoConfig, ServoError};
 
@@ -123,6 +124,14 @@ pub struct ServoParams {
     /// A frame whose brightness varies less than this (0..255) is uniform
     /// (covered lens, dark room, saturated sensor): target lost.
     pub min_brightness_spread: f64,
+    /// Verify every detection against the print (median ZNCC over its
+    /// cells): a frame where it does not match is target lost.
+    pub verify_target: bool,
+    /// The print, PNG or JPEG; empty: the shipped models/target_print.png
+    /// (`deep_ibvs print` writes it).
+    pub template: String,
+    /// The score (median ZNCC, -1..1) a detection must reach.
+    pub min_target_score: f64,
     /// Hover when no frame has been answered for this long (wall time), s.
     pub frame_timeout: f64,
     /// Rate of the watchdog, which publishes hover while no frame is
@@ -190,6 +199,9 @@ impl Default for ServoParams {
             track_corners: true,
             convergence_threshold: 0.01,
             min_brightness_spread: 2.0,
+            verify_target: true,
+            template: String::new(),
+            min_target_score: VerifyConfig::default().min_score,
             frame_timeout: 0.07,
             watchdog_rate: 50.0,
             use_odom: false,
@@ -293,6 +305,7 @@ impl ServoParams {
             track: self.track_corners.then(TrackerConfig::default),
             convergence_threshold: positive("convergence_threshold", self.convergence_threshold)?,
             min_brightness_spread: in_range("min_brightness_spread", self.min_brightness_spread, 0.0..=128.0)?,
+            verify: self.verify()?,
         };
         self.timing()?;
         Ok(config)
@@ -306,6 +319,22 @@ impl ServoParams {
             frame_timeout: bounded_duration("frame_timeout", self.frame_timeout, 0.001..=10.0)?,
             watchdog_period: bounded_duration("watchdog_rate", 1.0 / rate, 0.001..=0.1)?,
         })
+    }
+
+    fn verify(&self) -> Result<Option<(std::path::PathBuf, VerifyConfig)>, ServoError> {
+        if !self.verify_target {
+            return Ok(None);
+        }
+        let path = if self.template.is_empty() {
+            crate::perception::verify::default_template_path()
+        } else {
+            self.template.clone().into()
+        };
+        let config = VerifyConfig {
+            min_score: in_range("min_target_score", self.min_target_score, -1.0..=1.0)?,
+            ..VerifyConfig::default()
+        };
+        Ok(Some((path, config)))
     }
 
     fn target(&self) -> Result<TargetGeometry, ServoError> {

@@ -238,3 +238,16 @@ fn a_non_finite_law_output_is_hover_with_the_corners_kept() {
     assert_eq!(step.command, [0.0; 4]);
     assert!(!step.status.is_servoing(), "{:?}", step.status);
 }
+
+#[test]
+fn the_start_view_of_every_world_is_verified_and_servoed() {
+    let mut servo = core(DetectorKind::Cnn);
+    let camera = PinholeCamera::paper();
+    for world in WorldKind::ALL {
+        let mut img = RgbImage::new(camera.width, camera.height);
+        let pose = Pose4::paper_start().camera_pose(&LawConfig::default().camera_mount);
+        render(&World::new(world), &camera, &pose, 0.0, &mut img).unwrap();
+        let step = step_on(&mut servo, &img, 1.0);
+        assert_eq!(step.status, ServoStatus::Ok, "{world}: {}", step.status_text);
+    }
+}

@@ -4,7 +4,7 @@
 #![allow(dead_code)]
 
 use std::io::{BufRead, BufReader};
-use std::net::{TcpListener, TcpStream};
+use std::net::TcpStream;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::Mutex;
@@ -27,11 +27,13 @@ pub struct Master {
     _serial: std::sync::MutexGuard<'static, ()>,
 }
 
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
-        .expect("no free port")
+/// The port rosmaster chose itself (`-p 0`), from its log: no port is
+/// bound and released here first, so two tests cannot race for one.
+fn master_port(log_dir: &Path) -> Option<u16> {
+    let log = std::fs::read_to_string(log_dir.join("master.log")).ok()?;
+    let uri = log.split("uri[http://").nth(1)?;
+    let host_port = uri.split('/').next()?;
+    host_port.rsplit(':').next()?.parse().ok()
 }
 
 pub fn repo() -> PathBuf {
@@ -41,23 +43,33 @@ pub fn repo() -> PathBuf {
 impl Master {
     pub fn start(name: &str) -> Master {
         let serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
-        let port = free_port();
-        let home = std::env::temp_dir().join(format!("deep_ibvs_{name}_{port}"));
+        let home = std::env::temp_dir().join(format!("deep_ibvs_{name}_{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&home);
         std::fs::create_dir_all(&home).expect("ros home");
         let mut master = Command::new("rosmaster");
         master
-            .args(["--core", "-p", &port.to_string()])
+            .args(["--core", "-p", "0"])
             .stdout(Stdio::null())
             .stderr(Stdio::null());
-        let master = Self::env_on(&mut master, port, &home)
+        let mut master = Self::env_on(&mut master, 0, &home)
             .spawn()
             .expect("rosmaster not found: run scripts/setup.sh (Debian's ros-core)");
         let deadline = Instant::now() + Duration::from_secs(20);
-        while TcpStream::connect(("127.0.0.1", port)).is_err() {
-            assert!(Instant::now() < deadline, "rosmaster did not come up on port {port}");
+        let port = loop {
+            if let Some(port) = master_port(&home.join("log")) {
+                if TcpStream::connect(("127.0.0.1", port)).is_ok() {
+                    break port;
+                }
+            }
+            if Instant::now() > deadline {
+                let _ = master.kill();
+                panic!(
+                    "rosmaster did not come up (no uri in {})",
+                    home.join("log/master.log").display()
+                );
+            }
             std::thread::sleep(Duration::from_millis(50));
-        }
+        };
         Master {
             port,
             home,

@@ -8,7 +8,7 @@ frame published (its kind, stamp and wall time).
 SEQUENCE is comma-separated KIND*COUNT items; KIND is one of good,
 bad_encoding, bad_step, truncated, zero_size, backwards (good frames whose
 stamps restart 5 s earlier), pause (publish nothing for COUNT frames).
---camera-info zeros|nan publishes a broken camera_info before the frames.
+--camera-info zeros|nan|huge publishes a broken camera_info before the frames.
 """
 import json
 import sys
@@ -33,9 +33,14 @@ def main():
         deadline = time.time() + 10.0
         while info_pub.get_num_connections() == 0 and time.time() < deadline:
             time.sleep(0.05)
-        info = CameraInfo(width=width, height=height)
-        value = 0.0 if info_kind == "zeros" else float("nan")
-        info.K = [value, 0, value, 0, value, value, 0, 0, 1]
+        if info_kind == "huge":
+            # A lying size with the real intrinsics.
+            info = CameraInfo(width=4294967295, height=4294967295)
+            info.K = [462.137, 0, 320, 0, 462.137, 240, 0, 0, 1]
+        else:
+            info = CameraInfo(width=width, height=height)
+            value = 0.0 if info_kind == "zeros" else float("nan")
+            info.K = [value, 0, value, 0, value, value, 0, 0, 1]
         info_pub.publish(info)
         time.sleep(0.3)
     time.sleep(0.3)

@@ -1,0 +1,442 @@
+//! "Is the target really there?": the four corners a detector reports are
+//! only a claim. A network shown noise, a dark room or a poster still
+//! answers with four points; the servo must not fly on them. The check maps
+//! the known print (a PNG of it, `models/target_print.png`) through the
+//! homography the corners define and compares it with the frame by
+//! zero-mean normalized cross-correlation (ZNCC), per cell of a grid over
+//! the print. ZNCC ignores gain and bias (exposure, a dim room); the median
+//! over the cells ignores a corner hidden by an occluder or washed out by a
+//! light spot.
+//!
+//! Pure Rust over the driver's buffer (any encoding): about 6,000 bilinear
+//! samples a frame, no copy of the image.
+
+use std::path::{Path, PathBuf};
+
+use nalgebra::{Matrix3, Point2, SMatrix, SVector};
+use thiserror::Error;
+
+use super::preprocess::RawImage;
+use crate::ibvs::Corners;
+
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum VerifyError {
+    #[error("print template {path}: {reason}")]
+    Template { path: PathBuf, reason: String },
+}
+
+/// Where the shipped print lives, relative to the package root.
+pub const DEFAULT_TEMPLATE: &str = "models/target_print.png";
+
+/// `models/target_print.png` under the working directory, else under the
+/// package folder this binary was built from.
+pub fn default_template_path() -> PathBuf {
+    let local = PathBuf::from(DEFAULT_TEMPLATE);
+    if local.exists() {
+        return local;
+    }
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(DEFAULT_TEMPLATE)
+}
+
+/// Settings of the check.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VerifyConfig {
+    /// The print is compared at this many samples across (and its aspect
+    /// ratio down).
+    pub samples_across: usize,
+    /// Cells of the comparison grid (across, down).
+    pub cells: (usize, usize),
+    /// The median ZNCC over the textured cells must reach this.
+    pub min_score: f64,
+}
+
+impl Default for VerifyConfig {
+    /// 48 samples across (coarse enough that corners 2-3 px off on a
+    /// distant target still line the print up), a 6 x 4 grid, median ZNCC
+    /// >= 0.5 (measured: see the README, *Safety*).
+    fn default() -> Self {
+        Self {
+            samples_across: 48,
+            cells: (6, 4),
+            min_score: 0.5,
+        }
+    }
+}
+
+/// The print, resampled to the comparison grid, in brightness 0..255.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PrintTemplate {
+    width: usize,
+    height: usize,
+    gray: Vec<f64>,
+    config: VerifyConfig,
+    /// Cells whose print has texture enough to correlate.
+    cells: Vec<Cell>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Cell {
+    x0: usize,
+    y0: usize,
+    x1: usize,
+    y1: usize,
+}
+
+/// The homography that maps the unit square's corners (0,0), (1,0), (1,1),
+/// (0,1) onto `corners` (the print's TL, TR, BR, BL); `None` if degenerate.
+pub fn square_to_quad(corners: &Corners) -> Option<Matrix3<f64>> {
+    let src = [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)];
+    let mut a = SMatrix::<f64, 8, 8>::zeros();
+    let mut b = SVector::<f64, 8>::zeros();
+    for (i, ((u, v), p)) in src.iter().zip(corners.iter()).enumerate() {
+        let (x, y) = (p.x, p.y);
+        a.fixed_view_mut::<1, 8>(2 * i, 0)
+            .copy_from_slice(&[*u, *v, 1.0, 0.0, 0.0, 0.0, -u * x, -v * x]);
+        a.fixed_view_mut::<1, 8>(2 * i + 1, 0)
+            .copy_from_slice(&[0.0, 0.0, 0.0, *u, *v, 1.0, -u * y, -v * y]);
+        b[2 * i] = x;
+        b[2 * i + 1] = y;
+    }
+    let h = a.lu().solve(&b)?;
+    h.iter()
+        .all(|v| v.is_finite())
+        .then(|| Matrix3::new(h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], 1.0))
+}
+
+fn apply(h: &Matrix3<f64>, u: f64, v: f64) -> Option<Point2<f64>> {
+    let p = h * nalgebra::Vector3::new(u, v, 1.0);
+    (p.z.abs() > 1e-12).then(|| Point2::new(p.x / p.z, p.y / p.z))
+}
+
+/// Bilinear brightness (mean of the colour channels) at a pixel position;
+/// `None` outside the image.
+fn brightness_at(raw: &RawImage<'_>, x: f64, y: f64) -> Option<f64> {
+    let (w, h) = (raw.width as f64, raw.height as f64);
+    if !(x >= 0.0 && y >= 0.0 && x <= w - 1.0 && y <= h - 1.0) {
+        return None;
+    }
+    let channels = raw.encoding.channels();
+    let colour = channels.min(3);
+    let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+    let (x1, y1) = (
+        (x0 + 1).min(raw.width as usize - 1),
+        (y0 + 1).min(raw.height as usize - 1),
+    );
+    let (fx, fy) = (x - x0 as f64, y - y0 as f64);
+    let px = |xx: usize, yy: usize| -> f64 {
+        let i = yy * raw.step + xx * channels;
+        raw.data
+            .get(i..i + colour)
+            .map_or(0.0, |p| p.iter().map(|c| *c as f64).sum::<f64>() / colour as f64)
+    };
+    let top = px(x0, y0) * (1.0 - fx) + px(x1, y0) * fx;
+    let bottom = px(x0, y1) * (1.0 - fx) + px(x1, y1) * fx;
+    Some(top * (1.0 - fy) + bottom * fy)
+}
+
+/// A frame cell whose brightness varies less than this (grey levels) is
+/// flat.
+const FLAT_STD: f64 = 1.0;
+
+/// ZNCC of two patches; `None` when the frame's patch is flat.
+fn zncc(a: &[f64], b: &[f64]) -> Option<f64> {
+    let n = a.len() as f64;
+    if a.len() != b.len() || a.len() < 8 {
+        return None;
+    }
+    let (ma, mb) = (a.iter().sum::<f64>() / n, b.iter().sum::<f64>() / n);
+    let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
+    for (x, y) in a.iter().zip(b) {
+        let (da, db) = (x - ma, y - mb);
+        sab += da * db;
+        saa += da * da;
+        sbb += db * db;
+    }
+    // A flat patch of the frame (washed out by a light spot, behind a
+    // plain occluder) shows nothing of the print: not evidence either way.
+    if saa < 1e-9 || sbb < n * FLAT_STD * FLAT_STD {
+        return None;
+    }
+    Some(sab / (saa * sbb).sqrt())
+}
+
+impl PrintTemplate {
+    /// Resamples an RGB8 print (tightly packed) by area averaging.
+    pub fn from_rgb(width: u32, height: u32, rgb: &[u8], config: VerifyConfig) -> Result<Self, String> {
+        if width < 8 || height < 8 || rgb.len() != width as usize * height as usize * 3 {
+            return Err(format!("{width}x{height} print with {} bytes", rgb.len()));
+        }
+        if config.samples_across < 8 || config.cells.0 == 0 || config.cells.1 == 0 {
+            return Err(format!("invalid verification settings {config:?}"));
+        }
+        let tw = config.samples_across;
+        let th = ((tw as f64 * height as f64 / width as f64).round() as usize).max(4);
+        let (sx, sy) = (width as f64 / tw as f64, height as f64 / th as f64);
+        let mut gray = vec![0.0; tw * th];
+        for ty in 0..th {
+            for tx in 0..tw {
+                let (x0, x1) = (
+                    (tx as f64 * sx) as usize,
+                    (((tx + 1) as f64 * sx) as usize).min(width as usize),
+                );
+                let (y0, y1) = (
+                    (ty as f64 * sy) as usize,
+                    (((ty + 1) as f64 * sy) as usize).min(height as usize),
+                );
+                let (mut sum, mut n) = (0.0, 0.0);
+                for y in y0..y1.max(y0 + 1) {
+                    for x in x0..x1.max(x0 + 1) {
+                        let i = (y * width as usize + x) * 3;
+                        sum += (rgb[i] as f64 + rgb[i + 1] as f64 + rgb[i + 2] as f64) / 3.0;
+                        n += 1.0;
+                    }
+                }
+                gray[ty * tw + tx] = sum / n;
+            }
+        }
+        let mut template = Self {
+            width: tw,
+            height: th,
+            gray,
+            config,
+            cells: Vec::new(),
+        };
+        template.cells = template.textured_cells();
+        if template.cells.len() < 3 {
+            return Err("the print has fewer than 3 textured cells: nothing to verify against".into());
+        }
+        Ok(template)
+    }
+
+    /// Loads a PNG or JPEG of the print.
+    pub fn load(path: &Path, config: VerifyConfig) -> Result<Self, VerifyError> {
+        let err = |reason: String| VerifyError::Template {
+            path: path.to_path_buf(),
+            reason,
+        };
+        let img = image::open(path).map_err(|e| err(e.to_string()))?.to_rgb8();
+        Self::from_rgb(img.width(), img.height(), img.as_raw(), config).map_err(err)
+    }
+
+    fn textured_cells(&self) -> Vec<Cell> {
+        let (cx, cy) = self.config.cells;
+        let mut out = Vec::new();
+        for j in 0..cy {
+            for i in 0..cx {
+                let cell = Cell {
+                    x0: i * self.width / cx,
+                    x1: (i + 1) * self.width / cx,
+                    y0: j * self.height / cy,
+                    y1: (j + 1) * self.height / cy,
+                };
+                let values: Vec<f64> = (cell.y0..cell.y1)
+                    .flat_map(|y| (cell.x0..cell.x1).map(move |x| (x, y)))
+                    .map(|(x, y)| self.gray[y * self.width + x])
+                    .collect();
+                let n = values.len() as f64;
+                let mean = values.iter().sum::<f64>() / n;
+                let var = values.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / n;
+                if var.sqrt() > 8.0 {
+                    out.push(cell);
+                }
+            }
+        }
+        out
+    }
+
+    pub fn min_score(&self) -> f64 {
+        self.config.min_score
+    }
+
+    /// The median ZNCC between the print mapped onto `corners` and the
+    /// frame, over the print's textured cells that the frame does not show
+    /// flat (saturated, or hidden by something plain); a cell outside the
+    /// image scores 0. Fewer than half the cells seen (a uniform frame, a
+    /// print mostly washed out) scores 0: not verified.
+    pub fn score(&self, raw: &RawImage<'_>, corners: &Corners) -> f64 {
+        let Some(h) = square_to_quad(corners) else {
+            return 0.0;
+        };
+        let mut frame = vec![f64::NAN; self.width * self.height];
+        // Each sample averages 3 x 3 points of its footprint, as the
+        // template's samples average the print's pixels.
+        const SUB: [f64; 3] = [1.0 / 6.0, 0.5, 5.0 / 6.0];
+        for ty in 0..self.height {
+            for tx in 0..self.width {
+                let (mut sum, mut n) = (0.0, 0.0);
+                for dy in SUB {
+                    for dx in SUB {
+                        let (u, v) = (
+                            (tx as f64 + dx) / self.width as f64,
+                            (ty as f64 + dy) / self.height as f64,
+                        );
+                        if let Some(b) = apply(&h, u, v).and_then(|p| brightness_at(raw, p.x, p.y)) {
+                            sum += b;
+                            n += 1.0;
+                        }
+                    }
+                }
+                if n == 9.0 {
+                    frame[ty * self.width + tx] = sum / n;
+                }
+            }
+        }
+        let mut scores: Vec<f64> = self
+            .cells
+            .iter()
+            .filter_map(|c| {
+                let (mut a, mut b) = (Vec::new(), Vec::new());
+                for y in c.y0..c.y1 {
+                    for x in c.x0..c.x1 {
+                        let f = frame[y * self.width + x];
+                        if f.is_finite() {
+                            a.push(self.gray[y * self.width + x]);
+                            b.push(f);
+                        }
+                    }
+                }
+                if a.len() < (c.x1 - c.x0) * (c.y1 - c.y0) / 2 {
+                    // Mostly outside the image: counts against.
+                    return Some(0.0);
+                }
+                zncc(&a, &b)
+            })
+            .collect();
+        if scores.len() * 2 < self.cells.len() || scores.len() < 3 {
+            return 0.0;
+        }
+        scores.sort_by(|a, b| a.total_cmp(b));
+        scores[scores.len() / 2]
+    }
+}
+
+impl PrintTemplate {
+    /// [`PrintTemplate::score`] at `corners`, and, if that falls short, the
+    /// best over the quadrilateral scaled by up to 4 % about its centre and
+    /// shifted by up to 2 px: a detector whose corners sit a few pixels
+    /// inside a distant print (an edge taken on the wrong side of the
+    /// border) still shows the print, which the law can fly to. A frame
+    /// without the print gains nothing from the search (the tests measure
+    /// it).
+    pub fn best_score(&self, raw: &RawImage<'_>, corners: &Corners) -> f64 {
+        let first = self.score(raw, corners);
+        if first >= self.config.min_score {
+            return first;
+        }
+        let centre = corners.iter().fold(nalgebra::Vector2::zeros(), |s, p| s + p.coords) / 4.0;
+        let mut best = first;
+        for scale in [1.02, 1.04, 0.98, 0.96] {
+            for (dx, dy) in [(0.0, 0.0), (2.0, 0.0), (-2.0, 0.0), (0.0, 2.0), (0.0, -2.0)] {
+                let moved = corners
+                    .map(|p| Point2::from(centre + (p.coords - centre) * scale + nalgebra::Vector2::new(dx, dy)));
+                best = best.max(self.score(raw, &moved));
+                if best >= self.config.min_score {
+                    return best;
+                }
+            }
+        }
+        best
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// A small asymmetric "print": blobs of brightness with a dark block
+    /// top-left.
+    fn print() -> (u32, u32, Vec<u8>) {
+        let (w, h) = (120u32, 80u32);
+        let mut rgb = Vec::new();
+        for y in 0..h {
+            for x in 0..w {
+                let (fx, fy) = (x as f64 / 9.0, y as f64 / 7.0);
+                let v = if x < 30 && y < 30 {
+                    20
+                } else {
+                    (130.0 + 90.0 * (fx.sin() * fy.cos() + 0.3 * (fx * 0.37 + fy * 1.3).sin()).clamp(-1.0, 1.0)) as u8
+                };
+                rgb.extend_from_slice(&[v, v / 2, 255 - v]);
+            }
+        }
+        (w, h, rgb)
+    }
+
+    /// The print pasted axis-aligned into a grey frame at (x0, y0), scale k.
+    fn frame_with_print(k: f64, x0: f64, y0: f64, gain: f64, bias: f64) -> (Vec<u8>, Corners) {
+        let (w, h, rgb) = print();
+        let (fw, fh) = (320usize, 240usize);
+        let mut out = vec![128u8; fw * fh * 3];
+        for y in 0..fh {
+            for x in 0..fw {
+                let (u, v) = ((x as f64 - x0) / k, (y as f64 - y0) / k);
+                if u >= 0.0 && v >= 0.0 && (u as u32) < w && (v as u32) < h {
+                    let i = (v as usize * w as usize + u as usize) * 3;
+                    for c in 0..3 {
+                        out[(y * fw + x) * 3 + c] = (rgb[i + c] as f64 * gain + bias).clamp(0.0, 255.0) as u8;
+                    }
+                }
+            }
+        }
+        let (pw, ph) = (w as f64 * k, h as f64 * k);
+        let corners = [
+            Point2::new(x0, y0),
+            Point2::new(x0 + pw, y0),
+            Point2::new(x0 + pw, y0 + ph),
+            Point2::new(x0, y0 + ph),
+        ];
+        (out, corners)
+    }
+
+    #[test]
+    fn the_homography_maps_the_square_onto_the_quad() {
+        let q = [
+            Point2::new(10.0, 20.0),
+            Point2::new(200.0, 35.0),
+            Point2::new(180.0, 150.0),
+            Point2::new(25.0, 120.0),
+        ];
+        let h = square_to_quad(&q).unwrap();
+        for ((u, v), p) in [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)].iter().zip(q.iter()) {
+            assert!((apply(&h, *u, *v).unwrap() - p).norm() < 1e-9);
+        }
+        assert!(square_to_quad(&[Point2::new(1.0, 1.0); 4]).is_none());
+    }
+
+    #[test]
+    fn the_print_where_the_corners_say_scores_high_even_dimmed_and_elsewhere_low() {
+        let (w, h, rgb) = print();
+        let t = PrintTemplate::from_rgb(w, h, &rgb, VerifyConfig::default()).unwrap();
+        let (frame, corners) = frame_with_print(1.5, 60.0, 40.0, 1.0, 0.0);
+        let raw = RawImage::rgb8(320, 240, &frame);
+        let good = t.score(&raw, &corners);
+        assert!(good > 0.9, "{good}");
+        // A dark room: a fifth of the light and an offset.
+        let (dim, _) = frame_with_print(1.5, 60.0, 40.0, 0.2, 10.0);
+        let dim_score = t.score(&RawImage::rgb8(320, 240, &dim), &corners);
+        assert!(dim_score > 0.8, "{dim_score}");
+        // The same corners on a frame without the print, or rotated by a
+        // quarter turn (the order would be wrong).
+        let grey = vec![128u8; 320 * 240 * 3];
+        assert!(t.score(&RawImage::rgb8(320, 240, &grey), &corners) < 0.1);
+        let turned = [corners[1], corners[2], corners[3], corners[0]];
+        assert!(t.score(&raw, &turned) < 0.35, "{}", t.score(&raw, &turned));
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
+        /// Random noise frames with random quadrilaterals never pass.
+        #[test]
+        fn noise_never_passes(seed in any::<u64>(), q in proptest::array::uniform8(0.0f64..320.0)) {
+            use rand::{Rng, SeedableRng};
+            let (w, h, rgb) = print();
+            let t = PrintTemplate::from_rgb(w, h, &rgb, VerifyConfig::default()).unwrap();
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let noise: Vec<u8> = (0..320 * 240 * 3).map(|_| rng.gen()).collect();
+            let corners = [0, 1, 2, 3].map(|i| Point2::new(q[2 * i], q[2 * i + 1] * 0.75));
+            let s = t.score(&RawImage::rgb8(320, 240, &noise), &corners);
+            prop_assert!(s < t.min_score(), "{}", s);
+        }
+    }
+}
