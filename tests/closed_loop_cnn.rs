@@ -51,7 +51,9 @@ fn converges_through_the_cnn_in_the_ideal_markers_and_clutter_worlds() {
 fn settles_at_the_goal(world: WorldKind) {
     let s = fly(world, Gain::Constant { lambda: 0.1 }, 90.0);
     assert!(!s.crashed, "{world}: crashed {s:?}");
-    assert_eq!(s.frames_lost, 0, "{world}: {s:?}");
+    // Frames whose corners the print does not confirm are hover, not law:
+    // a few in these worlds, never a tenth.
+    assert!(s.frames_lost * 10 < s.frames, "{world}: {s:?}");
     assert!(s.min_wall_distance_m > 0.75, "{world}: {s:?}");
     assert!(s.median_error_norm_last_10s < 0.01, "{world}: {s:?}");
     assert!(s.final_position_error_m < 0.03, "{world}: {s:?}");

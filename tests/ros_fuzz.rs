@@ -173,6 +173,202 @@ fn fields(t: &Twist) -> [f64; 4] {
     [t.linear.x, t.linear.y, t.linear.z, t.angular.z]
 }
 
+/// What the two nodes published, by namespace ("" or "/z").
+#[derive(Default)]
+struct Recorded {
+    cmds: Mutex<Vec<(String, Seen)>>,
+    states: Mutex<Vec<(String, State)>>,
+}
+
+fn record(recorded: &Arc<Recorded>) -> Vec<rosrust::Subscriber> {
+    let mut subs = Vec::new();
+    for ns in ["", "/z"] {
+        let (r, name) = (recorded.clone(), ns.to_string());
+        let on_cmd = move |t: Twist| {
+            let seen = Seen {
+                at: Instant::now(),
+                fields: fields(&t),
+            };
+            r.cmds.lock().unwrap().push((name.clone(), seen));
+        };
+        subs.push(rosrust::subscribe(&format!("{ns}/bebop/cmd_vel"), 1000, on_cmd).unwrap());
+        let (r, name) = (recorded.clone(), ns.to_string());
+        let on_state = move |m: rosrust_msg::deep_ibvs::ServoState| {
+            let state = State {
+                stamp: m.header.stamp.sec as f64 + m.header.stamp.nsec as f64 * 1e-9,
+                status: m.status,
+                command: fields(&m.command),
+            };
+            r.states.lock().unwrap().push((name.clone(), state));
+        };
+        subs.push(rosrust::subscribe(&format!("{ns}/ibvs_node/state"), 1000, on_state).unwrap());
+    }
+    subs
+}
+
+struct Publishers {
+    image: rosrust::Publisher<Image>,
+    jpeg: rosrust::Publisher<CompressedImage>,
+    info: [rosrust::Publisher<CameraInfo>; 2],
+    odom: [rosrust::Publisher<Odometry>; 2],
+}
+
+impl Publishers {
+    /// Advertises, then waits (with a deadline) until both nodes are
+    /// connected to everything.
+    fn connect() -> Self {
+        let p = Publishers {
+            image: rosrust::publish("/bebop/image_raw", 100).unwrap(),
+            jpeg: rosrust::publish("/z/bebop/image_raw/compressed", 100).unwrap(),
+            info: [
+                rosrust::publish("/bebop/camera_info", 100).unwrap(),
+                rosrust::publish("/z/bebop/camera_info", 100).unwrap(),
+            ],
+            odom: [
+                rosrust::publish("/bebop/odom", 100).unwrap(),
+                rosrust::publish("/z/bebop/odom", 100).unwrap(),
+            ],
+        };
+        let deadline = Instant::now() + Duration::from_secs(20);
+        while !(p.image.subscriber_count() > 0
+            && p.jpeg.subscriber_count() > 0
+            && p.info.iter().all(|x| x.subscriber_count() > 0)
+            && p.odom.iter().all(|x| x.subscriber_count() > 0))
+        {
+            assert!(Instant::now() < deadline, "the nodes did not subscribe");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        p
+    }
+}
+
+/// The script: hostile bursts, each followed by a second of good frames.
+struct Script {
+    rng: ChaCha8Rng,
+    img: RgbImage,
+    jpeg: Vec<u8>,
+    small_jpeg: Vec<u8>,
+    t_hostile: f64,
+    t_good: f64,
+    sent: usize,
+    hostile_sent: usize,
+    /// Wall-time windows in which only hostile messages were sent, after
+    /// the last good frame's answer had time to arrive.
+    hostile_windows: Vec<(Instant, Instant)>,
+    /// Stamp ranges of the good frames after each burst.
+    good_ranges: Vec<(f64, f64)>,
+}
+
+impl Script {
+    fn new() -> Self {
+        let img = start_view();
+        Script {
+            rng: ChaCha8Rng::seed_from_u64(7),
+            jpeg: encode_jpeg(&img.data, img.width, img.height, 90).unwrap(),
+            small_jpeg: encode_jpeg(&img.data[..64 * 48 * 3], 64, 48, 90).unwrap(),
+            img,
+            t_hostile: HOSTILE_T0,
+            t_good: GOOD_T0,
+            sent: 0,
+            hostile_sent: 0,
+            hostile_windows: Vec::new(),
+            good_ranges: Vec::new(),
+        }
+    }
+
+    fn burst(&mut self, p: &Publishers) {
+        let start = Instant::now();
+        for i in 0..HOSTILE_PER_BURST {
+            self.t_hostile += 0.001;
+            let (rng, t) = (&mut self.rng, self.t_hostile);
+            match i % 4 {
+                0 => p.image.send(hostile_image(rng, t)).unwrap(),
+                1 => p
+                    .jpeg
+                    .send(hostile_compressed(rng, t, &self.jpeg, &self.small_jpeg))
+                    .unwrap(),
+                2 => p.info[rng.gen_range(0..2)].send(hostile_info(rng)).unwrap(),
+                _ => p.odom[rng.gen_range(0..2)].send(hostile_odom(rng)).unwrap(),
+            }
+            self.sent += 1;
+            self.hostile_sent += 1;
+            if i % 64 == 0 {
+                // Let the nodes breathe: the point is bad content, not a flood.
+                std::thread::sleep(Duration::from_millis(2));
+            }
+        }
+        self.hostile_windows
+            .push((start + Duration::from_millis(150), Instant::now()));
+    }
+
+    /// Good frames at 30 Hz, raw and compressed: both servos must fly again.
+    fn good_frames(&mut self, p: &Publishers) {
+        let from = self.t_good;
+        for _ in 0..GOOD_PER_GAP {
+            self.t_good += 1.0 / 30.0;
+            p.image.send(good_image(&self.img, self.t_good)).unwrap();
+            let compressed = CompressedImage {
+                header: header(self.t_good),
+                format: "rgb8; jpeg compressed bgr8".into(),
+                data: self.jpeg.clone(),
+            };
+            p.jpeg.send(compressed).unwrap();
+            self.sent += 2;
+            std::thread::sleep(Duration::from_millis(33));
+        }
+        std::thread::sleep(Duration::from_millis(200));
+        self.good_ranges.push((from, self.t_good));
+    }
+}
+
+/// Every command finite and within the saturation (0.5 m/s horizontal,
+/// 0.5 m/s vertical, 0.8 rad/s yaw; the velocity convention), and only
+/// hover while only hostile messages arrive.
+fn check_commands(cmds: &[(String, Seen)], hostile_windows: &[(Instant, Instant)]) {
+    for (ns, c) in cmds {
+        let [vx, vy, vz, wz] = c.fields;
+        assert!(c.fields.iter().all(|v| v.is_finite()), "{ns}: {c:?}");
+        assert!((vx * vx + vy * vy).sqrt() <= 0.5 + 1e-9 && vz.abs() <= 0.5 + 1e-9 && wz.abs() <= 0.8 + 1e-9);
+    }
+    for (from, to) in hostile_windows {
+        let moving: Vec<_> = cmds
+            .iter()
+            .filter(|(_, c)| c.at >= *from && c.at <= *to && c.fields != [0.0; 4])
+            .collect();
+        assert!(moving.is_empty(), "non-zero cmd_vel during a hostile burst: {moving:?}");
+    }
+}
+
+/// Every answer to a hostile frame is hover, and both servos fly again on
+/// the good frames after every burst. Returns the hostile answers' count.
+fn check_states(states: &[(String, State)], good_ranges: &[(f64, f64)]) -> usize {
+    let hostile: Vec<_> = states
+        .iter()
+        .filter(|(_, s)| (HOSTILE_T0..GOOD_T0).contains(&s.stamp))
+        .collect();
+    assert!(hostile.len() > 500, "only {} hostile frames answered", hostile.len());
+    for (ns, s) in &hostile {
+        assert!(
+            s.status >= 2 && s.command == [0.0; 4],
+            "{ns}: hostile frame answered {s:?}"
+        );
+    }
+    for (from, to) in good_ranges {
+        for ns in ["", "/z"] {
+            let flying = states
+                .iter()
+                .filter(|(n, s)| n == ns && s.stamp > *from && s.stamp <= *to + 1e-6 && s.status <= 1)
+                .filter(|(_, s)| s.command[0] > 0.05)
+                .count();
+            assert!(
+                flying >= GOOD_PER_GAP / 2,
+                "{ns}: only {flying} good frames servoed after a burst"
+            );
+        }
+    }
+    hostile.len()
+}
+
 #[test]
 fn hostile_bursts_get_hover_and_good_frames_fly_again() {
     let master = Master::start("fuzz");
@@ -184,117 +380,17 @@ fn hostile_bursts_get_hover_and_good_frames_fly_again() {
     let z_node = master.spawn("ibvs_z", cmd);
     master.wait_for_publisher("/bebop/cmd_vel", Duration::from_secs(20));
     master.wait_for_publisher("/z/bebop/cmd_vel", Duration::from_secs(20));
-
     std::env::set_var("ROS_MASTER_URI", format!("http://127.0.0.1:{}", master.port));
     std::env::set_var("ROS_HOSTNAME", "127.0.0.1");
     rosrust::try_init_with_options("fuzzer", false).expect("rosrust init");
 
-    let cmds: Arc<Mutex<Vec<(String, Seen)>>> = Arc::default();
-    let states: Arc<Mutex<Vec<(String, State)>>> = Arc::default();
-    let mut subs = Vec::new();
-    for ns in ["", "/z"] {
-        let c = cmds.clone();
-        let name = ns.to_string();
-        subs.push(
-            rosrust::subscribe(&format!("{ns}/bebop/cmd_vel"), 1000, move |t: Twist| {
-                c.lock().unwrap().push((
-                    name.clone(),
-                    Seen {
-                        at: Instant::now(),
-                        fields: fields(&t),
-                    },
-                ));
-            })
-            .unwrap(),
-        );
-        let s = states.clone();
-        let name = ns.to_string();
-        subs.push(
-            rosrust::subscribe(
-                &format!("{ns}/ibvs_node/state"),
-                1000,
-                move |m: rosrust_msg::deep_ibvs::ServoState| {
-                    s.lock().unwrap().push((
-                        name.clone(),
-                        State {
-                            stamp: m.header.stamp.sec as f64 + m.header.stamp.nsec as f64 * 1e-9,
-                            status: m.status,
-                            command: fields(&m.command),
-                        },
-                    ));
-                },
-            )
-            .unwrap(),
-        );
-    }
-    let image_pub = rosrust::publish::<Image>("/bebop/image_raw", 100).unwrap();
-    let jpeg_pub = rosrust::publish::<CompressedImage>("/z/bebop/image_raw/compressed", 100).unwrap();
-    let info_pubs = [
-        rosrust::publish::<CameraInfo>("/bebop/camera_info", 100).unwrap(),
-        rosrust::publish::<CameraInfo>("/z/bebop/camera_info", 100).unwrap(),
-    ];
-    let odom_pubs = [
-        rosrust::publish::<Odometry>("/bebop/odom", 100).unwrap(),
-        rosrust::publish::<Odometry>("/z/bebop/odom", 100).unwrap(),
-    ];
-    // Wait (with a deadline) until both nodes are connected to everything.
-    let deadline = Instant::now() + Duration::from_secs(20);
-    while !(image_pub.subscriber_count() > 0
-        && jpeg_pub.subscriber_count() > 0
-        && info_pubs.iter().all(|p| p.subscriber_count() > 0)
-        && odom_pubs.iter().all(|p| p.subscriber_count() > 0))
-    {
-        assert!(Instant::now() < deadline, "the nodes did not subscribe");
-        std::thread::sleep(Duration::from_millis(20));
-    }
-
-    let img = start_view();
-    let jpeg = encode_jpeg(&img.data, img.width, img.height, 90).unwrap();
-    let small_jpeg = encode_jpeg(&img.data[..64 * 48 * 3], 64, 48, 90).unwrap();
-    let mut rng = ChaCha8Rng::seed_from_u64(7);
-    let (mut sent, mut hostile_sent) = (0usize, 0usize);
-    let (mut t_hostile, mut t_good) = (HOSTILE_T0, GOOD_T0);
-    // Windows of wall time in which only hostile messages were sent, after
-    // the last good frame's answer had time to arrive.
-    let mut hostile_windows = Vec::new();
-    let mut good_servoed_after_burst = Vec::new();
-    for _burst in 0..BURSTS {
-        let burst_start = Instant::now();
-        for i in 0..HOSTILE_PER_BURST {
-            t_hostile += 0.001;
-            match i % 4 {
-                0 => image_pub.send(hostile_image(&mut rng, t_hostile)).unwrap(),
-                1 => jpeg_pub
-                    .send(hostile_compressed(&mut rng, t_hostile, &jpeg, &small_jpeg))
-                    .unwrap(),
-                2 => info_pubs[rng.gen_range(0..2)].send(hostile_info(&mut rng)).unwrap(),
-                _ => odom_pubs[rng.gen_range(0..2)].send(hostile_odom(&mut rng)).unwrap(),
-            }
-            sent += 1;
-            hostile_sent += 1;
-            if i % 64 == 0 {
-                // Let the nodes breathe: the point is bad content, not a flood.
-                std::thread::sleep(Duration::from_millis(2));
-            }
-        }
-        hostile_windows.push((burst_start + Duration::from_millis(150), Instant::now()));
-        // Good frames at 30 Hz: both servos must fly again.
-        let good_from = t_good;
-        for _ in 0..GOOD_PER_GAP {
-            t_good += 1.0 / 30.0;
-            image_pub.send(good_image(&img, t_good)).unwrap();
-            jpeg_pub
-                .send(CompressedImage {
-                    header: header(t_good),
-                    format: "rgb8; jpeg compressed bgr8".into(),
-                    data: jpeg.clone(),
-                })
-                .unwrap();
-            sent += 2;
-            std::thread::sleep(Duration::from_millis(33));
-        }
-        std::thread::sleep(Duration::from_millis(200));
-        good_servoed_after_burst.push((good_from, t_good));
+    let recorded = Arc::new(Recorded::default());
+    let subs = record(&recorded);
+    let publishers = Publishers::connect();
+    let mut script = Script::new();
+    for _ in 0..BURSTS {
+        script.burst(&publishers);
+        script.good_frames(&publishers);
     }
     std::thread::sleep(Duration::from_millis(300));
     drop(subs);
@@ -309,60 +405,25 @@ fn hostile_bursts_get_hover_and_good_frames_fly_again() {
         "ibvs_node (compressed) died:\n{}",
         master.log("ibvs_z")
     );
-    assert!(hostile_sent >= 10_000, "{hostile_sent} hostile messages");
-
-    let cmds = cmds.lock().unwrap().clone();
-    let states = states.lock().unwrap().clone();
-    // Every command finite and within the saturation (0.5 m/s horizontal,
-    // 0.5 m/s vertical, 0.8 rad/s yaw; the velocity convention).
-    for (ns, c) in &cmds {
-        let [vx, vy, vz, wz] = c.fields;
-        assert!(c.fields.iter().all(|v| v.is_finite()), "{ns}: {c:?}");
-        assert!((vx * vx + vy * vy).sqrt() <= 0.5 + 1e-9 && vz.abs() <= 0.5 + 1e-9 && wz.abs() <= 0.8 + 1e-9);
-    }
-    // Only hover while only hostile messages arrive.
-    for (from, to) in &hostile_windows {
-        let moving: Vec<_> = cmds
-            .iter()
-            .filter(|(_, c)| c.at >= *from && c.at <= *to && c.fields != [0.0; 4])
-            .collect();
-        assert!(moving.is_empty(), "non-zero cmd_vel during a hostile burst: {moving:?}");
-    }
-    // Every answer to a hostile frame is hover.
-    let hostile_states: Vec<_> = states
-        .iter()
-        .filter(|(_, s)| (HOSTILE_T0..GOOD_T0).contains(&s.stamp))
-        .collect();
     assert!(
-        hostile_states.len() > 500,
-        "only {} hostile frames answered",
-        hostile_states.len()
+        script.hostile_sent >= 10_000,
+        "{} hostile messages",
+        script.hostile_sent
     );
-    for (ns, s) in &hostile_states {
-        assert!(
-            s.status >= 2 && s.command == [0.0; 4],
-            "{ns}: hostile frame answered {s:?}"
-        );
-    }
-    // Both servos fly again after every burst.
-    for (from, to) in &good_servoed_after_burst {
-        for ns in ["", "/z"] {
-            let flying = states
-                .iter()
-                .filter(|(n, s)| n == ns && s.stamp > *from && s.stamp <= *to + 1e-6 && s.status <= 1)
-                .filter(|(_, s)| s.command[0] > 0.05)
-                .count();
-            assert!(
-                flying >= GOOD_PER_GAP / 2,
-                "{ns}: only {flying} good frames servoed after a burst"
-            );
-        }
-    }
-    let good_states = states.iter().filter(|(_, s)| s.stamp >= GOOD_T0).count();
+    let cmds = recorded.cmds.lock().unwrap().clone();
+    let states = recorded.states.lock().unwrap().clone();
+    check_commands(&cmds, &script.hostile_windows);
+    let hostile_answered = check_states(&states, &script.good_ranges);
+    // (The watchdog's states carry the wall clock, far above both ranges.)
+    let good_answered = states
+        .iter()
+        .filter(|(_, s)| (GOOD_T0..GOOD_T0 + 1000.0).contains(&s.stamp))
+        .count();
     println!(
-        "fuzz: {sent} messages sent ({hostile_sent} hostile), {} cmd_vel received ({} non-zero), {} hostile frames answered (all hover), {good_states} good frames answered",
+        "fuzz: {} messages sent ({} hostile), {} cmd_vel received ({} non-zero), {hostile_answered} hostile frames answered (all hover), {good_answered} good frames answered",
+        script.sent,
+        script.hostile_sent,
         cmds.len(),
         cmds.iter().filter(|(_, c)| c.fields != [0.0; 4]).count(),
-        hostile_states.len()
     );
 }

@@ -56,14 +56,14 @@ fn true_corners_pass_in_every_world_and_frames_without_the_target_do_not() {
             render(&w, &camera, &w_t_c, time, &mut img).unwrap();
             let gt = ground_truth(&w, &camera, &w_t_c, time);
             let raw = RawImage::rgb8(img.width, img.height, &img.data);
-            present.push((world, t.score(&raw, &gt.corners)));
+            present.push((world, t.check(&raw, &gt.corners)));
             // The same frame with the corners somewhere else: a poster, the
             // wall, a shifted or turned quadrilateral.
             let dx = rng.gen_range(60.0..200.0) * if rng.gen() { 1.0 } else { -1.0 };
             let shifted = gt.corners.map(|c| Point2::new(c.x + dx, c.y));
             let turned = [gt.corners[2], gt.corners[3], gt.corners[0], gt.corners[1]];
-            absent.push(("shifted", t.best_score(&raw, &shifted)));
-            absent.push(("half-turned", t.best_score(&raw, &turned)));
+            absent.push(("shifted", t.check(&raw, &shifted)));
+            absent.push(("half-turned", t.check(&raw, &turned)));
         }
     }
     // Frames that hold no target at all, with the quadrilaterals the
@@ -92,22 +92,22 @@ fn true_corners_pass_in_every_world_and_frames_without_the_target_do_not() {
         );
         let quad =
             [(-1.5, -1.0), (1.5, -1.0), (1.5, 1.0), (-1.5, 1.0)].map(|(a, b)| Point2::new(cx + a * s, cy + b * s));
-        absent.push(("no target", t.best_score(&RawImage::rgb8(640, 480, &data), &quad)));
+        absent.push(("no target", t.check(&RawImage::rgb8(640, 480, &data), &quad)));
     }
-    let mut good: Vec<f64> = present.iter().map(|(_, s)| *s).collect();
-    let mut bad: Vec<f64> = absent.iter().map(|(_, s)| *s).collect();
+    let mut good: Vec<f64> = present.iter().map(|(_, v)| v.score).collect();
+    let mut bad: Vec<f64> = absent.iter().map(|(_, v)| v.score).collect();
     let (min_good, p05_good) = (percentile(&mut good, 0.0), percentile(&mut good, 0.05));
     let max_bad = percentile(&mut bad, 1.0);
     println!(
-        "print scores: target present ({} views) min {min_good:.3} p5 {p05_good:.3}; absent ({}) max {max_bad:.3}; threshold {}",
+        "print scores: target present ({} views) min {min_good:.3} p5 {p05_good:.3}; absent ({}) max {max_bad:.3} (before the turn check); threshold {}",
         good.len(),
         bad.len(),
         t.min_score()
     );
-    for (world, s) in &present {
-        assert!(*s >= t.min_score(), "{world}: the true corners score {s:.3}");
+    for (world, v) in &present {
+        assert!(v.passes(), "{world}: the true corners fail {v:?}");
     }
-    for (what, s) in &absent {
-        assert!(*s < t.min_score(), "{what}: scored {s:.3}");
+    for (what, v) in &absent {
+        assert!(!v.passes(), "{what}: passes {v:?}");
     }
 }

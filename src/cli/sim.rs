@@ -94,6 +94,10 @@ pub struct SimArgs {
     /// own out of the law.
     #[arg(long)]
     pub no_track: bool,
+    /// Without verifying each detection against the print (the servo then
+    /// flies on whatever four corners the detector reports).
+    #[arg(long)]
+    pub no_verify: bool,
     /// Simulated seconds (default: 90, enough for lambda = 0.1).
     #[arg(long)]
     pub duration: Option<f64>,
@@ -171,6 +175,9 @@ impl SimArgs {
         config.measured_delay = self.detector != DetectorKind::Truth;
         if self.no_track {
             config.servo.track = None;
+        }
+        if self.no_verify {
+            config.servo.verify = None;
         }
         config.duration = self.duration.unwrap_or(match self.gain {
             GainKind::Constant => 90.0,

@@ -123,7 +123,7 @@ impl<'a> RawImage<'a> {
         if self.step < row {
             return Err(PreprocessError::BadStep { step: self.step, row });
         }
-        let expected = self.step.checked_mul(self.height as usize).unwrap_or(usize::MAX);
+        let expected = self.step.saturating_mul(self.height as usize);
         if self.data.len() != expected {
             return Err(PreprocessError::SizeMismatch {
                 got: self.data.len(),

@@ -51,12 +51,12 @@ pub struct VerifyConfig {
 }
 
 impl Default for VerifyConfig {
-    /// 48 samples across (coarse enough that corners 2-3 px off on a
-    /// distant target still line the print up), a 6 x 4 grid, median ZNCC
-    /// >= 0.5 (measured: see the README, *Safety*).
+    /// 32 samples across (coarse enough that corners 2-5 px off still line
+    /// the print up), a 6 x 4 grid, median ZNCC >= 0.5 (measured: see the
+    /// README, *Safety*).
     fn default() -> Self {
         Self {
-            samples_across: 48,
+            samples_across: 32,
             cells: (6, 4),
             min_score: 0.5,
         }
@@ -160,6 +160,14 @@ fn zncc(a: &[f64], b: &[f64]) -> Option<f64> {
     Some(sab / (saa * sbb).sqrt())
 }
 
+/// The image area, px², that cell `c` of a `w` x `h` grid covers under `h`.
+fn cell_footprint(homography: &Matrix3<f64>, c: &Cell, w: usize, h: usize) -> f64 {
+    let (w, h) = (w as f64, h as f64);
+    let quad = [(c.x0, c.y0), (c.x1, c.y0), (c.x1, c.y1), (c.x0, c.y1)]
+        .map(|(x, y)| apply(homography, x as f64 / w, y as f64 / h).unwrap_or(Point2::origin()));
+    crate::ibvs::features::signed_area(&quad).abs()
+}
+
 impl PrintTemplate {
     /// Resamples an RGB8 print (tightly packed) by area averaging.
     pub fn from_rgb(width: u32, height: u32, rgb: &[u8], config: VerifyConfig) -> Result<Self, String> {
@@ -254,18 +262,57 @@ impl PrintTemplate {
     /// image scores 0. Fewer than half the cells seen (a uniform frame, a
     /// print mostly washed out) scores 0: not verified.
     pub fn score(&self, raw: &RawImage<'_>, corners: &Corners) -> f64 {
-        let Some(h) = square_to_quad(corners) else {
+        self.score_sampled(raw, corners, &[0.25, 0.75])
+    }
+
+    /// [`PrintTemplate::score`] with one sample per grid point: enough to
+    /// tell a turned print, at a quarter of the cost.
+    fn quick_score(&self, raw: &RawImage<'_>, corners: &Corners) -> f64 {
+        self.score_sampled(raw, corners, &[0.5])
+    }
+
+    /// Each grid sample averages the frame at `sub` x `sub` points of its
+    /// footprint, as the template's samples average the print's pixels.
+    fn score_sampled(&self, raw: &RawImage<'_>, corners: &Corners, sub: &[f64]) -> f64 {
+        let Some((h, frame)) = self.sample(raw, corners, sub) else {
             return 0.0;
         };
+        self.median_cell_score(&h, &frame)
+    }
+
+    /// ZNCC of the whole print against the frame at `corners`: smooth in
+    /// the corners, the objective of [`PrintTemplate::align`].
+    fn global_score(&self, raw: &RawImage<'_>, corners: &Corners) -> f64 {
+        let Some((_, frame)) = self.sample(raw, corners, &[0.25, 0.75]) else {
+            return f64::NEG_INFINITY;
+        };
+        let (a, b): (Vec<f64>, Vec<f64>) = self
+            .gray
+            .iter()
+            .zip(&frame)
+            .filter(|(_, f)| f.is_finite())
+            .map(|(g, f)| (*g, *f))
+            .unzip();
+        zncc(&a, &b).unwrap_or(f64::NEG_INFINITY)
+    }
+
+    /// The frame at the template's grid points under the homography of
+    /// `corners` (NaN outside the image); `None` for a quadrilateral that
+    /// is not convex, or too small to give each sample a pixel of its own
+    /// (a few pixels of anything correlate with anything).
+    fn sample(&self, raw: &RawImage<'_>, corners: &Corners, sub: &[f64]) -> Option<(Matrix3<f64>, Vec<f64>)> {
+        let area = crate::ibvs::features::signed_area(corners).abs();
+        if !crate::ibvs::features::is_convex(corners) || area < (self.width * self.height) as f64 {
+            return None;
+        }
+        let h = square_to_quad(corners)?;
         let mut frame = vec![f64::NAN; self.width * self.height];
-        // Each sample averages 3 x 3 points of its footprint, as the
-        // template's samples average the print's pixels.
-        const SUB: [f64; 3] = [1.0 / 6.0, 0.5, 5.0 / 6.0];
+        let full = (sub.len() * sub.len()) as f64;
         for ty in 0..self.height {
             for tx in 0..self.width {
                 let (mut sum, mut n) = (0.0, 0.0);
-                for dy in SUB {
-                    for dx in SUB {
+                for &dy in sub {
+                    for &dx in sub {
                         let (u, v) = (
                             (tx as f64 + dx) / self.width as f64,
                             (ty as f64 + dy) / self.height as f64,
@@ -276,11 +323,16 @@ impl PrintTemplate {
                         }
                     }
                 }
-                if n == 9.0 {
+                if n == full {
                     frame[ty * self.width + tx] = sum / n;
                 }
             }
         }
+        Some((h, frame))
+    }
+
+    /// The median ZNCC over the seen textured cells (see [`PrintTemplate::score`]).
+    fn median_cell_score(&self, h: &Matrix3<f64>, frame: &[f64]) -> f64 {
         let mut scores: Vec<f64> = self
             .cells
             .iter()
@@ -299,6 +351,12 @@ impl PrintTemplate {
                     // Mostly outside the image: counts against.
                     return Some(0.0);
                 }
+                // A cell squeezed into fewer pixels than it has samples (a
+                // sliver of a quadrilateral) holds too few independent
+                // pixels to correlate: it counts against.
+                if cell_footprint(h, c, self.width, self.height) < ((c.x1 - c.x0) * (c.y1 - c.y0)) as f64 {
+                    return Some(0.0);
+                }
                 zncc(&a, &b)
             })
             .collect();
@@ -310,7 +368,85 @@ impl PrintTemplate {
     }
 }
 
+/// The verdict on one frame's corners.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Verdict {
+    /// [`PrintTemplate::best_score`] in the corners' order.
+    pub score: f64,
+    /// The best [`PrintTemplate::score`] of the three other corner orders
+    /// (the print turned by a quarter, a half, three quarters).
+    pub turned: f64,
+    pub min_score: f64,
+}
+
+impl Verdict {
+    /// The print is there, and the right way up: the median cell matches,
+    /// and no turn of the corners matches better (the median alone cannot
+    /// see the print's small asymmetric corner).
+    pub fn passes(&self) -> bool {
+        self.score >= self.min_score && self.score > self.turned
+    }
+}
+
 impl PrintTemplate {
+    /// Whether the frame shows the print at `corners`, in their order
+    /// (with the small search of [`PrintTemplate::best_score`]).
+    pub fn check(&self, raw: &RawImage<'_>, corners: &Corners) -> Verdict {
+        self.verdict(raw, corners, self.best_score(raw, corners))
+    }
+
+    /// [`PrintTemplate::check`] without the search (for many candidates).
+    pub fn check_exact(&self, raw: &RawImage<'_>, corners: &Corners) -> Verdict {
+        self.verdict(raw, corners, self.score(raw, corners))
+    }
+
+    fn verdict(&self, raw: &RawImage<'_>, corners: &Corners, score: f64) -> Verdict {
+        let turned = (1..4)
+            .map(|k| self.quick_score(raw, &[0, 1, 2, 3].map(|i| corners[(i + k) % 4])))
+            .fold(f64::NEG_INFINITY, f64::max);
+        Verdict {
+            score,
+            turned,
+            min_score: self.config.min_score,
+        }
+    }
+
+    /// Aligns the print to the frame from `corners`: coordinate ascent of
+    /// the whole print's ZNCC over the eight corner coordinates, in steps of 4, 2, 1 and
+    /// 0.5 px, no corner moving more than `max_shift_px` from where it
+    /// started. It needs no contrast at the print's border: the whole
+    /// print's appearance pulls the corners into place (a network's corners
+    /// 2-6 px inside a print on brick, say). Returns the corners and their
+    /// score.
+    pub fn align(&self, raw: &RawImage<'_>, corners: &Corners, max_shift_px: f64) -> (Corners, f64) {
+        let mut best = *corners;
+        let mut best_score = self.global_score(raw, &best);
+        for step in [4.0, 2.0, 1.0, 0.5] {
+            for _pass in 0..3 {
+                let mut improved = false;
+                for i in 0..4 {
+                    for (dx, dy) in [(step, 0.0), (-step, 0.0), (0.0, step), (0.0, -step)] {
+                        let mut c = best;
+                        c[i] += nalgebra::Vector2::new(dx, dy);
+                        if (c[i] - corners[i]).norm() > max_shift_px {
+                            continue;
+                        }
+                        let s = self.global_score(raw, &c);
+                        if s > best_score + 1e-5 {
+                            best = c;
+                            best_score = s;
+                            improved = true;
+                        }
+                    }
+                }
+                if !improved {
+                    break;
+                }
+            }
+        }
+        (best, self.score(raw, &best))
+    }
+
     /// [`PrintTemplate::score`] at `corners`, and, if that falls short, the
     /// best over the quadrilateral scaled by up to 4 % about its centre and
     /// shifted by up to 2 px: a detector whose corners sit a few pixels
@@ -390,6 +526,27 @@ mod tests {
     }
 
     #[test]
+    fn alignment_pulls_corners_that_are_off_into_place() {
+        let (w, h, rgb) = print();
+        let t = PrintTemplate::from_rgb(w, h, &rgb, VerifyConfig::default()).unwrap();
+        let (frame, truth) = frame_with_print(1.5, 60.0, 40.0, 1.0, 0.0);
+        let raw = RawImage::rgb8(320, 240, &frame);
+        // Every corner 4 px inside the print, and one 3 px along.
+        let mut off =
+            [(4.0, 4.0), (-4.0, 4.0), (-4.0, -4.0), (4.0, -4.0)].map(|(dx, dy)| nalgebra::Vector2::new(dx, dy));
+        off[1].x += 3.0;
+        let start: Corners = [0, 1, 2, 3].map(|i| truth[i] + off[i]);
+        let (aligned, score) = t.align(&raw, &start, 8.0);
+        let before: f64 = (0..4).map(|i| (start[i] - truth[i]).norm()).sum::<f64>() / 4.0;
+        let after: f64 = (0..4).map(|i| (aligned[i] - truth[i]).norm()).sum::<f64>() / 4.0;
+        assert!(after < 1.5 && after < before / 3.0, "{before:.2} px -> {after:.2} px");
+        assert!(score > t.score(&raw, &start), "{score}");
+        // It never wanders further than allowed.
+        let (bounded, _) = t.align(&raw, &start, 2.0);
+        assert!((0..4).all(|i| (bounded[i] - start[i]).norm() <= 2.0 + 1e-9));
+    }
+
+    #[test]
     fn the_homography_maps_the_square_onto_the_quad() {
         let q = [
             Point2::new(10.0, 20.0),
@@ -420,12 +577,17 @@ mod tests {
         // quarter turn (the order would be wrong).
         let grey = vec![128u8; 320 * 240 * 3];
         assert!(t.score(&RawImage::rgb8(320, 240, &grey), &corners) < 0.1);
-        let turned = [corners[1], corners[2], corners[3], corners[0]];
-        assert!(t.score(&raw, &turned) < 0.35, "{}", t.score(&raw, &turned));
+        assert!(t.check(&raw, &corners).passes());
+        assert!(!t.check(&RawImage::rgb8(320, 240, &grey), &corners).passes());
+        for k in 1..4 {
+            let turned = [0, 1, 2, 3].map(|i| corners[(i + k) % 4]);
+            let v = t.check(&raw, &turned);
+            assert!(!v.passes(), "turned by {k} quarters: {v:?}");
+        }
     }
 
     proptest! {
-        #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
+        #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
         /// Random noise frames with random quadrilaterals never pass.
         #[test]
         fn noise_never_passes(seed in any::<u64>(), q in proptest::array::uniform8(0.0f64..320.0)) {
@@ -435,8 +597,8 @@ mod tests {
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
             let noise: Vec<u8> = (0..320 * 240 * 3).map(|_| rng.gen()).collect();
             let corners = [0, 1, 2, 3].map(|i| Point2::new(q[2 * i], q[2 * i + 1] * 0.75));
-            let s = t.score(&RawImage::rgb8(320, 240, &noise), &corners);
-            prop_assert!(s < t.min_score(), "{}", s);
+            let v = t.check(&RawImage::rgb8(320, 240, &noise), &corners);
+            prop_assert!(!v.passes(), "{:?}", v);
         }
     }
 }

@@ -25,7 +25,7 @@ use rosrust_msg::sensor_msgs::{CameraInfo, CompressedImage, Image};
 use rosrust_msg::std_msgs::Header;
 
 use super::shell::{Outputs, ServoShell};
-use super::{calibration_from_info, draw_servo_overlay, private_params, raw_image, secs, servo_state, twist};
+use super::{calibration_from_info, debug_image, private_params, raw_image, secs, servo_state, twist};
 use crate::perception::compressed::decode_compressed;
 use crate::perception::Frame;
 use crate::servo::params::{ImageTransport, NodeTiming};
@@ -135,23 +135,9 @@ fn publish_debug(
     raw: &crate::perception::preprocess::RawImage<'_>,
     step: &ServoStep,
 ) {
-    let mut rgb = opencv::core::Mat::default();
-    if crate::perception::preprocess::Preprocessor::to_rgb(raw, &mut rgb).is_err() {
-        return;
+    if let Some(image) = debug_image(header, raw, step) {
+        let _ = debug.send(image);
     }
-    use opencv::prelude::*;
-    let Ok(bytes) = rgb.data_bytes() else { return };
-    let mut data = bytes.to_vec();
-    draw_servo_overlay(&mut data, raw.width, raw.height, step);
-    let _ = debug.send(Image {
-        header: header.clone(),
-        height: raw.height,
-        width: raw.width,
-        encoding: "rgb8".into(),
-        is_bigendian: 0,
-        step: raw.width * 3,
-        data,
-    });
 }
 
 fn on_camera_info(shell: &ServoShell, rectified: bool, msg: &CameraInfo) {

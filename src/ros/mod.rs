@@ -195,6 +195,29 @@ fn xmlrpc_to_json(v: xml_rpc::Value) -> serde_json::Value {
     }
 }
 
+/// ~debug_image for a step: the frame with the servo's view drawn, only
+/// for a frame the servo accepted (a rejected one may lie about its size,
+/// up to gigabytes, and is never converted); `None` otherwise.
+pub fn debug_image(header: &Header, raw: &RawImage<'_>, step: &ServoStep) -> Option<Image> {
+    use opencv::prelude::*;
+    if !step.status.is_servoing() {
+        return None;
+    }
+    let mut rgb = opencv::core::Mat::default();
+    crate::perception::preprocess::Preprocessor::to_rgb(raw, &mut rgb).ok()?;
+    let mut data = rgb.data_bytes().ok()?.to_vec();
+    draw_servo_overlay(&mut data, raw.width, raw.height, step);
+    Some(Image {
+        header: header.clone(),
+        height: raw.height,
+        width: raw.width,
+        encoding: "rgb8".into(),
+        is_bigendian: 0,
+        step: raw.width * 3,
+        data,
+    })
+}
+
 /// Draws the servo's view on `rgb` (tightly packed RGB8): the desired
 /// corners as hollow squares, the current ones as dots, and the error as a
 /// line from each current corner to its desired one.
@@ -236,5 +259,45 @@ pub fn draw_servo_overlay(rgb: &mut [u8], width: u32, height: u32, step: &ServoS
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::servo::ServoStatus;
+
+    #[test]
+    fn the_debug_image_is_drawn_only_for_accepted_frames() {
+        let data = vec![77u8; 64 * 48 * 3];
+        let raw = RawImage::rgb8(64, 48, &data);
+        let desired = [
+            Point2::new(10.0, 10.0),
+            Point2::new(50.0, 10.0),
+            Point2::new(50.0, 40.0),
+            Point2::new(10.0, 40.0),
+        ];
+        let mut step = ServoStep::hover(1.0, ServoStatus::Ok, "", &desired);
+        let img = debug_image(&Header::default(), &raw, &step).expect("an accepted frame is drawn");
+        assert_eq!((img.width, img.height, img.data.len()), (64, 48, 64 * 48 * 3));
+        assert!(img.data.iter().any(|v| *v != 77), "the desired corners are drawn");
+        for status in [
+            ServoStatus::BadImage,
+            ServoStatus::TargetLost,
+            ServoStatus::LawError,
+            ServoStatus::BadParameter,
+        ] {
+            step.status = status;
+            assert!(debug_image(&Header::default(), &raw, &step).is_none(), "{status:?}");
+        }
+        // Even a lying header of an accepted status is not converted.
+        step.status = ServoStatus::Ok;
+        let lying = RawImage {
+            width: 16384,
+            height: 16384,
+            step: 16384 * 3,
+            ..raw
+        };
+        assert!(debug_image(&Header::default(), &lying, &step).is_none());
     }
 }

@@ -29,7 +29,7 @@ use crate::ibvs::output::{to_command, BebopScaling, OutputConvention, Saturation
 use crate::ibvs::{Corners, PinholeCamera, Pose4, TargetGeometry};
 use crate::perception::classical::{ClassicalConfig, ClassicalDetector};
 use crate::perception::cnn::{CnnConfig, CnnDetector};
-use crate::perception::complete::{rectangle_corners, CompletionConfig};
+use crate::perception::complete::{is_rectangle_image, rectangle_corners, CompletionConfig};
 use crate::perception::preprocess::brightness_spread;
 use crate::perception::track::{CornerTracker, TrackerConfig};
 use crate::perception::undistort::Lens;
@@ -249,6 +249,14 @@ struct Desired {
     depths: [f64; 4],
 }
 
+/// A print score above which a detection is taken as it is; below it (but
+/// passing), the print is aligned and single-corner rebuilds are tried in
+/// case the corners are a few pixels off, or one of them far.
+const CONFIDENT_SCORE: f64 = 0.9;
+
+/// How far the alignment may move a corner from the detector's, px.
+const MAX_ALIGN_SHIFT_PX: f64 = 8.0;
+
 /// A detector that may be handed to the servo (it runs in ROS callbacks).
 pub type BoxedDetector = Box<dyn CornerDetector + Send>;
 
@@ -421,8 +429,8 @@ impl ServoCore {
         self.last_stamp = Some(frame.stamp);
         let mut latency = StageLatency::default();
         let detection = self.detect(frame, &mut latency);
-        let checked = CornerTracker::check(self.tracker.as_mut(), frame.stamp, detection)
-            .and_then(|det| self.verify(frame, &det).map(|_| det));
+        let checked =
+            CornerTracker::check(self.tracker.as_mut(), frame.stamp, detection).and_then(|det| self.verify(frame, det));
         let mut step = match checked {
             Ok(det) => {
                 let t = Instant::now();
@@ -455,7 +463,7 @@ impl ServoCore {
                 )));
             }
             let spread = brightness_spread(raw).map_err(|e| DetectError::BadImage(e.to_string()))?;
-            if !(spread >= self.config.min_brightness_spread) {
+            if spread.is_nan() || spread < self.config.min_brightness_spread {
                 return Err(DetectError::TargetLost(format!(
                     "uniform frame (brightness spread {spread:.2} < {}): covered lens, dark or saturated",
                     self.config.min_brightness_spread
@@ -471,34 +479,64 @@ impl ServoCore {
         result
     }
 
-    /// Whether the frame shows the print where the corners the law flies
-    /// on say. A corner the law leaves out (its confidence below the
-    /// minimum, e.g. one the tracker caught jumping behind an occluder) is
-    /// not held against the frame: the print is checked with that corner
-    /// where a rectangle through the other three puts it.
-    fn verify(&self, frame: &Frame<'_>, det: &Detection) -> Result<(), DetectError> {
+    /// The detection, with the corners the frame confirms. The print is
+    /// checked where the corners put it (median ZNCC, robust to one corner
+    /// region hidden or washed out, and so half-blind to one corner
+    /// misplaced). When that fails, scores below [`CONFIDENT_SCORE`], or the
+    /// four corners cannot be the image of the target's rectangle, the
+    /// print is aligned to the frame from the corners (up to
+    /// [`MAX_ALIGN_SHIFT_PX`]), and each corner in turn (one the law leaves out
+    /// first) is put where a rectangle through the other three puts it,
+    /// and the quadrilateral the print confirms best is kept: the law then
+    /// flies on corners the frame verified, not on a corner the network
+    /// misplaced (on brick, 25 px at times). Nothing confirmed: target lost.
+    fn verify(&self, frame: &Frame<'_>, det: Detection) -> Result<Detection, DetectError> {
         let (Some(template), Some(raw)) = (&self.template, &frame.image) else {
-            return Ok(());
+            return Ok(det);
         };
-        let mut score = template.best_score(raw, &det.corners);
+        let camera = &self.lens.camera;
+        let aspect = self.config.target.width / self.config.target.height;
+        let verdict = template.check(raw, &det.corners);
+        let completion = CompletionConfig::default();
+        let consistent = is_rectangle_image(
+            camera,
+            &det.corners,
+            aspect,
+            completion.max_consistent_px,
+            completion.corner_noise_px,
+        );
+        // True corners score 0.94 or more (README, *Safety*); a pass below
+        // that may hide one misplaced corner, which the median cannot see.
+        if verdict.passes() && consistent && verdict.score >= CONFIDENT_SCORE {
+            return Ok(det);
+        }
+        // An alignment or a rebuild must explain the frame clearly better
+        // than corners that already pass.
+        let mut best = verdict.passes().then_some((verdict.score + 0.02, det.corners));
+        let (aligned, _) = template.align(raw, &det.corners, MAX_ALIGN_SHIFT_PX);
+        let v = template.check_exact(raw, &aligned);
+        if v.passes() && best.map_or(true, |(s, _)| v.score > s) {
+            best = Some((v.score, aligned));
+        }
         let weights = corner_weights(&det.confidence, self.config.min_corner_confidence);
-        if score < template.min_score() {
-            if let Some(left_out) = weights.iter().position(|w| *w == 0.0) {
-                let aspect = self.config.target.width / self.config.target.height;
-                for candidate in rectangle_corners(&self.lens.camera, &det.corners, left_out, aspect) {
-                    let mut corners = det.corners;
-                    corners[left_out] = candidate;
-                    score = score.max(template.best_score(raw, &corners));
+        let mut order: Vec<usize> = (0..4).collect();
+        order.sort_by_key(|i| weights[*i] != 0.0);
+        for i in order {
+            for candidate in rectangle_corners(camera, &det.corners, i, aspect) {
+                let mut corners = det.corners;
+                corners[i] = candidate;
+                let v = template.check_exact(raw, &corners);
+                if v.passes() && best.map_or(true, |(s, _)| v.score > s) {
+                    best = Some((v.score, corners));
                 }
             }
         }
-        if score >= template.min_score() {
-            Ok(())
-        } else {
-            Err(DetectError::TargetLost(format!(
-                "the detected quadrilateral does not look like the print (score {score:.2} < {:.2})",
-                template.min_score()
-            )))
+        match best {
+            Some((_, corners)) => Ok(Detection { corners, ..det }),
+            None => Err(DetectError::TargetLost(format!(
+                "the detected quadrilateral does not show the print (score {:.2}, turned {:.2}, needs {:.2} and more than turned)",
+                verdict.score, verdict.turned, verdict.min_score
+            ))),
         }
     }
 

@@ -2,7 +2,7 @@ use super::*;
 use crate::image::RgbImage;
 use crate::perception::preprocess::{Encoding, RawImage};
 use crate::perception::truth::TruthDetector;
-use crate::perception::GroundTruth;
+use crate::perception::{CornerDetector, DetectError, Detection, GroundTruth};
 use crate::plant::render::render;
 use crate::plant::world::{World, WorldKind};
 
@@ -249,5 +249,104 @@ fn the_start_view_of_every_world_is_verified_and_servoed() {
         render(&World::new(world), &camera, &pose, 0.0, &mut img).unwrap();
         let step = step_on(&mut servo, &img, 1.0);
         assert_eq!(step.status, ServoStatus::Ok, "{world}: {}", step.status_text);
+    }
+}
+
+/// Reports fixed corners, whatever the frame.
+struct Fixed(Corners);
+
+impl CornerDetector for Fixed {
+    fn name(&self) -> &str {
+        "fixed"
+    }
+    fn detect(&mut self, _: &Frame<'_>) -> Result<Detection, DetectError> {
+        Ok(Detection {
+            corners: self.0,
+            confidence: [1.0; 4],
+        })
+    }
+}
+
+#[test]
+fn a_misplaced_corner_is_rebuilt_from_the_three_the_print_confirms_and_a_phantom_is_rejected() {
+    let img = rendered(Pose4::paper_goal());
+    let truth = goal_truth().corners;
+    let mut misplaced = truth;
+    misplaced[2] += nalgebra::Vector2::new(-18.0, -14.0);
+    let mut servo = ServoCore::with_detector(ServoConfig::paper(), Box::new(Fixed(misplaced))).unwrap();
+    let step = step_on(&mut servo, &img, 1.0);
+    assert!(step.status.is_servoing(), "{}", step.status_text);
+    let fixed = step.detected_corners().unwrap();
+    assert!((fixed[2] - truth[2]).norm() < 1.0, "{:?} vs {:?}", fixed[2], truth[2]);
+    assert!((fixed[0] - truth[0]).norm() < 1e-9, "the others are kept");
+    // The same corners on a frame without the print: target lost, hover.
+    let mut wall = RgbImage::new(640, 480);
+    for (i, v) in wall.data.iter_mut().enumerate() {
+        *v = (((i / 3) % 640 / 7 + (i / 3) / 640 / 5) * 37 % 200) as u8 + 30;
+    }
+    let step = step_on(&mut servo, &wall, 2.0);
+    assert_eq!(
+        (step.status, step.command),
+        (ServoStatus::TargetLost, [0.0; 4]),
+        "{}",
+        step.status_text
+    );
+}
+
+mod untrusted {
+    use super::*;
+    use proptest::prelude::*;
+    use std::sync::Mutex;
+    use std::sync::OnceLock;
+
+    /// One CNN servo for all cases (loading the model per case is slow).
+    fn shared() -> &'static Mutex<ServoCore> {
+        static CORE: OnceLock<Mutex<ServoCore>> = OnceLock::new();
+        CORE.get_or_init(|| Mutex::new(core(DetectorKind::Cnn)))
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 96, ..ProptestConfig::default() })]
+        /// Whatever a sensor_msgs/Image claims, the servo answers without a
+        /// panic, with a finite command, and hovers unless the header and
+        /// the data agree exactly.
+        #[test]
+        fn any_image_header_and_data_is_a_safe_answer(
+            width in prop_oneof![Just(640u32), Just(0), Just(u32::MAX), 1u32..2000],
+            height in prop_oneof![Just(480u32), Just(0), Just(u32::MAX), 1u32..2000],
+            step_delta in prop_oneof![Just(0i64), -3i64..3, any::<i32>().prop_map(|v| v as i64)],
+            encoding in prop_oneof![
+                Just("rgb8".to_string()), Just("bgr8".to_string()), Just("mono8".to_string()),
+                Just("rgba8".to_string()), "\\\\PC{0,12}",
+            ],
+            length_delta in prop_oneof![Just(0i64), -2i64..2, -100_000i64..100_000],
+            fill in any::<u8>(),
+        ) {
+            let channels = crate::perception::preprocess::Encoding::parse(&encoding).map_or(3, |e| e.channels());
+            let step = (width as i64 * channels as i64 + step_delta).clamp(0, u32::MAX as i64) as usize;
+            let exact = (step as u64).saturating_mul(height as u64);
+            // Never allocate more than a real frame's worth.
+            let len = (exact.min(640 * 480 * 4) as i64 + length_delta).clamp(0, 640 * 480 * 4) as usize;
+            let data = vec![fill; len];
+            let m = Measured::default();
+            let mut servo = shared().lock().unwrap_or_else(|p| p.into_inner());
+            let result = match crate::perception::preprocess::Encoding::parse(&encoding) {
+                Ok(enc) => {
+                    let raw = RawImage { width, height, step, encoding: enc, data: &data };
+                    let answer = servo.step(&Frame { stamp: 1.0, image: Some(raw), ground_truth: None }, &m);
+                    Some((answer, raw.validate().is_ok()))
+                }
+                Err(_) => None,
+            };
+            if let Some((answer, valid)) = result {
+                prop_assert!(answer.command.iter().all(|v| v.is_finite()));
+                if !valid {
+                    prop_assert_eq!(answer.status, ServoStatus::BadImage, "{}", answer.status_text);
+                    prop_assert_eq!(answer.command, [0.0; 4]);
+                }
+                // A uniform frame never moves the drone.
+                prop_assert_eq!(answer.command, [0.0; 4]);
+            }
+        }
     }
 }

@@ -351,7 +351,7 @@ impl FrameLoop {
             now + config.perception_delay + delay,
             BodyCommand::new(c[0], c[1], c[2], c[3]),
         ));
-        self.records.push(record(now, &state, &step, &gt));
+        self.records.push(record(now, state, &step, &gt));
         Ok(())
     }
 }
