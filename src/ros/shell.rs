@@ -225,7 +225,13 @@ mod tests {
             stall_ms,
             corners: start_view_corners(),
         };
-        let servo = ServoCore::with_detector(ServoConfig::paper(), Box::new(detector)).unwrap();
+        // The stalling detector's corners are not on a print: this test is
+        // about the watchdog, so the print check is off.
+        let config = ServoConfig {
+            verify: None,
+            ..ServoConfig::paper()
+        };
+        let servo = ServoCore::with_detector(config, Box::new(detector)).unwrap();
         let timing = NodeTiming {
             frame_timeout: Duration::from_millis(70),
             watchdog_period: Duration::from_millis(10),

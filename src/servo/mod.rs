@@ -250,8 +250,8 @@ struct Desired {
 }
 
 /// A print score above which a detection is taken as it is; below it (but
-/// passing), the print is aligned and single-corner rebuilds are tried in
-/// case the corners are a few pixels off, or one of them far.
+/// passing), single-corner rebuilds are tried in case one corner is far
+/// off (the median of the cells cannot see one corner's region).
 const CONFIDENT_SCORE: f64 = 0.9;
 
 /// How far the alignment may move a corner from the detector's, px.
@@ -482,10 +482,10 @@ impl ServoCore {
     /// The detection, with the corners the frame confirms. The print is
     /// checked where the corners put it (median ZNCC, robust to one corner
     /// region hidden or washed out, and so half-blind to one corner
-    /// misplaced). When that fails, scores below [`CONFIDENT_SCORE`], or the
-    /// four corners cannot be the image of the target's rectangle, the
-    /// print is aligned to the frame from the corners (up to
-    /// [`MAX_ALIGN_SHIFT_PX`]), and each corner in turn (one the law leaves out
+    /// misplaced). When that fails, the print is aligned to the frame from
+    /// the corners (up to [`MAX_ALIGN_SHIFT_PX`]); when it fails, scores
+    /// below [`CONFIDENT_SCORE`], or the four corners cannot be the image of
+    /// the target's rectangle, each corner in turn (one the law leaves out
     /// first) is put where a rectangle through the other three puts it,
     /// and the quadrilateral the print confirms best is kept: the law then
     /// flies on corners the frame verified, not on a corner the network
@@ -513,10 +513,17 @@ impl ServoCore {
         // An alignment or a rebuild must explain the frame clearly better
         // than corners that already pass.
         let mut best = verdict.passes().then_some((verdict.score + 0.02, det.corners));
-        let (aligned, _) = template.align(raw, &det.corners, MAX_ALIGN_SHIFT_PX);
-        let v = template.check_exact(raw, &aligned);
-        if v.passes() && best.map_or(true, |(s, _)| v.score > s) {
-            best = Some((v.score, aligned));
+        // The alignment only rescues corners the print does not confirm:
+        // applied to every passing detection it trades the network's
+        // unbiased noise for a bias of its own, which the drone turns into
+        // a lateral offset with a compensating yaw (the mode the image
+        // barely sees: 6.6 cm on brick instead of 1-3 cm).
+        if !verdict.passes() {
+            let (aligned, _) = template.align(raw, &det.corners, MAX_ALIGN_SHIFT_PX);
+            let v = template.check_exact(raw, &aligned);
+            if v.passes() {
+                best = Some((v.score, aligned));
+            }
         }
         let weights = corner_weights(&det.confidence, self.config.min_corner_confidence);
         let mut order: Vec<usize> = (0..4).collect();
