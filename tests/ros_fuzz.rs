@@ -16,11 +16,9 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use common::Master;
-use deep_ibvs::ibvs::{CameraMount, PinholeCamera, Pose4};
+use deep_ibvs::ibvs::Pose4;
 use deep_ibvs::image::RgbImage;
 use deep_ibvs::perception::compressed::encode_jpeg;
-use deep_ibvs::plant::render::render;
-use deep_ibvs::plant::world::{World, WorldKind};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rosrust_msg::geometry_msgs::Twist;
@@ -45,11 +43,7 @@ fn header(t: f64) -> Header {
 }
 
 fn start_view() -> RgbImage {
-    let camera = PinholeCamera::paper();
-    let mut img = RgbImage::new(camera.width, camera.height);
-    let w_t_c = Pose4::paper_start().camera_pose(&CameraMount::default());
-    render(&World::new(WorldKind::Ideal), &camera, &w_t_c, 0.0, &mut img).expect("render");
-    img
+    common::view(Pose4::paper_start())
 }
 
 fn good_image(img: &RgbImage, t: f64) -> Image {

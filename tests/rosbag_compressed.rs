@@ -9,12 +9,10 @@ mod common;
 use std::time::{Duration, Instant};
 
 use common::Master;
-use deep_ibvs::ibvs::{CameraMount, PinholeCamera, Pose4};
+use deep_ibvs::ibvs::{PinholeCamera, Pose4};
 use deep_ibvs::image::RgbImage;
 use deep_ibvs::perception::compressed::{decode_compressed, encode_jpeg};
 use deep_ibvs::perception::Frame;
-use deep_ibvs::plant::render::render;
-use deep_ibvs::plant::world::{World, WorldKind};
 use deep_ibvs::ros::bag::replay;
 use deep_ibvs::servo::{Measured, ServoCore, ServoParams, ServoStatus};
 use rosrust_msg::sensor_msgs::{CameraInfo, CompressedImage};
@@ -25,11 +23,7 @@ const FRAMES: usize = 12;
 const CORRUPT_AT: usize = 5;
 
 fn start_view() -> RgbImage {
-    let camera = PinholeCamera::paper();
-    let mut img = RgbImage::new(camera.width, camera.height);
-    let w_t_c = Pose4::paper_start().camera_pose(&CameraMount::default());
-    render(&World::new(WorldKind::Ideal), &camera, &w_t_c, 0.0, &mut img).expect("render");
-    img
+    common::view(Pose4::paper_start())
 }
 
 fn header(t: f64) -> Header {

@@ -233,12 +233,18 @@ impl Echo {
     }
 }
 
-/// The paper's start view rendered in `world`, written as raw RGB8 bytes.
-pub fn raw_frame(dir: &Path, pose: Pose4) -> PathBuf {
+/// The ideal world seen from `pose` with the paper's camera.
+pub fn view(pose: Pose4) -> RgbImage {
     let camera = deep_ibvs::ibvs::PinholeCamera::paper();
     let mut img = RgbImage::new(camera.width, camera.height);
     let w_t_c = pose.camera_pose(&deep_ibvs::ibvs::CameraMount::default());
     render(&World::new(WorldKind::Ideal), &camera, &w_t_c, 0.0, &mut img).expect("render");
+    img
+}
+
+/// The ideal world seen from `pose`, written as raw RGB8 bytes.
+pub fn raw_frame(dir: &Path, pose: Pose4) -> PathBuf {
+    let img = view(pose);
     let path = dir.join("frame.rgb");
     std::fs::write(&path, &img.data).expect("write frame");
     path
