@@ -2,7 +2,9 @@
 //! target from its four imaged corners (homography + orthonormalisation), in
 //! pure Rust.
 
-use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, SMatrix, SVector, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{
+    Isometry3, Matrix3, Point2, Point3, Rotation3, SMatrix, SVector, Translation3, UnitQuaternion, Vector3,
+};
 use serde::{Deserialize, Serialize};
 
 use super::features::Corners;
@@ -33,14 +35,15 @@ pub fn target_model_points(width: f64, height: f64) -> [Point3<f64>; 4] {
     ]
 }
 
-/// The homography H (h33 = 1) with `[x y 1]^T ~ H [X Y 1]^T`, from four
-/// correspondences (a direct 8x8 solve).
-fn homography(model: &[Point3<f64>; 4], image: &Corners) -> Result<Matrix3<f64>, IbvsError> {
+/// The homography H (h33 = 1) with `[x y 1]^T ~ H [X Y 1]^T` that maps
+/// four plane points `from` onto `to` (a direct 8x8 solve); the planar
+/// pose here and the print check of `perception::verify` share it.
+pub fn homography_from_points(from: &[Point2<f64>; 4], to: &Corners) -> Result<Matrix3<f64>, IbvsError> {
     let mut a = SMatrix::<f64, 8, 8>::zeros();
     let mut b = SVector::<f64, 8>::zeros();
     for i in 0..4 {
-        let (xm, ym) = (model[i].x, model[i].y);
-        let (u, v) = (image[i].x, image[i].y);
+        let (xm, ym) = (from[i].x, from[i].y);
+        let (u, v) = (to[i].x, to[i].y);
         a.set_row(
             2 * i,
             &nalgebra::RowSVector::<f64, 8>::from_row_slice(&[xm, ym, 1.0, 0.0, 0.0, 0.0, -u * xm, -u * ym]),
@@ -60,6 +63,11 @@ fn homography(model: &[Point3<f64>; 4], image: &Corners) -> Result<Matrix3<f64>,
         return Err(IbvsError::NonFinite("homography"));
     }
     Ok(Matrix3::new(h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], 1.0))
+}
+
+/// The homography of the target's model points (z = 0) onto the image.
+fn homography(model: &[Point3<f64>; 4], image: &Corners) -> Result<Matrix3<f64>, IbvsError> {
+    homography_from_points(&model.map(|p| Point2::new(p.x, p.y)), image)
 }
 
 /// Pose cT_t of a planar target of known size from its four corners in

@@ -13,7 +13,7 @@
 
 use std::path::{Path, PathBuf};
 
-use nalgebra::{Matrix3, Point2, SMatrix, SVector};
+use nalgebra::{Matrix3, Point2};
 use thiserror::Error;
 
 use super::preprocess::RawImage;
@@ -85,22 +85,8 @@ struct Cell {
 /// The homography that maps the unit square's corners (0,0), (1,0), (1,1),
 /// (0,1) onto `corners` (the print's TL, TR, BR, BL); `None` if degenerate.
 pub fn square_to_quad(corners: &Corners) -> Option<Matrix3<f64>> {
-    let src = [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)];
-    let mut a = SMatrix::<f64, 8, 8>::zeros();
-    let mut b = SVector::<f64, 8>::zeros();
-    for (i, ((u, v), p)) in src.iter().zip(corners.iter()).enumerate() {
-        let (x, y) = (p.x, p.y);
-        a.fixed_view_mut::<1, 8>(2 * i, 0)
-            .copy_from_slice(&[*u, *v, 1.0, 0.0, 0.0, 0.0, -u * x, -v * x]);
-        a.fixed_view_mut::<1, 8>(2 * i + 1, 0)
-            .copy_from_slice(&[0.0, 0.0, 0.0, *u, *v, 1.0, -u * y, -v * y]);
-        b[2 * i] = x;
-        b[2 * i + 1] = y;
-    }
-    let h = a.lu().solve(&b)?;
-    h.iter()
-        .all(|v| v.is_finite())
-        .then(|| Matrix3::new(h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], 1.0))
+    let square = [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)].map(|(u, v)| Point2::new(u, v));
+    crate::ibvs::depth::homography_from_points(&square, corners).ok()
 }
 
 fn apply(h: &Matrix3<f64>, u: f64, v: f64) -> Option<Point2<f64>> {
@@ -374,7 +360,8 @@ pub struct Verdict {
     /// [`PrintTemplate::best_score`] in the corners' order.
     pub score: f64,
     /// The best [`PrintTemplate::score`] of the three other corner orders
-    /// (the print turned by a quarter, a half, three quarters).
+    /// (the print turned by a quarter, a half, three quarters); NaN when
+    /// `score` fails on its own.
     pub turned: f64,
     pub min_score: f64,
 }
@@ -384,7 +371,7 @@ impl Verdict {
     /// and no turn of the corners matches better (the median alone cannot
     /// see the print's small asymmetric corner).
     pub fn passes(&self) -> bool {
-        self.score >= self.min_score && self.score > self.turned
+        self.score >= self.min_score && self.turned.is_finite() && self.score > self.turned
     }
 }
 
@@ -401,9 +388,15 @@ impl PrintTemplate {
     }
 
     fn verdict(&self, raw: &RawImage<'_>, corners: &Corners, score: f64) -> Verdict {
-        let turned = (1..4)
-            .map(|k| self.quick_score(raw, &[0, 1, 2, 3].map(|i| corners[(i + k) % 4])))
-            .fold(f64::NEG_INFINITY, f64::max);
+        // The turns only matter for a score that passes on its own (a
+        // failing one is not checked against them: NaN).
+        let turned = if score >= self.config.min_score {
+            (1..4)
+                .map(|k| self.quick_score(raw, &[0, 1, 2, 3].map(|i| corners[(i + k) % 4])))
+                .fold(f64::NEG_INFINITY, f64::max)
+        } else {
+            f64::NAN
+        };
         Verdict {
             score,
             turned,
