@@ -107,7 +107,15 @@ impl Lens {
         let src: Vec<Point2d> = pixels.iter().map(|p| Point2d::new(p.x, p.y)).collect();
         let src = Mat::from_slice(&src)?;
         let mut dst = Mat::default();
-        opencv::calib3d::undistort_points(&src, &mut dst, &k, &d, &no_array(), &k)?;
+        // OpenCV's default stops after 5 iterations, which leaves half a
+        // pixel at the corners of a strongly distorted image; iterate to
+        // convergence instead.
+        let criteria = opencv::core::TermCriteria::new(
+            opencv::core::TermCriteria_COUNT + opencv::core::TermCriteria_EPS,
+            100,
+            1e-10,
+        )?;
+        opencv::calib3d::undistort_points_iter(&src, &mut dst, &k, &d, &no_array(), &k, criteria)?;
         let out = dst.data_typed::<Point2d>()?;
         if out.len() != 4 {
             return Err(LensError::OpenCv(format!("{} points back, expected 4", out.len())));

@@ -120,6 +120,10 @@ fn brightness_at(raw: &RawImage<'_>, x: f64, y: f64) -> Option<f64> {
     Some(top * (1.0 - fy) + bottom * fy)
 }
 
+/// A verdict needs at least this many cells seen: the median of a few
+/// cells of noise reaches 0.5 by chance (a proptest found one with 3).
+const MIN_SEEN_CELLS: usize = 6;
+
 /// A frame cell whose brightness varies less than this (grey levels) is
 /// flat.
 const FLAT_STD: f64 = 1.0;
@@ -196,8 +200,11 @@ impl PrintTemplate {
             cells: Vec::new(),
         };
         template.cells = template.textured_cells();
-        if template.cells.len() < 3 {
-            return Err("the print has fewer than 3 textured cells: nothing to verify against".into());
+        if template.cells.len() < MIN_SEEN_CELLS {
+            return Err(format!(
+                "the print has {} textured cells, fewer than {MIN_SEEN_CELLS}: too plain to verify against",
+                template.cells.len()
+            ));
         }
         Ok(template)
     }
@@ -346,7 +353,7 @@ impl PrintTemplate {
                 zncc(&a, &b)
             })
             .collect();
-        if scores.len() * 2 < self.cells.len() || scores.len() < 3 {
+        if scores.len() * 2 < self.cells.len() || scores.len() < MIN_SEEN_CELLS {
             return 0.0;
         }
         scores.sort_by(|a, b| a.total_cmp(b));
@@ -579,14 +586,19 @@ mod tests {
         }
     }
 
+    fn shipped() -> &'static PrintTemplate {
+        static T: std::sync::OnceLock<PrintTemplate> = std::sync::OnceLock::new();
+        T.get_or_init(|| PrintTemplate::load(&default_template_path(), VerifyConfig::default()).unwrap())
+    }
+
     proptest! {
-        #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
+        #![proptest_config(ProptestConfig { cases: 1024, ..ProptestConfig::default() })]
         /// Random noise frames with random quadrilaterals never pass.
         #[test]
         fn noise_never_passes(seed in any::<u64>(), q in proptest::array::uniform8(0.0f64..320.0)) {
             use rand::{Rng, SeedableRng};
-            let (w, h, rgb) = print();
-            let t = PrintTemplate::from_rgb(w, h, &rgb, VerifyConfig::default()).unwrap();
+            // The shipped print, the one the servo checks against.
+            let t = shipped();
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
             let noise: Vec<u8> = (0..320 * 240 * 3).map(|_| rng.gen()).collect();
             let corners = [0, 1, 2, 3].map(|i| Point2::new(q[2 * i], q[2 * i + 1] * 0.75));
