@@ -73,16 +73,23 @@ fn a_recorded_compressed_stream_replays_through_the_servo() {
         images.send(msg).unwrap();
         std::thread::sleep(Duration::from_millis(33));
     }
-    // rosbag record writes the index on SIGINT; wait (with a deadline) for
-    // it to leave.
+    // rosbag record writes the index on SIGINT and then renames
+    // BAG.active to BAG. The `rosbag` wrapper forwards the signal to the
+    // record binary and exits at once (its handler re-raises
+    // KeyboardInterrupt), so its exit does not mean the bag is written:
+    // wait (with a deadline) for the rename itself.
     std::thread::sleep(Duration::from_millis(300));
     master.signal(recorder, "INT");
+    let active = master.home.join("compressed.bag.active");
     let deadline = Instant::now() + Duration::from_secs(10);
-    while master.alive(recorder) {
-        assert!(Instant::now() < deadline, "rosbag record did not stop");
+    while !bag.exists() || active.exists() {
+        assert!(
+            Instant::now() < deadline,
+            "rosbag record did not close the bag:\n{}",
+            master.log("record")
+        );
         std::thread::sleep(Duration::from_millis(50));
     }
-    assert!(bag.exists(), "no bag:\n{}", master.log("record"));
 
     let params = ServoParams::default();
     let steps = replay(&bag, &params, TOPIC, "/bebop/camera_info").unwrap();
