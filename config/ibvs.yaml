@@ -80,7 +80,7 @@ track_corners: true
 convergence_threshold: 0.01
 # A frame whose brightness varies less than this (std over a grid, 0..255)
 # shows nothing (covered lens, dark room, saturated sensor): target lost.
-min_brightness_spread: 2.0
+min_brightness_spread: 1.0
 
 # Safety: hover when no frame has been answered for frame_timeout seconds
 # (wall time: none came, or one is stuck in processing; 0.001..10); the

@@ -12,10 +12,18 @@ set -euo pipefail
 #    binding generator;
 #  - ros-core (rosmaster, roslaunch, rosbag, rostopic) and the Python
 #    message packages: the ROS tests, the launch files and the interop
-#    subscriber (Debian's ROS Python lives in /usr/bin/python3).
+#    subscriber (Debian's ROS Python lives in /usr/bin/python3);
+#  - mate-backgrounds, ukui-wallpapers: the photographs of the independent
+#    evaluation (`deep_ibvs eval-scenes`, tests/scenes_eval.rs), never
+#    trained on. Training's photographs (plasma-workspace-wallpapers,
+#    lomiri-wallpapers) are only needed to write training scenes:
+#    `bash scripts/setup.sh --training`.
 APT_PACKAGES=(fonts-dejavu-core python3 python3-numpy python3-venv libopencv-dev clang libclang-dev pkg-config
   ros-core python3-rospy python3-roslib python3-rosbag python3-genpy python3-std-msgs python3-sensor-msgs
-  python3-geometry-msgs python3-nav-msgs lz4)
+  python3-geometry-msgs python3-nav-msgs lz4 mate-backgrounds ukui-wallpapers)
+if [ "${1:-}" = "--training" ]; then
+  APT_PACKAGES+=(plasma-workspace-wallpapers lomiri-wallpapers)
+fi
 
 missing=()
 for pkg in "${APT_PACKAGES[@]}"; do

@@ -157,6 +157,7 @@ impl CornerDetector for FarAwayTarget {
         Ok(Detection {
             corners: c.map(|(u, v)| Point2::new(u, v)),
             confidence: [1.0; 4],
+            source: deep_ibvs::perception::CornerSource::Detector,
         })
     }
 }

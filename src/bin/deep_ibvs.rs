@@ -30,6 +30,11 @@ enum Command {
     Detect(deep_ibvs::cli::detect::DetectArgs),
     /// Corner accuracy of a detector on a labelled dataset, per world.
     Eval(deep_ibvs::cli::eval::EvalArgs),
+    /// Judge the servo's perception on the second scene generator (photos
+    /// training never saw), with and without the print.
+    EvalScenes(deep_ibvs::cli::scenes::EvalScenesArgs),
+    /// Write the second generator's scenes as a labelled dataset.
+    Scenes(deep_ibvs::cli::scenes::ScenesArgs),
     /// Label photos of the target on a plain background (the paper's Canny route).
     Annotate(deep_ibvs::cli::annotate::AnnotateArgs),
     /// Per-stage latency of the perception pipeline (shipped model and baselines).
@@ -64,6 +69,8 @@ fn main() -> ExitCode {
         Command::Dataset(args) => report("dataset", deep_ibvs::cli::dataset::main(&args, &mut out)),
         Command::Detect(args) => report("detect", deep_ibvs::cli::detect::main(&args, &mut out)),
         Command::Eval(args) => report("eval", deep_ibvs::cli::eval::main(&args, &mut out)),
+        Command::EvalScenes(args) => report("eval-scenes", deep_ibvs::cli::scenes::main(&args, &mut out)),
+        Command::Scenes(args) => report("scenes", deep_ibvs::cli::scenes::write(&args, &mut out)),
         Command::BenchPerception(args) => report("bench-perception", deep_ibvs::cli::bench::main(&args, &mut out)),
         Command::Annotate(args) => report("annotate", deep_ibvs::cli::annotate::main(&args, &mut out)),
         Command::Report(args) => report("report", deep_ibvs::cli::report::main(&args, &mut out)),

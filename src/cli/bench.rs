@@ -33,6 +33,10 @@ pub struct BenchArgs {
     /// same run (the completion's cost as a ratio).
     #[arg(long)]
     pub without_completion: bool,
+    /// Also time the first model without the direct alignment of the
+    /// print (edge refinement instead), in the same run.
+    #[arg(long)]
+    pub without_alignment: bool,
 }
 
 fn quantile(v: &mut [f64], q: f64) -> f64 {
@@ -66,15 +70,20 @@ pub fn main(args: &BenchArgs, stdout: &mut dyn Write) -> Result<(), String> {
     writeln!(stdout, "| model | input | stage | median | p99 |").map_err(w)?;
     writeln!(stdout, "|---|---|---|---|---|").map_err(w)?;
     let mut totals = Vec::new();
-    let mut runs: Vec<(PathBuf, bool)> = models.iter().map(|m| (m.clone(), true)).collect();
+    // (model, with completion, with alignment)
+    let mut runs: Vec<(PathBuf, bool, bool)> = models.iter().map(|m| (m.clone(), true, true)).collect();
     if args.without_completion {
-        runs.insert(1, (models[0].clone(), false));
+        runs.insert(1, (models[0].clone(), false, true));
     }
-    for (path, completion) in &runs {
+    if args.without_alignment {
+        runs.insert(1, (models[0].clone(), true, false));
+    }
+    for (path, completion, align) in &runs {
         let mut det = CnnDetector::load(CnnConfig {
             model: path.clone(),
             intra_threads: args.threads,
             completion: completion.then(CompletionConfig::default),
+            align: if *align { CnnConfig::default().align } else { None },
             ..CnnConfig::default()
         })
         .map_err(|e| e.to_string())?;
@@ -86,6 +95,7 @@ pub fn main(args: &BenchArgs, stdout: &mut dyn Write) -> Result<(), String> {
             "normalize",
             "infer",
             "decode+check",
+            "align",
             "refine+complete",
             "total",
         ];
@@ -107,6 +117,7 @@ pub fn main(args: &BenchArgs, stdout: &mut dyn Write) -> Result<(), String> {
                 s.preprocess.normalize_ms,
                 s.infer_ms,
                 s.decode_ms,
+                s.align_ms,
                 s.refine_ms,
                 total,
             ];
@@ -117,10 +128,10 @@ pub fn main(args: &BenchArgs, stdout: &mut dyn Write) -> Result<(), String> {
         let name = path
             .file_name()
             .map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().to_string());
-        let name = if *completion {
-            name
-        } else {
-            format!("{name} without completion")
+        let name = match (completion, align) {
+            (true, true) => name,
+            (false, _) => format!("{name} without completion"),
+            (true, false) => format!("{name} without alignment"),
         };
         for (k, stage) in names.iter().enumerate() {
             let med = quantile(&mut stages[k], 0.5);

@@ -100,6 +100,7 @@ pub fn main(args: &DetectArgs, stdout: &mut dyn Write) -> Result<(), String> {
                         "image": path.display().to_string(),
                         "corners": d.corners.iter().map(|c| [c.x, c.y]).collect::<Vec<_>>(),
                         "confidence": d.confidence,
+                        "source": d.source.to_string(),
                         "ok": true,
                     }),
                     Err(e) => json!({"image": path.display().to_string(), "ok": false, "error": e.to_string()}),

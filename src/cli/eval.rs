@@ -38,6 +38,14 @@ pub struct EvalArgs {
     /// Without rebuilding a corner the image does not show from the other three.
     #[arg(long)]
     pub no_complete: bool,
+    /// Judge what the servo would fly on: the frame checks, the CNN (with
+    /// the alignment) and the verification against the print (a frame the
+    /// servo does not verify counts as rejected).
+    #[arg(long)]
+    pub servo: bool,
+    /// Without the direct alignment of the print (edge refinement only).
+    #[arg(long)]
+    pub no_align: bool,
     #[arg(long)]
     pub json: bool,
     #[arg(long)]
@@ -125,19 +133,41 @@ pub fn main(args: &EvalArgs, stdout: &mut dyn Write) -> Result<(), String> {
     let labels = read_labels(&args.data).map_err(|e| e.to_string())?;
     let mut cnn = None;
     let mut classical = None;
-    match args.detector {
-        ImageDetector::Cnn => {
+    let mut servo = None;
+    match (args.detector, args.servo) {
+        (detector, true) => {
+            let mut config = crate::servo::ServoConfig::paper();
+            config.detector = match detector {
+                ImageDetector::Cnn => crate::servo::DetectorKind::Cnn,
+                ImageDetector::Classical => crate::servo::DetectorKind::Classical,
+            };
+            if let Some(m) = &args.model {
+                config.model = m.clone();
+            }
+            if args.no_align {
+                config.align = None;
+            }
+            config.complete_corners = !args.no_complete;
+            config.track = None;
+            servo = Some(crate::servo::ServoCore::new(config).map_err(|e| e.to_string())?);
+        }
+        (ImageDetector::Cnn, false) => {
             cnn = Some(
                 CnnDetector::load(CnnConfig {
                     model: args.model.clone().unwrap_or_else(default_model_path),
                     refine: (!args.no_refine).then(RefineConfig::default),
                     completion: (!args.no_complete).then(CompletionConfig::default),
+                    align: if args.no_align {
+                        None
+                    } else {
+                        CnnConfig::default().align
+                    },
                     ..CnnConfig::default()
                 })
                 .map_err(|e| e.to_string())?,
             )
         }
-        ImageDetector::Classical => classical = Some(ClassicalDetector::default()),
+        (ImageDetector::Classical, false) => classical = Some(ClassicalDetector::default()),
     }
     let bar = if args.quiet {
         ProgressBar::hidden()
@@ -158,9 +188,10 @@ pub fn main(args: &EvalArgs, stdout: &mut dyn Write) -> Result<(), String> {
         }
         let img = load_rgb(&args.data.join(&l.image))?;
         let raw = RawImage::rgb8(img.width, img.height, &img.data);
-        let result: Result<Detection, DetectError> = match (&mut cnn, &mut classical) {
-            (Some(d), _) => d.detect_raw(&raw),
-            (_, Some(d)) => d.detect_raw(&raw),
+        let result: Result<Detection, DetectError> = match (&mut cnn, &mut classical, &mut servo) {
+            (Some(d), _, _) => d.detect_raw(&raw),
+            (_, Some(d), _) => d.detect_raw(&raw),
+            (_, _, Some(s)) => s.perceive(&crate::perception::Frame::rgb(0.0, &img)),
             _ => Err(DetectError::Backend("no detector".into())),
         };
         frames.push((l.world.clone(), result.ok(), truth, inside));
@@ -208,10 +239,12 @@ mod tests {
         let exact = Detection {
             corners: truth,
             confidence: [1.0; 4],
+            source: crate::perception::CornerSource::Detector,
         };
         let off = Detection {
             corners: truth.map(|p| Point2::new(p.x + 20.0, p.y)),
             confidence: [1.0; 4],
+            source: crate::perception::CornerSource::Detector,
         };
         let frames = vec![
             ("ideal".to_string(), Some(exact), truth, [true; 4]),

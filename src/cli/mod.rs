@@ -10,5 +10,6 @@ pub mod law;
 pub mod print;
 pub mod replay;
 pub mod report;
+pub mod scenes;
 pub mod sim;
 pub mod teach;

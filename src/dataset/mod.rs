@@ -4,6 +4,7 @@
 //! compression), with the four corners in the target's own order.
 
 pub mod augment;
+pub mod scenes;
 
 use std::io::Write;
 use std::path::{Path, PathBuf};

@@ -122,6 +122,7 @@ impl ClassicalDetector {
             let det = Detection {
                 corners: q,
                 confidence: [1.0; 4],
+                source: crate::perception::CornerSource::Detector,
             };
             match check(&det, raw.width, raw.height, &self.config.sanity) {
                 Ok(()) => return Ok(det),

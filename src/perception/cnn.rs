@@ -12,11 +12,12 @@ use ort::session::Session;
 use ort::value::TensorRef;
 use thiserror::Error;
 
-use super::complete::{complete_corner, CompletionConfig};
+use super::align::{AlignConfig, GrayPyramid, PrintAligner, TemplateError};
+use super::complete::{complete_corner, rectangle_corners, CompletionConfig};
 use super::decode::{check, SanityConfig};
 use super::preprocess::{InputSpec, PreprocessError, Preprocessor, RawImage, StageTimes};
 use super::refine::{refine_corners, GrayView, RefineConfig};
-use super::{CornerDetector, DetectError, DetectTimes, Detection, Frame};
+use super::{CornerDetector, CornerSource, DetectError, DetectTimes, Detection, Frame};
 use crate::ibvs::PinholeCamera;
 
 #[derive(Debug, Error, Clone, PartialEq)]
@@ -33,6 +34,8 @@ pub enum CnnError {
     Preprocess(#[from] PreprocessError),
     #[error("inference failed: {0}")]
     Inference(String),
+    #[error(transparent)]
+    Template(#[from] TemplateError),
 }
 
 impl From<CnnError> for DetectError {
@@ -63,6 +66,13 @@ pub struct CnnConfig {
     /// Rebuilding a corner the image does not show from the other three
     /// (after refinement; see [`complete_corner`]).
     pub completion: Option<CompletionConfig>,
+    /// Direct alignment of the print after the network
+    /// ([`PrintAligner`]); when it fails, the edge refinement and the
+    /// completion place the corners.
+    pub align: Option<AlignConfig>,
+    /// The print aligned against (`models/target_print.png` by default; a
+    /// user's own printed target replaces it).
+    pub template: PathBuf,
     /// Run the network on CUDA (needs the `cuda` cargo feature and a GPU
     /// build of ONNX Runtime at `ORT_DYLIB_PATH`, e.g. from the
     /// onnxruntime-gpu wheel); loading fails rather than silently falling
@@ -71,7 +81,8 @@ pub struct CnnConfig {
 }
 
 impl Default for CnnConfig {
-    /// The shipped model, one inference thread, default sanity checks.
+    /// The shipped model, one inference thread, default sanity checks, the
+    /// shipped print aligned, edge refinement and completion as fallback.
     fn default() -> Self {
         Self {
             model: default_model_path(),
@@ -79,6 +90,8 @@ impl Default for CnnConfig {
             sanity: SanityConfig::default(),
             refine: Some(RefineConfig::default()),
             completion: Some(CompletionConfig::default()),
+            align: Some(AlignConfig::default()),
+            template: super::verify::default_template_path(),
             cuda: false,
         }
     }
@@ -144,6 +157,7 @@ pub struct CnnTimes {
     pub infer_ms: f64,
     pub decode_ms: f64,
     pub refine_ms: f64,
+    pub align_ms: f64,
 }
 
 /// The CNN detector.
@@ -153,6 +167,7 @@ pub struct CnnDetector {
     config: CnnConfig,
     pre: Preprocessor,
     gray: opencv::core::Mat,
+    aligner: Option<PrintAligner>,
     /// Stage times of the last call.
     pub times: CnnTimes,
     /// The architecture named in the model's metadata.
@@ -229,6 +244,10 @@ impl CnnDetector {
                 return Err(wrong(format!("no output named '{needed}' (outputs: {names:?})")));
             }
         }
+        let aligner = match &config.align {
+            Some(a) => Some(PrintAligner::load(&config.template, *a)?),
+            None => None,
+        };
         let spec = InputSpec {
             width: w as u32,
             height: h as u32,
@@ -242,6 +261,7 @@ impl CnnDetector {
             config,
             pre: Preprocessor::new(),
             gray: opencv::core::Mat::default(),
+            aligner,
             times: CnnTimes::default(),
             arch,
         })
@@ -294,44 +314,115 @@ impl CnnDetector {
         let det = Detection {
             corners: [0, 1, 2, 3].map(|i| Point2::new(corners[2 * i] as f64 * w, corners[2 * i + 1] as f64 * h)),
             confidence: [0, 1, 2, 3].map(|i| confidence[i] as f64),
+            source: crate::perception::CornerSource::Detector,
         };
         self.times.decode_ms = t.elapsed().as_secs_f64() * 1000.0;
         Ok(det)
+    }
+
+    /// The full-resolution frame of the last inference in gray.
+    fn update_gray(&mut self) -> Result<(), CnnError> {
+        let cv = |e: opencv::Error| CnnError::Preprocess(PreprocessError::from(e));
+        opencv::imgproc::cvt_color(self.pre.rgb(), &mut self.gray, opencv::imgproc::COLOR_RGB2GRAY, 0).map_err(cv)
+    }
+
+    fn gray_view(&self) -> Result<GrayView<'_>, CnnError> {
+        use opencv::prelude::*;
+        let cv = |e: opencv::Error| CnnError::Preprocess(PreprocessError::from(e));
+        Ok(GrayView {
+            width: self.gray.cols() as usize,
+            height: self.gray.rows() as usize,
+            data: self.gray.data_bytes().map_err(cv)?,
+        })
     }
 
     /// Refines corners on the full-resolution frame of the last inference;
     /// returns the detection with a corner the image does not show rebuilt
     /// from the other three, if one was (see [`complete_corner`]).
     fn refine(&mut self, det: &mut Detection) -> Result<Option<Detection>, CnnError> {
-        use opencv::prelude::*;
         let Some(cfg) = self.config.refine else { return Ok(None) };
         let t = Instant::now();
-        let cv = |e: opencv::Error| CnnError::Preprocess(PreprocessError::from(e));
-        opencv::imgproc::cvt_color(self.pre.rgb(), &mut self.gray, opencv::imgproc::COLOR_RGB2GRAY, 0).map_err(cv)?;
-        let (w, h) = (self.gray.cols() as usize, self.gray.rows() as usize);
-        let data = self.gray.data_bytes().map_err(cv)?;
-        let view = GrayView {
-            width: w,
-            height: h,
-            data,
-        };
+        let view = self.gray_view()?;
         det.corners = refine_corners(&view, &det.corners, &cfg).corners;
+        if det.source == CornerSource::Detector {
+            det.source = CornerSource::Edges;
+        }
         let completed = self.config.completion.as_ref().and_then(|completion| {
             let out = complete_corner(&view, &det.corners, &cfg, completion);
             out.rebuilt.map(|_| Detection {
                 corners: out.corners,
                 confidence: det.confidence,
+                source: det.source,
             })
         });
         self.times.refine_ms = t.elapsed().as_secs_f64() * 1000.0;
         Ok(completed)
     }
 
-    /// Inference, refinement and the sanity checks.
+    /// The print aligned from the network's corners; `None` without an
+    /// aligner.
+    fn align(
+        &mut self,
+        det: &Detection,
+    ) -> Result<Option<Result<super::align::Alignment, super::align::AlignError>>, CnnError> {
+        let Some(aligner) = &self.aligner else { return Ok(None) };
+        let t = Instant::now();
+        let view = self.gray_view()?;
+        let pyramid = GrayPyramid::new(view, 4);
+        let mut result = aligner.align(&pyramid, &det.corners);
+        // One corner far off (hidden, washed out, drawn to clutter) can put
+        // the start outside the alignment's reach: start again from each
+        // corner rebuilt from the other three, and keep the best match.
+        if let (Err(_), Some(completion)) = (&result, &self.config.completion) {
+            let mut best: Option<super::align::Alignment> = None;
+            for i in 0..4 {
+                for candidate in rectangle_corners(&completion.camera, &det.corners, i, completion.target_aspect) {
+                    let mut start = det.corners;
+                    start[i] = candidate;
+                    if let Ok(a) = aligner.align(&pyramid, &start) {
+                        if best.map_or(true, |b| a.score > b.score) {
+                            best = Some(a);
+                        }
+                    }
+                }
+            }
+            if let Some(b) = best {
+                result = Ok(b);
+            }
+        }
+        self.times.align_ms = t.elapsed().as_secs_f64() * 1000.0;
+        Ok(Some(result))
+    }
+
+    /// Inference, alignment (else refinement and completion) and the
+    /// sanity checks.
     pub fn detect_raw(&mut self, raw: &RawImage<'_>) -> Result<Detection, DetectError> {
         let mut det = self.infer(raw)?;
         // Only a plausible coarse detection is worth refining.
         check(&det, raw.width, raw.height, &self.config.sanity)?;
+        if self.aligner.is_some() || self.config.refine.is_some() {
+            self.update_gray()?;
+        }
+        match self.align(&det)? {
+            Some(Ok(a)) => {
+                let t = Instant::now();
+                let aligned = Detection {
+                    corners: a.corners,
+                    confidence: det.confidence,
+                    source: CornerSource::Aligned {
+                        score: a.score,
+                        inlier_share: a.inlier_share,
+                    },
+                };
+                let checked = check(&aligned, raw.width, raw.height, &self.config.sanity);
+                self.times.decode_ms += t.elapsed().as_secs_f64() * 1000.0;
+                if checked.is_ok() {
+                    return Ok(aligned);
+                }
+            }
+            Some(Err(e)) => det.source = CornerSource::EdgesAfterAlignFailed(e),
+            None => {}
+        }
         let completed = self.refine(&mut det)?;
         let t = Instant::now();
         // A completion that the sanity checks reject falls back to the
@@ -341,6 +432,27 @@ impl CnnDetector {
         }
         check(&det, raw.width, raw.height, &self.config.sanity)?;
         self.times.decode_ms += t.elapsed().as_secs_f64() * 1000.0;
+        // The edges may have brought the corners within the alignment's
+        // reach: one more start from them.
+        if let (Some(aligner), CornerSource::EdgesAfterAlignFailed(_)) = (&self.aligner, det.source) {
+            let t = Instant::now();
+            let view = self.gray_view()?;
+            let result = aligner.align(&GrayPyramid::new(view, 4), &det.corners);
+            self.times.align_ms += t.elapsed().as_secs_f64() * 1000.0;
+            if let Ok(a) = result {
+                let aligned = Detection {
+                    corners: a.corners,
+                    confidence: det.confidence,
+                    source: CornerSource::Aligned {
+                        score: a.score,
+                        inlier_share: a.inlier_share,
+                    },
+                };
+                if check(&aligned, raw.width, raw.height, &self.config.sanity).is_ok() {
+                    return Ok(aligned);
+                }
+            }
+        }
         Ok(det)
     }
 }
@@ -362,7 +474,7 @@ impl CornerDetector for CnnDetector {
             convert: t.preprocess.convert_ms / 1000.0,
             preprocess: (t.preprocess.equalize_ms + t.preprocess.resize_ms + t.preprocess.normalize_ms) / 1000.0,
             infer: t.infer_ms / 1000.0,
-            decode: (t.decode_ms + t.refine_ms) / 1000.0,
+            decode: (t.decode_ms + t.refine_ms + t.align_ms) / 1000.0,
         }
     }
 

@@ -116,6 +116,7 @@ mod tests {
         Detection {
             corners: c.map(|(x, y)| Point2::new(x, y)),
             confidence: [0.9; 4],
+            source: crate::perception::CornerSource::Detector,
         }
     }
 

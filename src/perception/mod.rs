@@ -4,6 +4,7 @@
 //! Perception never imports ROS: detectors take a [`Frame`] and return
 //! pixel corners in the target's own order.
 
+pub mod align;
 pub mod classical;
 pub mod cnn;
 pub mod complete;
@@ -95,6 +96,38 @@ pub struct DetectTimes {
     pub decode: f64,
 }
 
+/// Where a detection's corners come from: the last stage that placed them.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum CornerSource {
+    /// As the detector found them (truth, network alone, classical).
+    #[default]
+    Detector,
+    /// The edge refinement (and corner completion) after the network.
+    Edges,
+    /// The print's homography, aligned on its whole appearance
+    /// ([`align::PrintAligner`]).
+    Aligned { score: f64, inlier_share: f64 },
+    /// The alignment failed (the reason), so the edge refinement placed them.
+    EdgesAfterAlignFailed(align::AlignError),
+}
+
+impl std::fmt::Display for CornerSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            CornerSource::Detector => f.write_str("detector"),
+            CornerSource::Edges => f.write_str("edges"),
+            CornerSource::Aligned { score, inlier_share } => {
+                write!(
+                    f,
+                    "aligned (ZNCC {score:.3} over {:.0} % of the print)",
+                    inlier_share * 100.0
+                )
+            }
+            CornerSource::EdgesAfterAlignFailed(e) => write!(f, "edges (alignment failed: {e})"),
+        }
+    }
+}
+
 /// Corners found in one frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Detection {
@@ -102,6 +135,7 @@ pub struct Detection {
     pub corners: Corners,
     /// Per corner, in [0, 1].
     pub confidence: [f64; 4],
+    pub source: CornerSource,
 }
 
 /// A corner detector. `&mut self` so that detectors may keep state (a

@@ -213,6 +213,7 @@ mod tests {
         Detection {
             corners,
             confidence: [0.9; 4],
+            source: crate::perception::CornerSource::Detector,
         }
     }
 

@@ -64,6 +64,7 @@ impl CornerDetector for TruthDetector {
         Ok(Detection {
             corners,
             confidence: [1.0; 4],
+            source: crate::perception::CornerSource::Detector,
         })
     }
 }

@@ -206,6 +206,7 @@ mod tests {
             Ok(Detection {
                 corners: self.corners,
                 confidence: [1.0; 4],
+                source: crate::perception::CornerSource::Detector,
             })
         }
     }

@@ -27,6 +27,7 @@ use crate::ibvs::features::normalize_corners;
 use crate::ibvs::law::{corner_weights, LawConfig, ServoInput, ServoOutput};
 use crate::ibvs::output::{to_command, BebopScaling, OutputConvention, Saturation};
 use crate::ibvs::{Corners, PinholeCamera, Pose4, TargetGeometry};
+use crate::perception::align::AlignConfig;
 use crate::perception::classical::{ClassicalConfig, ClassicalDetector};
 use crate::perception::cnn::{CnnConfig, CnnDetector};
 use crate::perception::complete::{is_rectangle_image, rectangle_corners, CompletionConfig};
@@ -34,7 +35,7 @@ use crate::perception::preprocess::brightness_spread;
 use crate::perception::track::{CornerTracker, TrackerConfig};
 use crate::perception::undistort::Lens;
 use crate::perception::verify::{PrintTemplate, VerifyConfig};
-use crate::perception::{CornerDetector, DetectError, Detection, Frame};
+use crate::perception::{CornerDetector, CornerSource, DetectError, Detection, Frame};
 
 pub use calibration::CameraCalibration;
 pub use params::ServoParams;
@@ -94,9 +95,15 @@ pub struct ServoConfig {
     /// A frame whose brightness varies less than this (0..255, see
     /// [`brightness_spread`]) shows no target: hover.
     pub min_brightness_spread: f64,
-    /// The print every detection on a frame is verified against (see
+    /// The print (PNG or JPEG), which the CNN's alignment and the
+    /// verification compare the frame with.
+    pub template: PathBuf,
+    /// The CNN's direct alignment of the print after the network (see
+    /// [`crate::perception::align`]); `None`: edge refinement only.
+    pub align: Option<AlignConfig>,
+    /// Every detection on a frame is verified against the print (see
     /// [`crate::perception::verify`]); `None` turns the check off.
-    pub verify: Option<(PathBuf, VerifyConfig)>,
+    pub verify: Option<VerifyConfig>,
 }
 
 impl ServoConfig {
@@ -124,11 +131,10 @@ impl ServoConfig {
             complete_corners: true,
             track: Some(TrackerConfig::default()),
             convergence_threshold: 0.01,
-            min_brightness_spread: 2.0,
-            verify: Some((
-                crate::perception::verify::default_template_path(),
-                VerifyConfig::default(),
-            )),
+            min_brightness_spread: 1.0,
+            template: crate::perception::verify::default_template_path(),
+            align: Some(AlignConfig::default()),
+            verify: Some(VerifyConfig::default()),
         }
     }
 }
@@ -254,6 +260,11 @@ struct Desired {
 /// off (the median of the cells cannot see one corner's region).
 const CONFIDENT_SCORE: f64 = 0.9;
 
+/// The score corners that the detector could not align must reach (see
+/// `ServoCore::verify`; calibrated on the independent scenes: README,
+/// *Perception outside the renderer*).
+const UNALIGNED_MIN_SCORE: f64 = 0.75;
+
 /// How far the alignment may move a corner from the detector's, px.
 const MAX_ALIGN_SHIFT_PX: f64 = 8.0;
 
@@ -291,6 +302,8 @@ pub fn load_detector(config: &ServoConfig) -> Result<BoxedDetector, ServoError> 
                 intra_threads: config.intra_threads,
                 cuda: config.cuda,
                 completion: config.complete_corners.then(|| completion_for(config, &config.camera)),
+                align: config.align,
+                template: config.template.clone(),
                 ..CnnConfig::default()
             })
             .map_err(|e| ServoError::Detector(e.to_string()))?,
@@ -351,9 +364,10 @@ impl ServoCore {
         let desired = desired_view(&config, &lens)?;
         detector.set_camera(&config.camera);
         let template = match &config.verify {
-            Some((path, verify)) => {
-                Some(PrintTemplate::load(path, *verify).map_err(|e| ServoError::Param(format!("~template: {e}")))?)
-            }
+            Some(verify) => Some(
+                PrintTemplate::load(&config.template, *verify)
+                    .map_err(|e| ServoError::Param(format!("~template: {e}")))?,
+            ),
             None => None,
         };
         Ok(Self {
@@ -452,6 +466,15 @@ impl ServoCore {
         step
     }
 
+    /// What the servo would fly on in `frame` seen on its own: the
+    /// frame's checks, the detector and the verification, without the
+    /// tracker (for evaluating perception on independent frames).
+    pub fn perceive(&mut self, frame: &Frame<'_>) -> Result<Detection, DetectError> {
+        let mut latency = StageLatency::default();
+        let det = self.detect(frame, &mut latency)?;
+        self.verify(frame, det)
+    }
+
     /// The frame's checks, then the detector.
     fn detect(&mut self, frame: &Frame<'_>, latency: &mut StageLatency) -> Result<Detection, DetectError> {
         if let Some(raw) = &frame.image {
@@ -494,6 +517,29 @@ impl ServoCore {
         let (Some(template), Some(raw)) = (&self.template, &frame.image) else {
             return Ok(det);
         };
+        // A detector that aligns the print and could not: the edge-refined
+        // corners must match clearly better than the plain check asks (a
+        // blank card on a wall reaches 0.5; an occluder over a third of a
+        // distant print defeats the alignment but not the cells).
+        let strict = match det.source {
+            CornerSource::EdgesAfterAlignFailed(reason) => Some(reason),
+            _ => None,
+        };
+        let passes =
+            |v: &crate::perception::verify::Verdict| v.passes() && (strict.is_none() || v.score >= UNALIGNED_MIN_SCORE);
+        // Corners from the print's aligned homography are its best
+        // explanation of the frame: they pass as they are, or not at all.
+        if let CornerSource::Aligned { .. } = det.source {
+            let verdict = template.check_exact(raw, &det.corners);
+            return if verdict.passes() {
+                Ok(det)
+            } else {
+                Err(DetectError::TargetLost(format!(
+                    "the aligned print does not match the frame (score {:.2}, turned {:.2}, needs {:.2} and more than turned)",
+                    verdict.score, verdict.turned, verdict.min_score
+                )))
+            };
+        }
         let camera = &self.lens.camera;
         let aspect = self.config.target.width / self.config.target.height;
         let verdict = template.check(raw, &det.corners);
@@ -507,21 +553,21 @@ impl ServoCore {
         );
         // True corners score 0.94 or more (README, *Safety*); a pass below
         // that may hide one misplaced corner, which the median cannot see.
-        if verdict.passes() && consistent && verdict.score >= CONFIDENT_SCORE {
+        if passes(&verdict) && consistent && verdict.score >= CONFIDENT_SCORE {
             return Ok(det);
         }
         // An alignment or a rebuild must explain the frame clearly better
         // than corners that already pass.
-        let mut best = verdict.passes().then_some((verdict.score + 0.02, det.corners));
+        let mut best = passes(&verdict).then_some((verdict.score + 0.02, det.corners));
         // The alignment only rescues corners the print does not confirm:
         // applied to every passing detection it trades the network's
         // unbiased noise for a bias of its own, which the drone turns into
         // a lateral offset with a compensating yaw (the mode the image
         // barely sees: 6.6 cm on brick instead of 1-3 cm).
-        if !verdict.passes() {
+        if !passes(&verdict) {
             let (aligned, _) = template.align(raw, &det.corners, MAX_ALIGN_SHIFT_PX);
             let v = template.check_exact(raw, &aligned);
-            if v.passes() {
+            if passes(&v) {
                 best = Some((v.score, aligned));
             }
         }
@@ -533,17 +579,23 @@ impl ServoCore {
                 let mut corners = det.corners;
                 corners[i] = candidate;
                 let v = template.check_exact(raw, &corners);
-                if v.passes() && best.map_or(true, |(s, _)| v.score > s) {
+                if passes(&v) && best.map_or(true, |(s, _)| v.score > s) {
                     best = Some((v.score, corners));
                 }
             }
         }
         match best {
             Some((_, corners)) => Ok(Detection { corners, ..det }),
-            None => Err(DetectError::TargetLost(format!(
-                "the detected quadrilateral does not show the print (score {:.2}, turned {:.2}, needs {:.2} and more than turned)",
-                verdict.score, verdict.turned, verdict.min_score
-            ))),
+            None => Err(DetectError::TargetLost(match strict {
+                Some(reason) => format!(
+                    "the print could not be aligned ({reason}) and the edges' quadrilateral does not show it clearly (score {:.2}, turned {:.2}, needs {UNALIGNED_MIN_SCORE:.2} and more than turned)",
+                    verdict.score, verdict.turned
+                ),
+                None => format!(
+                    "the detected quadrilateral does not show the print (score {:.2}, turned {:.2}, needs {:.2} and more than turned)",
+                    verdict.score, verdict.turned, verdict.min_score
+                ),
+            })),
         }
     }
 

@@ -132,6 +132,9 @@ pub struct ServoParams {
     pub template: String,
     /// The score (median ZNCC, -1..1) a detection must reach.
     pub min_target_score: f64,
+    /// Align the print on the frame after the network (direct alignment
+    /// of its whole appearance); false: edge refinement only.
+    pub align_target: bool,
     /// Hover when no frame has been answered for this long (wall time), s.
     pub frame_timeout: f64,
     /// Rate of the watchdog, which publishes hover while no frame is
@@ -198,10 +201,11 @@ impl Default for ServoParams {
             complete_corners: true,
             track_corners: true,
             convergence_threshold: 0.01,
-            min_brightness_spread: 2.0,
+            min_brightness_spread: 1.0,
             verify_target: true,
             template: String::new(),
             min_target_score: VerifyConfig::default().min_score,
+            align_target: true,
             frame_timeout: 0.07,
             watchdog_rate: 50.0,
             use_odom: false,
@@ -306,6 +310,8 @@ impl ServoParams {
             convergence_threshold: positive("convergence_threshold", self.convergence_threshold)?,
             min_brightness_spread: in_range("min_brightness_spread", self.min_brightness_spread, 0.0..=128.0)?,
             verify: self.verify()?,
+            template: self.template_path(),
+            align: self.align_target.then(crate::perception::align::AlignConfig::default),
         };
         self.timing()?;
         Ok(config)
@@ -321,20 +327,22 @@ impl ServoParams {
         })
     }
 
-    fn verify(&self) -> Result<Option<(std::path::PathBuf, VerifyConfig)>, ServoError> {
-        if !self.verify_target {
-            return Ok(None);
-        }
-        let path = if self.template.is_empty() {
+    fn template_path(&self) -> std::path::PathBuf {
+        if self.template.is_empty() {
             crate::perception::verify::default_template_path()
         } else {
             self.template.clone().into()
-        };
-        let config = VerifyConfig {
+        }
+    }
+
+    fn verify(&self) -> Result<Option<VerifyConfig>, ServoError> {
+        if !self.verify_target {
+            return Ok(None);
+        }
+        Ok(Some(VerifyConfig {
             min_score: in_range("min_target_score", self.min_target_score, -1.0..=1.0)?,
             ..VerifyConfig::default()
-        };
-        Ok(Some((path, config)))
+        }))
     }
 
     fn target(&self) -> Result<TargetGeometry, ServoError> {

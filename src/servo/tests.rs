@@ -263,8 +263,66 @@ impl CornerDetector for Fixed {
         Ok(Detection {
             corners: self.0,
             confidence: [1.0; 4],
+            source: crate::perception::CornerSource::Detector,
         })
     }
+}
+
+/// Reports fixed corners with a fixed source.
+struct FixedFrom(Corners, crate::perception::CornerSource);
+
+impl CornerDetector for FixedFrom {
+    fn name(&self) -> &str {
+        "fixed"
+    }
+    fn detect(&mut self, _: &Frame<'_>) -> Result<Detection, DetectError> {
+        Ok(Detection {
+            corners: self.0,
+            confidence: [1.0; 4],
+            source: self.1,
+        })
+    }
+}
+
+#[test]
+fn aligned_corners_fly_only_where_the_print_is_and_a_failed_alignment_never_flies() {
+    use crate::perception::align::AlignError;
+    use crate::perception::CornerSource;
+    let img = rendered(Pose4::paper_goal());
+    let truth = goal_truth().corners;
+    let aligned = CornerSource::Aligned {
+        score: 0.97,
+        inlier_share: 0.9,
+    };
+    let mut servo = ServoCore::with_detector(ServoConfig::paper(), Box::new(FixedFrom(truth, aligned))).unwrap();
+    let step = step_on(&mut servo, &img, 1.0);
+    assert!(step.status.is_servoing(), "{}", step.status_text);
+    assert_eq!(
+        step.detected_corners().unwrap(),
+        truth,
+        "aligned corners are kept as they are"
+    );
+    // The same "aligned" corners where the print is not: target lost.
+    let wall = RgbImage {
+        width: 640,
+        height: 480,
+        data: (0..640usize * 480 * 3).map(|i| ((i * 7919) % 251) as u8).collect(),
+    };
+    let step = step_on(&mut servo, &wall, 2.0);
+    assert_eq!((step.status, step.command), (ServoStatus::TargetLost, [0.0; 4]));
+    // The detector's alignment failed: the edges' corners fly only if the
+    // print confirms them clearly (the true ones do), never on the wall.
+    let failed = CornerSource::EdgesAfterAlignFailed(AlignError::NoContrast(0.01));
+    let mut servo = ServoCore::with_detector(ServoConfig::paper(), Box::new(FixedFrom(truth, failed))).unwrap();
+    let step = step_on(&mut servo, &img, 1.0);
+    assert!(step.status.is_servoing(), "{}", step.status_text);
+    let step = step_on(&mut servo, &wall, 2.0);
+    assert_eq!((step.status, step.command), (ServoStatus::TargetLost, [0.0; 4]));
+    assert!(
+        step.status_text.contains("could not be aligned"),
+        "{}",
+        step.status_text
+    );
 }
 
 #[test]

@@ -1,0 +1,909 @@
+//! Direct alignment of the known print: the homography of the whole
+//! print, refined against the frame by inverse-compositional Lucas-Kanade
+//! (Baker & Matthews 2004), started from the network's corners. The
+//! corners the servo flies on are the print's corners mapped through it.
+//!
+//! Why not edges: the edge refinement takes the strongest edge near a
+//! guess, which on a wall the colour of the print's border is the border's
+//! inner edge (2-5 px inside), and a hidden or washed-out corner has no
+//! edge at all. The print's whole appearance, thousands of pixels, pins
+//! the homography whatever the wall does.
+//!
+//! What makes it work outside the renderer:
+//! - photometric normalisation: each iteration fits the frame as
+//!   `gain * print + bias` (a dim room, over-exposure, a grey cast);
+//! - robust weights: pixels clipped by the sensor (a hotspot, black) are
+//!   left out, and the residuals are weighted by Huber (coarse) and Tukey
+//!   (fine) with a scale from their median absolute deviation, so an
+//!   occluder over a corner is ignored rather than fitted;
+//! - coarse to fine: the frame is box-filtered into a pyramid and the print
+//!   resampled to the width it has at each level, so a sample sees the same
+//!   footprint in both;
+//! - it says when it fails (too few pixels seen, a singular system, a
+//!   diverging or collapsing quadrilateral, a poor final match), and the
+//!   detector then falls back to its edge refinement.
+//!
+//! Pure Rust over an 8-bit gray view: no OpenCV in the loop, so the same
+//! code runs in the tests on images the tests make.
+
+use std::path::Path;
+
+use nalgebra::{Matrix3, Point2, SMatrix, SVector, Vector3};
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use super::refine::GrayView;
+use crate::ibvs::features::{is_convex, signed_area};
+use crate::ibvs::Corners;
+
+/// Why an alignment was not accepted. `Copy` so that a detection can carry
+/// the reason.
+#[derive(Debug, Error, Clone, Copy, PartialEq)]
+pub enum AlignError {
+    #[error("the start quadrilateral is degenerate or not convex")]
+    Degenerate,
+    #[error("the print is {0:.0} px across: too small to align")]
+    TooSmall(f64),
+    #[error("only {0:.0} % of the print's pixels are seen unclipped")]
+    TooFewPixels(f64),
+    #[error("the frame's brightness does not follow the print's (gain {0:.2})")]
+    NoContrast(f64),
+    #[error("the alignment's system is singular")]
+    Singular,
+    #[error("a corner moved {0:.1} px from the start: diverged")]
+    Diverged(f64),
+    #[error("the aligned quadrilateral is no longer convex")]
+    Collapsed,
+    #[error("the aligned print matches poorly (ZNCC {score:.2} over {inliers:.0} % inliers)")]
+    PoorMatch { score: f64, inliers: f64 },
+}
+
+/// Errors of loading a template.
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum TemplateError {
+    #[error("print template {path}: {reason}")]
+    Load { path: String, reason: String },
+    #[error("print template: {0}")]
+    Invalid(String),
+}
+
+/// Settings of the alignment.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct AlignConfig {
+    /// The print is resampled to at most this width at the finest level;
+    /// a larger print is aligned on a coarser pyramid level.
+    pub max_template_width: usize,
+    /// The coarsest template width (and the smallest print aligned), px.
+    pub min_template_width: usize,
+    /// At most this many of the print's strongest-gradient pixels drive
+    /// the update (the flat ones carry no information on the geometry).
+    pub max_pixels: usize,
+    /// Iterations per level.
+    pub max_iterations: usize,
+    /// A level has converged when no corner moves more than this, in that
+    /// level's pixels.
+    pub tolerance_px: f64,
+    /// A corner may move at most this share of the print's width plus
+    /// `max_shift_px` from where the network put it.
+    pub max_shift_share: f64,
+    pub max_shift_px: f64,
+    /// Frame pixels at or below / at or above these grey levels are
+    /// clipped by the sensor and carry no information.
+    pub dark_clip: u8,
+    pub bright_clip: u8,
+    /// The aligned print must match at least this well (median ZNCC over
+    /// the cells seen, see `final_score`) ...
+    pub min_zncc: f64,
+    /// ... over at least this share of its pixels.
+    pub min_inlier_share: f64,
+}
+
+impl Default for AlignConfig {
+    /// Templates 24-192 px wide, the 3000 strongest-gradient pixels, 30
+    /// iterations per level to 0.02 px, corners within 50 % of the print's
+    /// width + 6 px of the start, grey levels 0-2 and 253-255 clipped, and a
+    /// final median cell ZNCC >= 0.7 (scored with the print about 64 px across) over >= 40 % of it (values measured on the
+    /// independent scenes: README, *Perception outside the renderer*).
+    fn default() -> Self {
+        Self {
+            max_template_width: 192,
+            min_template_width: 24,
+            max_pixels: 3000,
+            max_iterations: 30,
+            tolerance_px: 0.02,
+            max_shift_share: 0.5,
+            max_shift_px: 6.0,
+            dark_clip: 2,
+            bright_clip: 253,
+            min_zncc: 0.7,
+            min_inlier_share: 0.4,
+        }
+    }
+}
+
+/// A successful alignment.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Alignment {
+    pub corners: Corners,
+    /// ZNCC of the print and the frame over the inlier pixels.
+    pub score: f64,
+    /// Share of the print's pixels seen unclipped and not down-weighted to
+    /// zero (an occluder, a hotspot and the part outside the image are not).
+    pub inlier_share: f64,
+    pub iterations: usize,
+    /// The largest corner move from the start, px.
+    pub moved_px: f64,
+}
+
+/// The print at one resolution.
+#[derive(Debug, Clone)]
+struct TemplateLevel {
+    width: usize,
+    /// Every pixel's print coordinate (centred: x in [-1, 1], y in
+    /// [-aspect, aspect]) and brightness.
+    all_q: Vec<[f64; 2]>,
+    all_t: Vec<f64>,
+    /// The pixels that drive the update, with their steepest-descent rows
+    /// (the print's gradient times the warp's Jacobian at identity).
+    q: Vec<[f64; 2]>,
+    t: Vec<f64>,
+    sd: Vec<[f64; 8]>,
+}
+
+/// The print prepared for alignment at several resolutions.
+#[derive(Debug, Clone)]
+pub struct PrintAligner {
+    /// Height over width of the print.
+    aspect: f64,
+    levels: Vec<TemplateLevel>,
+    config: AlignConfig,
+}
+
+/// Luma (ITU-R BT.601, as OpenCV's RGB2GRAY) of an RGB8 pixel.
+fn luma(p: &[u8]) -> f64 {
+    0.299 * p[0] as f64 + 0.587 * p[1] as f64 + 0.114 * p[2] as f64
+}
+
+/// Area resampling of a gray image to `tw` x `th`.
+fn area_resample(src: &[f64], w: usize, h: usize, tw: usize, th: usize) -> Vec<f64> {
+    let (sx, sy) = (w as f64 / tw as f64, h as f64 / th as f64);
+    let mut out = vec![0.0; tw * th];
+    for ty in 0..th {
+        let (y0, y1) = (ty as f64 * sy, (ty + 1) as f64 * sy);
+        for tx in 0..tw {
+            let (x0, x1) = (tx as f64 * sx, (tx + 1) as f64 * sx);
+            let (mut sum, mut area) = (0.0, 0.0);
+            let mut y = y0.floor() as usize;
+            while (y as f64) < y1 && y < h {
+                let wy = (y1.min(y as f64 + 1.0) - y0.max(y as f64)).max(0.0);
+                let mut x = x0.floor() as usize;
+                while (x as f64) < x1 && x < w {
+                    let wx = (x1.min(x as f64 + 1.0) - x0.max(x as f64)).max(0.0);
+                    sum += src[y * w + x] * wx * wy;
+                    area += wx * wy;
+                    x += 1;
+                }
+                y += 1;
+            }
+            out[ty * tw + tx] = if area > 0.0 { sum / area } else { 0.0 };
+        }
+    }
+    out
+}
+
+/// The warp's 3x3 matrix for parameters `p` (identity at zero).
+fn warp_matrix(p: &SVector<f64, 8>) -> Matrix3<f64> {
+    Matrix3::new(1.0 + p[0], p[2], p[4], p[1], 1.0 + p[3], p[5], p[6], p[7], 1.0)
+}
+
+fn project(h: &Matrix3<f64>, q: [f64; 2]) -> Option<(f64, f64)> {
+    let p = h * Vector3::new(q[0], q[1], 1.0);
+    (p.z.abs() > 1e-9).then(|| (p.x / p.z, p.y / p.z))
+}
+
+/// An 8-bit gray frame and its 2x2 box-filtered levels.
+#[derive(Debug)]
+pub struct GrayPyramid<'a> {
+    base: GrayView<'a>,
+    /// Level 1, 2, ...: (width, height, brightness).
+    coarse: Vec<(usize, usize, Vec<f32>)>,
+}
+
+impl<'a> GrayPyramid<'a> {
+    /// Builds `levels` levels above the frame (fewer if the frame gets too
+    /// small).
+    pub fn new(base: GrayView<'a>, levels: usize) -> Self {
+        let mut coarse: Vec<(usize, usize, Vec<f32>)> = Vec::new();
+        for _ in 0..levels {
+            let (w, h) = coarse.last().map_or((base.width, base.height), |(w, h, _)| (*w, *h));
+            let (nw, nh) = (w / 2, h / 2);
+            if nw < 8 || nh < 8 {
+                break;
+            }
+            let mut out = vec![0f32; nw * nh];
+            match coarse.last() {
+                None => {
+                    let d = base.data;
+                    for y in 0..nh {
+                        let (r0, r1) = (2 * y * w, (2 * y + 1) * w);
+                        for x in 0..nw {
+                            let s = d[r0 + 2 * x] as u32
+                                + d[r0 + 2 * x + 1] as u32
+                                + d[r1 + 2 * x] as u32
+                                + d[r1 + 2 * x + 1] as u32;
+                            out[y * nw + x] = s as f32 * 0.25;
+                        }
+                    }
+                }
+                Some((_, _, d)) => {
+                    for y in 0..nh {
+                        let (r0, r1) = (2 * y * w, (2 * y + 1) * w);
+                        for x in 0..nw {
+                            out[y * nw + x] =
+                                (d[r0 + 2 * x] + d[r0 + 2 * x + 1] + d[r1 + 2 * x] + d[r1 + 2 * x + 1]) * 0.25;
+                        }
+                    }
+                }
+            }
+            coarse.push((nw, nh, out));
+        }
+        Self { base, coarse }
+    }
+
+    /// How many levels there are, the frame included.
+    pub fn levels(&self) -> usize {
+        1 + self.coarse.len()
+    }
+
+    /// Bilinear brightness at a level's pixel position; `None` outside.
+    fn sample(&self, level: usize, x: f64, y: f64) -> Option<f64> {
+        let (w, h) = match level {
+            0 => (self.base.width, self.base.height),
+            l => (self.coarse[l - 1].0, self.coarse[l - 1].1),
+        };
+        if !(x >= 0.0 && y >= 0.0 && x <= (w - 1) as f64 && y <= (h - 1) as f64) {
+            return None;
+        }
+        let (x0, y0) = (x as usize, y as usize);
+        let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+        let (fx, fy) = (x - x0 as f64, y - y0 as f64);
+        let (a, b, c, d) = match level {
+            0 => {
+                let p = self.base.data;
+                (
+                    p[y0 * w + x0] as f64,
+                    p[y0 * w + x1] as f64,
+                    p[y1 * w + x0] as f64,
+                    p[y1 * w + x1] as f64,
+                )
+            }
+            l => {
+                let p = &self.coarse[l - 1].2;
+                (
+                    p[y0 * w + x0] as f64,
+                    p[y0 * w + x1] as f64,
+                    p[y1 * w + x0] as f64,
+                    p[y1 * w + x1] as f64,
+                )
+            }
+        };
+        let top = a + (b - a) * fx;
+        let bottom = c + (d - c) * fx;
+        Some(top + (bottom - top) * fy)
+    }
+}
+
+/// Level-0 pixel position of a level-`l` position: a 2x2 box puts level
+/// `l`'s pixel `i` at the centre of level 0's pixels `2^l i .. 2^l (i+1)`.
+fn to_level(x0: f64, level: usize) -> f64 {
+    let s = (1usize << level) as f64;
+    (x0 - (s - 1.0) / 2.0) / s
+}
+
+/// A coarser level is aligned first only when the print is at least this
+/// wide there: a smaller template with an occluder over a third of it runs
+/// away (the occlusion world's start view, 58 px across, did).
+const COARSE_MIN_WIDTH: f64 = 40.0;
+
+/// The print's width, px, at which the final match is scored.
+const SCORE_WIDTH: f64 = 64.0;
+
+/// Template widths prepared (the finest is the configured maximum).
+fn template_widths(config: &AlignConfig) -> Vec<usize> {
+    let mut widths = vec![config.min_template_width.max(8)];
+    while let Some(&last) = widths.last() {
+        let next = ((last as f64 * 1.5).round() as usize).min(config.max_template_width);
+        if next <= last {
+            break;
+        }
+        widths.push(next);
+    }
+    widths
+}
+
+/// Median of a slice (reorders it); 0 for an empty one.
+fn median(values: &mut [f64]) -> f64 {
+    if values.is_empty() {
+        return 0.0;
+    }
+    let mid = values.len() / 2;
+    *values.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Robust {
+    Huber,
+    Tukey,
+}
+
+impl Robust {
+    fn weight(self, r: f64, sigma: f64) -> f64 {
+        match self {
+            Robust::Huber => {
+                let k = 1.345 * sigma;
+                if r.abs() <= k {
+                    1.0
+                } else {
+                    k / r.abs()
+                }
+            }
+            Robust::Tukey => {
+                let c = 4.685 * sigma;
+                if r.abs() >= c {
+                    0.0
+                } else {
+                    let u = r / c;
+                    (1.0 - u * u) * (1.0 - u * u)
+                }
+            }
+        }
+    }
+}
+
+impl PrintAligner {
+    /// Prepares an RGB8 print (tightly packed, top-left corner of the
+    /// target first).
+    pub fn from_rgb(width: u32, height: u32, rgb: &[u8], config: AlignConfig) -> Result<Self, TemplateError> {
+        let (w, h) = (width as usize, height as usize);
+        if w < 16 || h < 16 || rgb.len() != w * h * 3 {
+            return Err(TemplateError::Invalid(format!(
+                "{width}x{height} print with {} bytes",
+                rgb.len()
+            )));
+        }
+        if config.min_template_width < 8
+            || config.max_template_width < config.min_template_width
+            || config.max_pixels < 64
+            || config.max_iterations == 0
+            || config.tolerance_px.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater)
+            || !(0.0..=1.0).contains(&config.min_zncc)
+            || !(0.0..=1.0).contains(&config.min_inlier_share)
+        {
+            return Err(TemplateError::Invalid(format!("invalid alignment settings {config:?}")));
+        }
+        let gray: Vec<f64> = rgb.chunks_exact(3).map(luma).collect();
+        let aspect = h as f64 / w as f64;
+        let mut levels = Vec::new();
+        for tw in template_widths(&config) {
+            let th = ((tw as f64 * aspect).round() as usize).max(4);
+            let t = area_resample(&gray, w, h, tw, th);
+            levels.push(Self::level(tw, th, aspect, t, config.max_pixels));
+        }
+        let spread = {
+            let finest = levels.last().map_or(&[][..], |l: &TemplateLevel| &l.all_t[..]);
+            let n = finest.len().max(1) as f64;
+            let m = finest.iter().sum::<f64>() / n;
+            (finest.iter().map(|v| (v - m) * (v - m)).sum::<f64>() / n).sqrt()
+        };
+        if spread < 10.0 || levels.iter().any(|l| l.q.len() < 64) {
+            return Err(TemplateError::Invalid(
+                "the print is too plain to align (brightness spread under 10 grey levels)".into(),
+            ));
+        }
+        Ok(Self { aspect, levels, config })
+    }
+
+    /// Loads a PNG or JPEG of the print.
+    pub fn load(path: &Path, config: AlignConfig) -> Result<Self, TemplateError> {
+        let img = image::open(path)
+            .map_err(|e| TemplateError::Load {
+                path: path.display().to_string(),
+                reason: e.to_string(),
+            })?
+            .to_rgb8();
+        Self::from_rgb(img.width(), img.height(), img.as_raw(), config)
+    }
+
+    pub fn config(&self) -> &AlignConfig {
+        &self.config
+    }
+
+    fn level(tw: usize, th: usize, aspect: f64, t: Vec<f64>, max_pixels: usize) -> TemplateLevel {
+        let q_of = |i: usize, j: usize| {
+            [
+                (i as f64 + 0.5) / tw as f64 * 2.0 - 1.0,
+                ((j as f64 + 0.5) / th as f64 * 2.0 - 1.0) * aspect,
+            ]
+        };
+        // d(pixel)/d(q): the same across and down, since th/tw = aspect.
+        let (sx, sy) = (tw as f64 / 2.0, th as f64 / (2.0 * aspect));
+        let mut candidates: Vec<(f64, usize, usize, [f64; 2])> = Vec::new();
+        for j in 1..th - 1 {
+            for i in 1..tw - 1 {
+                let gx = (t[j * tw + i + 1] - t[j * tw + i - 1]) / 2.0 * sx;
+                let gy = (t[(j + 1) * tw + i] - t[(j - 1) * tw + i]) / 2.0 * sy;
+                let g2 = gx * gx + gy * gy;
+                if g2 > 0.0 {
+                    candidates.push((g2, i, j, [gx, gy]));
+                }
+            }
+        }
+        // The strongest gradients, spread by taking every k-th of them in
+        // raster order after the cut (so a single high-contrast block does
+        // not take the whole budget).
+        candidates.sort_by(|a, b| b.0.total_cmp(&a.0));
+        candidates.truncate((max_pixels * 2).min(candidates.len()));
+        candidates.sort_by_key(|c| (c.2, c.1));
+        let stride = candidates.len().div_ceil(max_pixels).max(1);
+        let (mut q, mut tv, mut sd) = (Vec::new(), Vec::new(), Vec::new());
+        for (_, i, j, [gx, gy]) in candidates.into_iter().step_by(stride) {
+            let [x, y] = q_of(i, j);
+            q.push([x, y]);
+            tv.push(t[j * tw + i]);
+            sd.push([
+                gx * x,
+                gy * x,
+                gx * y,
+                gy * y,
+                gx,
+                gy,
+                -(gx * x * x + gy * x * y),
+                -(gx * x * y + gy * y * y),
+            ]);
+        }
+        let all_q = (0..th)
+            .flat_map(|j| (0..tw).map(move |i| (i, j)))
+            .map(|(i, j)| q_of(i, j))
+            .collect();
+        TemplateLevel {
+            width: tw,
+            all_q,
+            all_t: t,
+            q,
+            t: tv,
+            sd,
+        }
+    }
+
+    /// The print's corners in its centred coordinates (TL, TR, BR, BL).
+    fn print_corners(&self) -> [Point2<f64>; 4] {
+        let a = self.aspect;
+        [(-1.0, -a), (1.0, -a), (1.0, a), (-1.0, a)].map(|(x, y)| Point2::new(x, y))
+    }
+
+    fn corners_of(&self, h: &Matrix3<f64>) -> Option<Corners> {
+        let mut out = [Point2::origin(); 4];
+        for (o, c) in out.iter_mut().zip(self.print_corners()) {
+            let (x, y) = project(h, [c.x, c.y])?;
+            *o = Point2::new(x, y);
+        }
+        out.iter().all(|p| p.x.is_finite() && p.y.is_finite()).then_some(out)
+    }
+
+    /// The template level whose width is nearest (in ratio) to `width`.
+    fn nearest_level(&self, width: f64) -> usize {
+        let mut best = 0;
+        for (k, l) in self.levels.iter().enumerate() {
+            if (l.width as f64 / width).ln().abs() < (self.levels[best].width as f64 / width).ln().abs() {
+                best = k;
+            }
+        }
+        best
+    }
+
+    /// Aligns the print to `frame` from `start` (the print's corners in the
+    /// frame's pixels, TL, TR, BR, BL).
+    pub fn align(&self, frame: &GrayPyramid<'_>, start: &Corners) -> Result<Alignment, AlignError> {
+        let cfg = &self.config;
+        if !is_convex(start) || signed_area(start).abs() < 16.0 {
+            return Err(AlignError::Degenerate);
+        }
+        let mut h = crate::ibvs::depth::homography_from_points(&self.print_corners(), start)
+            .map_err(|_| AlignError::Degenerate)?;
+        let across = ((start[1] - start[0]).norm() + (start[2] - start[3]).norm()) / 2.0;
+        if across < cfg.min_template_width as f64 {
+            return Err(AlignError::TooSmall(across));
+        }
+        let max_shift = cfg.max_shift_share * across + cfg.max_shift_px;
+        // The finest pyramid level where the print fits the largest
+        // template (with a little slack), and one coarser level first when
+        // the print is still wide enough there.
+        let mut fine = 0;
+        while fine + 1 < frame.levels() && across / (1usize << fine) as f64 > cfg.max_template_width as f64 * 1.25 {
+            fine += 1;
+        }
+        let mut schedule = vec![fine];
+        if fine + 1 < frame.levels() && across / (2usize << fine) as f64 >= COARSE_MIN_WIDTH {
+            schedule.insert(0, fine + 1);
+        }
+        let mut iterations = 0;
+        for &level in &schedule {
+            let template = &self.levels[self.nearest_level(across / (1usize << level) as f64)];
+            let (inv_s, off) = (1.0 / (1usize << level) as f64, to_level(0.0, level));
+            let scale = Matrix3::new(inv_s, 0.0, off, 0.0, inv_s, off, 0.0, 0.0, 1.0);
+            let mut sigma = f64::INFINITY;
+            for k in 0..cfg.max_iterations {
+                iterations += 1;
+                // Huber while the scale of the residuals is still that of
+                // the start's misalignment, then Tukey, which gives an
+                // occluder no weight at all.
+                let robust = if k < 2 { Robust::Huber } else { Robust::Tukey };
+                let hl = scale * h;
+                let step = self.iteration(frame, level, template, &hl, robust, &mut sigma)?;
+                let dp = step.0;
+                let inv = warp_matrix(&dp).try_inverse().ok_or(AlignError::Singular)?;
+                let before = self.corners_of(&h).ok_or(AlignError::Collapsed)?;
+                h *= inv;
+                let after = self.corners_of(&h).ok_or(AlignError::Collapsed)?;
+                if !is_convex(&after) {
+                    return Err(AlignError::Collapsed);
+                }
+                let moved = (0..4).map(|i| (after[i] - start[i]).norm()).fold(0.0, f64::max);
+                if moved > max_shift {
+                    return Err(AlignError::Diverged(moved));
+                }
+                let change = (0..4).map(|i| (after[i] - before[i]).norm()).fold(0.0, f64::max);
+                if change / ((1usize << level) as f64) < cfg.tolerance_px {
+                    break;
+                }
+            }
+        }
+        let corners = self.corners_of(&h).ok_or(AlignError::Collapsed)?;
+        // The match is judged at about 64 px across, where a sample
+        // averages enough pixels that sensor noise and JPEG do not decide
+        // it (the geometry was settled at the finest level).
+        let mut level = 0;
+        while level + 1 < frame.levels() && across / (1usize << level) as f64 > SCORE_WIDTH * 1.25 {
+            level += 1;
+        }
+        let template = &self.levels[self.nearest_level(across / (1usize << level) as f64)];
+        let (score, inlier_share) = self.final_score(frame, &h, template, level);
+        if score.is_nan() || score < cfg.min_zncc || inlier_share.is_nan() || inlier_share < cfg.min_inlier_share {
+            return Err(AlignError::PoorMatch {
+                score,
+                inliers: inlier_share * 100.0,
+            });
+        }
+        let moved_px = (0..4).map(|i| (corners[i] - start[i]).norm()).fold(0.0, f64::max);
+        Ok(Alignment {
+            corners,
+            score,
+            inlier_share,
+            iterations,
+            moved_px,
+        })
+    }
+
+    /// One Gauss-Newton step: the frame sampled at the driving pixels, the
+    /// gain and bias fitted, the robust weights, and the update. Returns
+    /// the update and the share of driving pixels kept.
+    // `k` indexes the template's parallel arrays and the sampled values.
+    #[allow(clippy::needless_range_loop)]
+    fn iteration(
+        &self,
+        frame: &GrayPyramid<'_>,
+        level: usize,
+        template: &TemplateLevel,
+        hl: &Matrix3<f64>,
+        robust: Robust,
+        sigma: &mut f64,
+    ) -> Result<(SVector<f64, 8>, f64), AlignError> {
+        let cfg = &self.config;
+        let n = template.q.len();
+        let (lo, hi) = (cfg.dark_clip as f64, cfg.bright_clip as f64);
+        let mut values = vec![f64::NAN; n];
+        for (k, q) in template.q.iter().enumerate() {
+            if let Some((x, y)) = project(hl, *q) {
+                if let Some(v) = frame.sample(level, x, y) {
+                    if v > lo && v < hi {
+                        values[k] = v;
+                    }
+                }
+            }
+        }
+        let seen = values.iter().filter(|v| v.is_finite()).count();
+        if (seen as f64) < 0.2 * n as f64 || seen < 32 {
+            return Err(AlignError::TooFewPixels(100.0 * seen as f64 / n as f64));
+        }
+        // Weights of the previous residuals' scale (all 1 on the first
+        // iteration of a level), then the photometric fit under them.
+        let weight_of = |k: usize, gain: f64, bias: f64, sigma: f64| -> f64 {
+            let v = values[k];
+            if !v.is_finite() {
+                return 0.0;
+            }
+            if !sigma.is_finite() {
+                return 1.0;
+            }
+            robust.weight((v - bias) / gain - template.t[k], sigma)
+        };
+        let fit = |gain: f64, bias: f64, sigma: f64| -> (f64, f64) {
+            let (mut sw, mut st, mut si, mut stt, mut sti) = (0.0, 0.0, 0.0, 0.0, 0.0);
+            for k in 0..n {
+                let w = weight_of(k, gain, bias, sigma);
+                if w > 0.0 {
+                    let (t, i) = (template.t[k], values[k]);
+                    sw += w;
+                    st += w * t;
+                    si += w * i;
+                    stt += w * t * t;
+                    sti += w * t * i;
+                }
+            }
+            let var = stt * sw - st * st;
+            if sw <= 0.0 || var.abs() < 1e-9 {
+                return (f64::NAN, f64::NAN);
+            }
+            let gain = (sti * sw - st * si) / var;
+            (gain, (si - gain * st) / sw)
+        };
+        // Plain least squares first, then once more under the weights of
+        // its residuals (an occluder must not bias the gain).
+        let (mut gain, mut bias) = fit(1.0, 0.0, f64::INFINITY);
+        if sigma.is_finite() && gain.is_finite() && gain > 0.0 {
+            (gain, bias) = fit(gain, bias, *sigma);
+        }
+        if gain.is_nan() || gain <= 0.05 {
+            return Err(AlignError::NoContrast(gain));
+        }
+        let mut residuals: Vec<f64> = (0..n)
+            .filter(|k| values[*k].is_finite())
+            .map(|k| ((values[k] - bias) / gain - template.t[k]).abs())
+            .collect();
+        *sigma = (1.4826 * median(&mut residuals)).max(2.0);
+        let mut hess = SMatrix::<f64, 8, 8>::zeros();
+        let mut grad = SVector::<f64, 8>::zeros();
+        let mut kept = 0usize;
+        for k in 0..n {
+            let w = weight_of(k, gain, bias, *sigma);
+            if w <= 0.0 {
+                continue;
+            }
+            kept += 1;
+            let r = (values[k] - bias) / gain - template.t[k];
+            let j = SVector::<f64, 8>::from_row_slice(&template.sd[k]);
+            // Rank-one update of the upper triangle.
+            for a in 0..8 {
+                let wa = w * j[a];
+                grad[a] += wa * r;
+                for b in a..8 {
+                    hess[(a, b)] += wa * j[b];
+                }
+            }
+        }
+        for a in 0..8 {
+            for b in 0..a {
+                hess[(a, b)] = hess[(b, a)];
+            }
+        }
+        let dp = hess.cholesky().ok_or(AlignError::Singular)?.solve(&grad);
+        if dp.iter().any(|v| !v.is_finite()) {
+            return Err(AlignError::Singular);
+        }
+        Ok((dp, kept as f64 / n as f64))
+    }
+
+    /// How well the aligned print matches the frame: the median ZNCC over
+    /// a 4 x 3 grid of the print's cells, leaving out cells the frame shows
+    /// flat (an occluder, a washed-out spot: no evidence either way) and
+    /// cells the print has no texture in; and the share of the print's
+    /// pixels in the cells scored. A global ZNCC cannot tell a plain
+    /// occluder over a third of the print from a mismatch.
+    fn final_score(
+        &self,
+        frame: &GrayPyramid<'_>,
+        h: &Matrix3<f64>,
+        template: &TemplateLevel,
+        level: usize,
+    ) -> (f64, f64) {
+        const CELLS: (usize, usize) = (4, 3);
+        let s = (1usize << level) as f64;
+        let off = to_level(0.0, level);
+        let (lo, hi) = (self.config.dark_clip as f64, self.config.bright_clip as f64);
+        let tw = template.width;
+        let th = template.all_q.len() / tw;
+        let mut cells: Vec<Vec<(f64, f64)>> = vec![Vec::new(); CELLS.0 * CELLS.1];
+        for (k, (q, t)) in template.all_q.iter().zip(&template.all_t).enumerate() {
+            let (i, j) = (k % tw, k / tw);
+            let cell = (j * CELLS.1 / th.max(1)).min(CELLS.1 - 1) * CELLS.0 + (i * CELLS.0 / tw).min(CELLS.0 - 1);
+            if let Some((x, y)) = project(h, *q) {
+                if let Some(v) = frame.sample(level, x / s + off, y / s + off) {
+                    if v > lo && v < hi {
+                        cells[cell].push((*t, v));
+                    }
+                }
+            }
+        }
+        let total = template.all_q.len() as f64;
+        let mut scores = Vec::new();
+        let mut scored_pixels = 0usize;
+        for pairs in &cells {
+            let n = pairs.len() as f64;
+            if pairs.len() < 16 {
+                continue;
+            }
+            let (mt, mi) = pairs.iter().fold((0.0, 0.0), |(a, b), (t, i)| (a + t, b + i));
+            let (mt, mi) = (mt / n, mi / n);
+            let (mut stt, mut sii, mut sti) = (0.0, 0.0, 0.0);
+            for (t, i) in pairs {
+                stt += (t - mt) * (t - mt);
+                sii += (i - mi) * (i - mi);
+                sti += (t - mt) * (i - mi);
+            }
+            // Flat in the print (nothing to compare) or in the frame.
+            if stt < n * 16.0 || sii < n * 4.0 {
+                continue;
+            }
+            scores.push(sti / (stt * sii).sqrt());
+            scored_pixels += pairs.len();
+        }
+        if scores.len() < 4 {
+            return (0.0, scored_pixels as f64 / total);
+        }
+        (median(&mut scores), scored_pixels as f64 / total)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dataset::scenes::warp_onto;
+    use crate::image::RgbImage;
+    use rand::{Rng, SeedableRng};
+
+    fn print() -> RgbImage {
+        let img = image::open(crate::perception::verify::default_template_path())
+            .unwrap()
+            .to_rgb8();
+        RgbImage {
+            width: img.width(),
+            height: img.height(),
+            data: img.into_raw(),
+        }
+    }
+
+    fn aligner() -> PrintAligner {
+        let p = print();
+        PrintAligner::from_rgb(p.width, p.height, &p.data, AlignConfig::default()).unwrap()
+    }
+
+    fn gray(img: &RgbImage) -> Vec<u8> {
+        img.data.chunks_exact(3).map(|p| luma(p).round() as u8).collect()
+    }
+
+    fn wall(colour: [u8; 3]) -> RgbImage {
+        let mut img = RgbImage::new(640, 480);
+        for px in img.data.chunks_exact_mut(3) {
+            px.copy_from_slice(&colour);
+        }
+        img
+    }
+
+    fn quad(cx: f64, cy: f64, half_w: f64, skew: f64) -> Corners {
+        let hh = half_w * 2.0 / 3.0;
+        [
+            Point2::new(cx - half_w, cy - hh + skew),
+            Point2::new(cx + half_w, cy - hh - skew),
+            Point2::new(cx + half_w * 0.95, cy + hh + skew),
+            Point2::new(cx - half_w * 1.02, cy + hh),
+        ]
+    }
+
+    fn perturbed(c: &Corners, px: f64, seed: u64) -> Corners {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        c.map(|p| p + nalgebra::Vector2::new(rng.gen_range(-px..px), rng.gen_range(-px..px)))
+    }
+
+    fn max_error(a: &Corners, b: &Corners) -> f64 {
+        (0..4).map(|i| (a[i] - b[i]).norm()).fold(0.0, f64::max)
+    }
+
+    fn align_on(img: &RgbImage, start: &Corners) -> Result<Alignment, AlignError> {
+        let g = gray(img);
+        let view = GrayView {
+            width: img.width as usize,
+            height: img.height as usize,
+            data: &g,
+        };
+        aligner().align(&GrayPyramid::new(view, 4), start)
+    }
+
+    #[test]
+    fn recovers_the_print_from_corners_several_pixels_off_at_every_distance() {
+        for (k, half_w) in [30.0, 60.0, 110.0, 200.0].into_iter().enumerate() {
+            let truth = quad(320.0, 240.0, half_w, half_w * 0.05);
+            let mut img = wall([150, 140, 120]);
+            warp_onto(&mut img, &print(), &truth, 4, 1.0);
+            let start = perturbed(&truth, 2.0 + half_w * 0.04, k as u64);
+            let a = align_on(&img, &start).unwrap_or_else(|e| panic!("half width {half_w}: {e}"));
+            let e = max_error(&a.corners, &truth);
+            assert!(
+                e < 0.25,
+                "half width {half_w}: {e:.3} px (start {:.1})",
+                max_error(&start, &truth)
+            );
+            assert!(a.score > 0.95, "{}", a.score);
+        }
+    }
+
+    #[test]
+    fn needs_no_contrast_at_the_border_and_ignores_gain_and_bias() {
+        let p = print();
+        let border = [p.data[3 * 2], p.data[3 * 2 + 1], p.data[3 * 2 + 2]];
+        let truth = quad(300.0, 250.0, 120.0, 6.0);
+        let mut img = wall(border);
+        warp_onto(&mut img, &p, &truth, 4, 1.0);
+        // A dim room: 25 % brightness.
+        for v in img.data.iter_mut() {
+            *v = (*v as f64 * 0.25 + 3.0).round() as u8;
+        }
+        let start = perturbed(&truth, 5.0, 7);
+        let a = align_on(&img, &start).unwrap();
+        assert!(max_error(&a.corners, &truth) < 0.3, "{:?}", a);
+    }
+
+    #[test]
+    fn survives_a_hidden_and_a_washed_out_corner() {
+        let truth = quad(320.0, 240.0, 150.0, -5.0);
+        let mut img = wall([90, 110, 140]);
+        warp_onto(&mut img, &print(), &truth, 4, 1.0);
+        // A plain yellow occluder over the top-left corner.
+        for y in 120..200 {
+            for x in 140..230 {
+                img.put(x, y, [240, 220, 40]);
+            }
+        }
+        // A saturated light spot on the bottom-right corner.
+        let br = truth[2];
+        for y in 0..480u32 {
+            for x in 0..640u32 {
+                if (x as f64 - br.x).hypot(y as f64 - br.y) < 35.0 {
+                    img.put(x, y, [255, 255, 255]);
+                }
+            }
+        }
+        let start = perturbed(&truth, 5.0, 11);
+        let a = align_on(&img, &start).unwrap();
+        let e = max_error(&a.corners, &truth);
+        assert!(e < 0.5, "{e:.3} px");
+        assert!(a.score > 0.8, "the seen cells match: {}", a.score);
+    }
+
+    #[test]
+    fn says_when_there_is_no_print() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let start = quad(320.0, 240.0, 120.0, 0.0);
+        let mut noise = wall([0, 0, 0]);
+        for v in noise.data.iter_mut() {
+            *v = rng.gen_range(0..=255);
+        }
+        for img in [wall([0, 0, 0]), wall([128, 128, 128]), wall([255, 255, 255]), noise] {
+            assert!(align_on(&img, &start).is_err());
+        }
+    }
+
+    #[test]
+    fn rejects_a_degenerate_start_and_bad_settings() {
+        let img = wall([100, 100, 100]);
+        let line = [(10.0, 10.0), (100.0, 10.0), (200.0, 10.0), (300.0, 10.0)].map(|(x, y)| Point2::new(x, y));
+        assert_eq!(align_on(&img, &line), Err(AlignError::Degenerate));
+        let p = print();
+        let bad = AlignConfig {
+            max_iterations: 0,
+            ..AlignConfig::default()
+        };
+        assert!(PrintAligner::from_rgb(p.width, p.height, &p.data, bad).is_err());
+        let flat = vec![128u8; 64 * 64 * 3];
+        assert!(PrintAligner::from_rgb(64, 64, &flat, AlignConfig::default()).is_err());
+    }
+}
