@@ -50,6 +50,9 @@ pub struct EvalArgs {
     pub json: bool,
     #[arg(long)]
     pub quiet: bool,
+    /// Print why frames were rejected (grouped, without their numbers).
+    #[arg(long)]
+    pub reasons: bool,
 }
 
 /// One world's row of the table.
@@ -179,6 +182,7 @@ pub fn main(args: &EvalArgs, stdout: &mut dyn Write) -> Result<(), String> {
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     let mut frames = Vec::new();
+    let mut reasons = std::collections::BTreeMap::new();
     for l in &labels {
         bar.inc(1);
         let truth = l.corners.map(|[u, v]| Point2::new(u, v));
@@ -194,9 +198,25 @@ pub fn main(args: &EvalArgs, stdout: &mut dyn Write) -> Result<(), String> {
             (_, _, Some(s)) => s.perceive(&crate::perception::Frame::rgb(0.0, &img)),
             _ => Err(DetectError::Backend("no detector".into())),
         };
+        if let (Err(e), true) = (&result, args.reasons) {
+            let text: String = e
+                .to_string()
+                .chars()
+                .filter(|c| !c.is_ascii_digit() && *c != '.')
+                .collect();
+            let partial = if inside.iter().all(|v| *v) {
+                "full view"
+            } else {
+                "partial view"
+            };
+            *reasons.entry(format!("{partial}: {text}")).or_insert(0usize) += 1;
+        }
         frames.push((l.world.clone(), result.ok(), truth, inside));
     }
     bar.finish_and_clear();
+    for (reason, n) in &reasons {
+        eprintln!("{n} x {reason}");
+    }
     let rows = table(&frames);
     if args.json {
         writeln!(stdout, "{}", serde_json::to_string(&rows).unwrap_or_default()).map_err(|e| e.to_string())?;

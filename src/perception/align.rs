@@ -102,7 +102,7 @@ impl Default for AlignConfig {
     /// Templates 24-192 px wide, the 3000 strongest-gradient pixels, 30
     /// iterations per level to 0.02 px, corners within 50 % of the print's
     /// width + 6 px of the start, grey levels 0-2 and 253-255 clipped, and a
-    /// final median cell ZNCC >= 0.7 (scored with the print about 64 px across) over >= 40 % of it (values measured on the
+    /// final median cell ZNCC >= 0.5 (scored with the print about 64 px across) over >= 40 % of it (values measured on the
     /// independent scenes: README, *Perception outside the renderer*).
     fn default() -> Self {
         Self {
@@ -115,7 +115,7 @@ impl Default for AlignConfig {
             max_shift_px: 6.0,
             dark_clip: 2,
             bright_clip: 253,
-            min_zncc: 0.7,
+            min_zncc: 0.5,
             min_inlier_share: 0.4,
         }
     }
@@ -304,6 +304,9 @@ fn to_level(x0: f64, level: usize) -> f64 {
 /// wide there: a smaller template with an occluder over a third of it runs
 /// away (the occlusion world's start view, 58 px across, did).
 const COARSE_MIN_WIDTH: f64 = 40.0;
+
+/// Cells of the print (across, down) whose light is fitted on its own.
+const PHOTO_CELLS: (usize, usize) = (4, 3);
 
 /// The print's width, px, at which the final match is scored.
 const SCORE_WIDTH: f64 = 64.0;
@@ -532,6 +535,12 @@ impl PrintAligner {
             let (inv_s, off) = (1.0 / (1usize << level) as f64, to_level(0.0, level));
             let scale = Matrix3::new(inv_s, 0.0, off, 0.0, inv_s, off, 0.0, 0.0, 1.0);
             let mut sigma = f64::INFINITY;
+            // The best estimate of this level by the residuals' mean
+            // absolute value: a step that makes it clearly worse (on a
+            // blurred frame the inverse-compositional step can drift, one
+            // side of the print stretching by a pixel each iteration) is
+            // undone and the level ends.
+            let mut best: Option<(f64, Matrix3<f64>)> = None;
             for k in 0..cfg.max_iterations {
                 iterations += 1;
                 // Huber while the scale of the residuals is still that of
@@ -539,8 +548,15 @@ impl PrintAligner {
                 // occluder no weight at all.
                 let robust = if k < 2 { Robust::Huber } else { Robust::Tukey };
                 let hl = scale * h;
-                let step = self.iteration(frame, level, template, &hl, robust, &mut sigma)?;
-                let dp = step.0;
+                let (dp, cost) = self.iteration(frame, level, template, &hl, robust, &mut sigma)?;
+                match best {
+                    Some((c, previous)) if k >= 3 && cost > c * 1.02 => {
+                        h = previous;
+                        break;
+                    }
+                    Some((c, _)) if cost >= c => {}
+                    _ => best = Some((cost, h)),
+                }
                 let inv = warp_matrix(&dp).try_inverse().ok_or(AlignError::Singular)?;
                 let before = self.corners_of(&h).ok_or(AlignError::Collapsed)?;
                 h *= inv;
@@ -586,7 +602,7 @@ impl PrintAligner {
 
     /// One Gauss-Newton step: the frame sampled at the driving pixels, the
     /// gain and bias fitted, the robust weights, and the update. Returns
-    /// the update and the share of driving pixels kept.
+    /// the update and the mean absolute residual before it.
     // `k` indexes the template's parallel arrays and the sampled values.
     #[allow(clippy::needless_range_loop)]
     fn iteration(
@@ -627,9 +643,22 @@ impl PrintAligner {
             }
             robust.weight((v - bias) / gain - template.t[k], sigma)
         };
-        let fit = |gain: f64, bias: f64, sigma: f64| -> (f64, f64) {
+        // The print's 4 x 3 cells: the light is fitted per cell (a lamp's
+        // glow over one corner, a window on one side), not only globally.
+        let aspect = self.aspect;
+        let cell_of = |k: usize| -> usize {
+            let [x, y] = template.q[k];
+            let cx = (((x + 1.0) / 2.0 * PHOTO_CELLS.0 as f64) as usize).min(PHOTO_CELLS.0 - 1);
+            let cy = (((y / aspect + 1.0) / 2.0 * PHOTO_CELLS.1 as f64) as usize).min(PHOTO_CELLS.1 - 1);
+            cy * PHOTO_CELLS.0 + cx
+        };
+        let fit = |params: &dyn Fn(usize) -> (f64, f64), sigma: f64, cell: Option<usize>| -> (f64, f64) {
             let (mut sw, mut st, mut si, mut stt, mut sti) = (0.0, 0.0, 0.0, 0.0, 0.0);
             for k in 0..n {
+                if cell.is_some_and(|c| cell_of(k) != c) {
+                    continue;
+                }
+                let (gain, bias) = params(k);
                 let w = weight_of(k, gain, bias, sigma);
                 if w > 0.0 {
                     let (t, i) = (template.t[k], values[k]);
@@ -641,7 +670,7 @@ impl PrintAligner {
                 }
             }
             let var = stt * sw - st * st;
-            if sw <= 0.0 || var.abs() < 1e-9 {
+            if sw < 16.0 || var.abs() < 1e-9 {
                 return (f64::NAN, f64::NAN);
             }
             let gain = (sti * sw - st * si) / var;
@@ -649,28 +678,45 @@ impl PrintAligner {
         };
         // Plain least squares first, then once more under the weights of
         // its residuals (an occluder must not bias the gain).
-        let (mut gain, mut bias) = fit(1.0, 0.0, f64::INFINITY);
+        let (mut gain, mut bias) = fit(&|_| (1.0, 0.0), f64::INFINITY, None);
         if sigma.is_finite() && gain.is_finite() && gain > 0.0 {
-            (gain, bias) = fit(gain, bias, *sigma);
+            let (g, b) = (gain, bias);
+            (gain, bias) = fit(&|_| (g, b), *sigma, None);
         }
         if gain.is_nan() || gain <= 0.05 {
             return Err(AlignError::NoContrast(gain));
         }
+        // Per cell, under the global fit's weights; a cell that cannot be
+        // fitted (too few pixels seen, no contrast) keeps the global light.
+        let mut cells = [(gain, bias); PHOTO_CELLS.0 * PHOTO_CELLS.1];
+        for (c, cell) in cells.iter_mut().enumerate() {
+            let (g, b) = fit(&|_| (gain, bias), *sigma, Some(c));
+            if g.is_finite() && g > 0.2 * gain && g < 5.0 * gain {
+                *cell = (g, b);
+            }
+        }
+        let light = |k: usize| cells[cell_of(k)];
+        let residual = |k: usize| {
+            let (g, b) = light(k);
+            (values[k] - b) / g - template.t[k]
+        };
         let mut residuals: Vec<f64> = (0..n)
             .filter(|k| values[*k].is_finite())
-            .map(|k| ((values[k] - bias) / gain - template.t[k]).abs())
+            .map(|k| residual(k).abs())
             .collect();
+        let mean_abs = residuals.iter().sum::<f64>() / residuals.len().max(1) as f64;
         *sigma = (1.4826 * median(&mut residuals)).max(2.0);
         let mut hess = SMatrix::<f64, 8, 8>::zeros();
         let mut grad = SVector::<f64, 8>::zeros();
         let mut kept = 0usize;
         for k in 0..n {
-            let w = weight_of(k, gain, bias, *sigma);
+            let (g, b) = light(k);
+            let w = weight_of(k, g, b, *sigma);
             if w <= 0.0 {
                 continue;
             }
             kept += 1;
-            let r = (values[k] - bias) / gain - template.t[k];
+            let r = residual(k);
             let j = SVector::<f64, 8>::from_row_slice(&template.sd[k]);
             // Rank-one update of the upper triangle.
             for a in 0..8 {
@@ -690,7 +736,8 @@ impl PrintAligner {
         if dp.iter().any(|v| !v.is_finite()) {
             return Err(AlignError::Singular);
         }
-        Ok((dp, kept as f64 / n as f64))
+        let _ = kept;
+        Ok((dp, mean_abs))
     }
 
     /// How well the aligned print matches the frame: the median ZNCC over

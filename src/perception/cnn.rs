@@ -406,9 +406,13 @@ impl CnnDetector {
         match self.align(&det)? {
             Some(Ok(a)) => {
                 let t = Instant::now();
+                // Every corner comes from the whole print's homography, not
+                // from what the network saw at that corner: a hidden corner
+                // is as sure as the others (the law then keeps all four,
+                // which pins the lateral offset the yaw otherwise hides).
                 let aligned = Detection {
                     corners: a.corners,
-                    confidence: det.confidence,
+                    confidence: [1.0; 4],
                     source: CornerSource::Aligned {
                         score: a.score,
                         inlier_share: a.inlier_share,
@@ -440,9 +444,13 @@ impl CnnDetector {
             let result = aligner.align(&GrayPyramid::new(view, 4), &det.corners);
             self.times.align_ms += t.elapsed().as_secs_f64() * 1000.0;
             if let Ok(a) = result {
+                // Every corner comes from the whole print's homography, not
+                // from what the network saw at that corner: a hidden corner
+                // is as sure as the others (the law then keeps all four,
+                // which pins the lateral offset the yaw otherwise hides).
                 let aligned = Detection {
                     corners: a.corners,
-                    confidence: det.confidence,
+                    confidence: [1.0; 4],
                     source: CornerSource::Aligned {
                         score: a.score,
                         inlier_share: a.inlier_share,
