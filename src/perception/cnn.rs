@@ -406,18 +406,7 @@ impl CnnDetector {
         match self.align(&det)? {
             Some(Ok(a)) => {
                 let t = Instant::now();
-                // Every corner comes from the whole print's homography, not
-                // from what the network saw at that corner: a hidden corner
-                // is as sure as the others (the law then keeps all four,
-                // which pins the lateral offset the yaw otherwise hides).
-                let aligned = Detection {
-                    corners: a.corners,
-                    confidence: [1.0; 4],
-                    source: CornerSource::Aligned {
-                        score: a.score,
-                        inlier_share: a.inlier_share,
-                    },
-                };
+                let aligned = aligned_detection(&a);
                 let checked = check(&aligned, raw.width, raw.height, &self.config.sanity);
                 self.times.decode_ms += t.elapsed().as_secs_f64() * 1000.0;
                 if checked.is_ok() {
@@ -444,24 +433,28 @@ impl CnnDetector {
             let result = aligner.align(&GrayPyramid::new(view, 4), &det.corners);
             self.times.align_ms += t.elapsed().as_secs_f64() * 1000.0;
             if let Ok(a) = result {
-                // Every corner comes from the whole print's homography, not
-                // from what the network saw at that corner: a hidden corner
-                // is as sure as the others (the law then keeps all four,
-                // which pins the lateral offset the yaw otherwise hides).
-                let aligned = Detection {
-                    corners: a.corners,
-                    confidence: [1.0; 4],
-                    source: CornerSource::Aligned {
-                        score: a.score,
-                        inlier_share: a.inlier_share,
-                    },
-                };
+                let aligned = aligned_detection(&a);
                 if check(&aligned, raw.width, raw.height, &self.config.sanity).is_ok() {
                     return Ok(aligned);
                 }
             }
         }
         Ok(det)
+    }
+}
+
+/// The detection of an alignment. Every corner comes from the whole
+/// print's homography, not from what the network saw at that corner: a
+/// hidden corner is as sure as the others (the law then keeps all four,
+/// which pins the lateral offset the yaw otherwise hides).
+fn aligned_detection(a: &super::align::Alignment) -> Detection {
+    Detection {
+        corners: a.corners,
+        confidence: [1.0; 4],
+        source: CornerSource::Aligned {
+            score: a.score,
+            inlier_share: a.inlier_share,
+        },
     }
 }
 

@@ -252,20 +252,9 @@ fn the_start_view_of_every_world_is_verified_and_servoed() {
     }
 }
 
-/// Reports fixed corners, whatever the frame.
-struct Fixed(Corners);
-
-impl CornerDetector for Fixed {
-    fn name(&self) -> &str {
-        "fixed"
-    }
-    fn detect(&mut self, _: &Frame<'_>) -> Result<Detection, DetectError> {
-        Ok(Detection {
-            corners: self.0,
-            confidence: [1.0; 4],
-            source: crate::perception::CornerSource::Detector,
-        })
-    }
+/// Reports fixed corners, whatever the frame, as the detector's own.
+fn fixed(corners: Corners) -> FixedFrom {
+    FixedFrom(corners, crate::perception::CornerSource::Detector)
 }
 
 /// Reports fixed corners with a fixed source.
@@ -331,7 +320,7 @@ fn a_misplaced_corner_is_rebuilt_from_the_three_the_print_confirms_and_a_phantom
     let truth = goal_truth().corners;
     let mut misplaced = truth;
     misplaced[2] += nalgebra::Vector2::new(-18.0, -14.0);
-    let mut servo = ServoCore::with_detector(ServoConfig::paper(), Box::new(Fixed(misplaced))).unwrap();
+    let mut servo = ServoCore::with_detector(ServoConfig::paper(), Box::new(fixed(misplaced))).unwrap();
     let step = step_on(&mut servo, &img, 1.0);
     assert!(step.status.is_servoing(), "{}", step.status_text);
     let fixed = step.detected_corners().unwrap();
