@@ -11,16 +11,20 @@
 //!
 //! What makes it work outside the renderer:
 //! - photometric normalisation: each iteration fits the frame as
-//!   `gain * print + bias` (a dim room, over-exposure, a grey cast);
+//!   `gain * print + bias`, over the whole print and then per 4 x 3 cell of
+//!   it (a dim room, over-exposure, a lamp's glow over one corner);
 //! - robust weights: pixels clipped by the sensor (a hotspot, black) are
-//!   left out, and the residuals are weighted by Huber (coarse) and Tukey
-//!   (fine) with a scale from their median absolute deviation, so an
-//!   occluder over a corner is ignored rather than fitted;
+//!   left out, and the residuals are weighted by Huber for the first two
+//!   iterations of a level and by Tukey after, with a scale from their
+//!   median absolute deviation, so an occluder over a corner is ignored
+//!   rather than fitted; a step that makes the mean residual worse is
+//!   undone;
 //! - coarse to fine: the frame is box-filtered into a pyramid and the print
 //!   resampled to the width it has at each level, so a sample sees the same
 //!   footprint in both;
 //! - it says when it fails (too few pixels seen, a singular system, a
-//!   diverging or collapsing quadrilateral, a poor final match), and the
+//!   diverging or collapsing quadrilateral, a poor final match: the median
+//!   ZNCC over the print's cells the frame does not show flat), and the
 //!   detector then falls back to its edge refinement.
 //!
 //! Pure Rust over an 8-bit gray view: no OpenCV in the loop, so the same
