@@ -199,11 +199,7 @@ pub fn main(args: &EvalArgs, stdout: &mut dyn Write) -> Result<(), String> {
             _ => Err(DetectError::Backend("no detector".into())),
         };
         if let (Err(e), true) = (&result, args.reasons) {
-            let text: String = e
-                .to_string()
-                .chars()
-                .filter(|c| !c.is_ascii_digit() && *c != '.')
-                .collect();
+            let text = super::reason_key(&e.to_string());
             let partial = if inside.iter().all(|v| *v) {
                 "full view"
             } else {

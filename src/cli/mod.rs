@@ -13,3 +13,9 @@ pub mod report;
 pub mod scenes;
 pub mod sim;
 pub mod teach;
+
+/// A rejection's reason without its numbers, so that alike reasons group
+/// (the `--reasons` counts of `eval` and `eval-scenes`).
+pub fn reason_key(reason: &str) -> String {
+    reason.chars().filter(|c| !c.is_ascii_digit() && *c != '.').collect()
+}

@@ -198,12 +198,7 @@ pub fn evaluate(
                     .map_err(|e| e.to_string())?;
             }
             if let (Err(e), true) = (&got, args.reasons) {
-                // The reason without its numbers, so that alike reasons group.
-                let text: String = e
-                    .to_string()
-                    .chars()
-                    .filter(|c| !c.is_ascii_digit() && *c != '.')
-                    .collect();
+                let text = super::reason_key(&e.to_string());
                 *reasons.entry((category.to_string(), text)).or_insert(0usize) += 1;
             }
             results.push((category.to_string(), error));
@@ -344,57 +339,22 @@ pub fn write(args: &ScenesArgs, stdout: &mut dyn Write) -> Result<(), String> {
     let photos = PhotoLibrary::load(args.split, None).map_err(|e| e.to_string())?;
     let print = load_print()?;
     let camera = PinholeCamera::paper();
-    let images = args.out.join("images");
-    std::fs::create_dir_all(&images).map_err(|e| format!("{}: {e}", images.display()))?;
-    let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).max(1);
-    let labels: Vec<Result<Label, String>> = std::thread::scope(|scope| {
-        let handles: Vec<_> = (0..threads)
-            .map(|t| {
-                let (photos, print, images) = (&photos, &print, &images);
-                scope.spawn(move || {
-                    (t..args.count)
-                        .step_by(threads)
-                        .map(|i| {
-                            let category = SceneCategory::ALL[i % SceneCategory::ALL.len()];
-                            let s = scene(
-                                photos,
-                                print,
-                                &camera,
-                                category,
-                                args.seed,
-                                (i / SceneCategory::ALL.len()) as u64,
-                            )
-                            .map_err(|e| e.to_string())?;
-                            let name = format!("s{i:06}.png");
-                            s.image.save_png(&images.join(&name)).map_err(|e| e.to_string())?;
-                            Ok(Label {
-                                image: format!("images/{name}"),
-                                width: s.image.width,
-                                height: s.image.height,
-                                corners: s.corners.map(|c| [c.x, c.y]),
-                                visible: s.visible,
-                                world: format!("scene_{category}"),
-                                seed: s.seed,
-                            })
-                        })
-                        .collect::<Vec<_>>()
-                })
-            })
-            .collect();
-        handles
-            .into_iter()
-            .flat_map(|h| h.join().unwrap_or_else(|_| vec![Err("a worker panicked".to_string())]))
-            .collect()
-    });
-    let mut labels: Vec<Label> = labels.into_iter().collect::<Result<_, _>>()?;
-    labels.sort_by(|a, b| a.image.cmp(&b.image));
-    let path = args.out.join("labels.jsonl");
-    let mut text = String::new();
-    for l in &labels {
-        text.push_str(&serde_json::to_string(l).map_err(|e| e.to_string())?);
-        text.push('\n');
-    }
-    std::fs::write(&path, text).map_err(|e| format!("{}: {e}", path.display()))?;
+    let labels = crate::dataset::write_labelled(&args.out, args.count, "s", &|_| {}, &|i| {
+        let category = SceneCategory::ALL[i % SceneCategory::ALL.len()];
+        let index = (i / SceneCategory::ALL.len()) as u64;
+        let s = scene(&photos, &print, &camera, category, args.seed, index)?;
+        let label = Label {
+            image: String::new(),
+            width: s.image.width,
+            height: s.image.height,
+            corners: s.corners.map(|c| [c.x, c.y]),
+            visible: s.visible,
+            world: format!("scene_{category}"),
+            seed: s.seed,
+        };
+        Ok((s.image, label))
+    })
+    .map_err(|e| e.to_string())?;
     let meta = serde_json::json!({
         "generator": "scenes",
         "seed": args.seed,

@@ -231,17 +231,18 @@ pub struct DatasetSummary {
     pub with_hidden_corner: usize,
 }
 
-/// Writes `count` samples as `images/NNNNNN.png` plus `labels.jsonl` (one
-/// [`Label`] per line) and `dataset.json` (the configuration and seed).
-/// `progress` is called after each sample. Samples are rendered on every
-/// core; the output does not depend on the number of cores.
-pub fn write_dataset(
-    config: &DatasetConfig,
+/// Writes `count` images as `images/{prefix}NNNNNN.png` and their labels
+/// as `labels.jsonl` (one [`Label`] per line, in index order); `make`
+/// returns sample `i`'s image and its label (whose `image` field is filled
+/// in here). Images are made on every core; the output does not depend on
+/// the number of cores. `progress` is called after each image.
+pub fn write_labelled(
     out: &Path,
     count: usize,
-    seed: u64,
+    prefix: &str,
     progress: &(dyn Fn(usize) + Sync),
-) -> Result<DatasetSummary, DatasetError> {
+    make: &(dyn Fn(usize) -> Result<(RgbImage, Label), DatasetError> + Sync),
+) -> Result<Vec<Label>, DatasetError> {
     let images = out.join("images");
     std::fs::create_dir_all(&images).map_err(io_err(&images))?;
     let threads = std::thread::available_parallelism()
@@ -256,49 +257,34 @@ pub fn write_dataset(
                     (t..count)
                         .step_by(threads)
                         .map(|i| {
-                            let sample = generate_sample(config, seed, i as u64)?;
-                            let name = format!("{i:06}.png");
+                            let (image, label) = make(i)?;
+                            let name = format!("{prefix}{i:06}.png");
                             let path = images.join(&name);
-                            sample
-                                .image
+                            image
                                 .save_png(&path)
                                 .map_err(|e| DatasetError::Encode(format!("{}: {e}", path.display())))?;
                             let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
                             progress(n);
                             Ok(Label {
                                 image: format!("images/{name}"),
-                                width: sample.image.width,
-                                height: sample.image.height,
-                                corners: sample.corners.map(|c| [c.x, c.y]),
-                                visible: sample.visible,
-                                world: sample.world.to_string(),
-                                seed: sample.seed,
+                                ..label
                             })
                         })
-                        .map(|r| r.map(|l| (l.image.clone(), l)))
                         .collect::<Vec<_>>()
                 })
             })
             .collect();
-        let mut all: Vec<Result<(String, Label), DatasetError>> = Vec::new();
+        let mut all: Vec<Result<Label, DatasetError>> = Vec::new();
         for h in handles {
             match h.join() {
                 Ok(v) => all.extend(v),
                 Err(_) => all.push(Err(DatasetError::Config("a dataset worker panicked".into()))),
             }
         }
-        let mut ok: Vec<(String, Label)> = Vec::new();
-        let mut errs = Vec::new();
-        for r in all {
-            match r {
-                Ok(x) => ok.push(x),
-                Err(e) => errs.push(Err(e)),
-            }
-        }
-        ok.sort_by(|a, b| a.0.cmp(&b.0));
-        errs.into_iter().chain(ok.into_iter().map(|(_, l)| Ok(l))).collect()
+        all
     });
-    let labels: Vec<Label> = results.into_iter().collect::<Result<_, _>>()?;
+    let mut labels: Vec<Label> = results.into_iter().collect::<Result<_, _>>()?;
+    labels.sort_by(|a, b| a.image.cmp(&b.image));
     let labels_path = out.join("labels.jsonl");
     let mut f = std::io::BufWriter::new(std::fs::File::create(&labels_path).map_err(io_err(&labels_path))?);
     for l in &labels {
@@ -306,6 +292,33 @@ pub fn write_dataset(
         writeln!(f, "{line}").map_err(io_err(&labels_path))?;
     }
     f.flush().map_err(io_err(&labels_path))?;
+    Ok(labels)
+}
+
+/// Writes `count` samples as `images/NNNNNN.png` plus `labels.jsonl` (one
+/// [`Label`] per line) and `dataset.json` (the configuration and seed).
+/// `progress` is called after each sample. Samples are rendered on every
+/// core; the output does not depend on the number of cores.
+pub fn write_dataset(
+    config: &DatasetConfig,
+    out: &Path,
+    count: usize,
+    seed: u64,
+    progress: &(dyn Fn(usize) + Sync),
+) -> Result<DatasetSummary, DatasetError> {
+    let labels = write_labelled(out, count, "", progress, &|i| {
+        let sample = generate_sample(config, seed, i as u64)?;
+        let label = Label {
+            image: String::new(),
+            width: sample.image.width,
+            height: sample.image.height,
+            corners: sample.corners.map(|c| [c.x, c.y]),
+            visible: sample.visible,
+            world: sample.world.to_string(),
+            seed: sample.seed,
+        };
+        Ok((sample.image, label))
+    })?;
     let mut per_world: Vec<(String, usize)> = Vec::new();
     for w in WorldKind::ALL {
         let n = labels.iter().filter(|l| l.world == w.to_string()).count();

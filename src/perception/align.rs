@@ -58,7 +58,7 @@ pub enum AlignError {
     Diverged(f64),
     #[error("the aligned quadrilateral is no longer convex")]
     Collapsed,
-    #[error("the aligned print matches poorly (ZNCC {score:.2} over {inliers:.0} % inliers)")]
+    #[error("the aligned print matches poorly (median cell ZNCC {score:.2}, {inliers:.0} % of the print scored)")]
     PoorMatch { score: f64, inliers: f64 },
 }
 
@@ -129,10 +129,11 @@ impl Default for AlignConfig {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Alignment {
     pub corners: Corners,
-    /// ZNCC of the print and the frame over the inlier pixels.
+    /// Median ZNCC of the print and the frame over the print's cells the
+    /// frame does not show flat.
     pub score: f64,
-    /// Share of the print's pixels seen unclipped and not down-weighted to
-    /// zero (an occluder, a hotspot and the part outside the image are not).
+    /// Share of the print's pixels in the cells scored (an occluder, a
+    /// hotspot and the part outside the image are not).
     pub inlier_share: f64,
     pub iterations: usize,
     /// The largest corner move from the start, px.
@@ -712,14 +713,12 @@ impl PrintAligner {
         *sigma = (1.4826 * median(&mut residuals)).max(2.0);
         let mut hess = SMatrix::<f64, 8, 8>::zeros();
         let mut grad = SVector::<f64, 8>::zeros();
-        let mut kept = 0usize;
         for k in 0..n {
             let (g, b) = light(k);
             let w = weight_of(k, g, b, *sigma);
             if w <= 0.0 {
                 continue;
             }
-            kept += 1;
             let r = residual(k);
             let j = SVector::<f64, 8>::from_row_slice(&template.sd[k]);
             // Rank-one update of the upper triangle.
@@ -740,7 +739,6 @@ impl PrintAligner {
         if dp.iter().any(|v| !v.is_finite()) {
             return Err(AlignError::Singular);
         }
-        let _ = kept;
         Ok((dp, mean_abs))
     }
 
