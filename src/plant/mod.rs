@@ -6,6 +6,7 @@
 
 pub mod controller;
 pub mod dynamics;
+pub mod flight;
 pub mod render;
 pub mod texgen;
 pub mod texture;
@@ -19,6 +20,7 @@ use crate::ibvs::camera::CameraMount;
 
 pub use controller::{BodyCommand, CommandConvention, ControllerGains, OnboardController, OnboardLimits, Setpoint};
 pub use dynamics::{rk4_step, QuadParams, QuadState};
+pub use flight::{Flight, FlightConfig, FlightPhase};
 pub use render::{apply_image_effects, render, RenderConfig, Renderer};
 pub use texgen::target_texture;
 pub use texture::{Filter, Texture};
@@ -133,6 +135,29 @@ impl Plant {
             }
         }
         StepOutcome::Ok
+    }
+
+    /// Lets `dt` seconds pass with the drone resting on the floor, motors
+    /// off ([`Flight`]'s landed phase): time advances, the state does not,
+    /// and no collision is checked (the floor is what it rests on). A
+    /// non-finite or non-positive `dt` does nothing.
+    pub fn rest(&mut self, dt: f64) {
+        if dt.is_finite() && dt > 0.0 && self.crash.is_none() {
+            self.time += dt.min(MAX_STEP);
+        }
+    }
+
+    /// Puts the drone down where it is, its body centre at `height`: level,
+    /// at rest, keeping its yaw, the autopilot's integrators and last
+    /// command cleared (a touchdown ends the flight that wound them up).
+    pub fn settle(&mut self, height: f64) {
+        if self.crash.is_some() || !height.is_finite() {
+            return;
+        }
+        let (_, _, yaw) = self.state.attitude.euler_angles();
+        let position = Vector3::new(self.state.position.x, self.state.position.y, height);
+        self.state = QuadState::hovering_at(position, yaw);
+        self.controller.reset();
     }
 
     /// Distance of the body centre in front of the wall plane (negative

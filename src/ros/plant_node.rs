@@ -3,6 +3,10 @@
 //! bebop/image_raw (rgb8, stamped at capture), bebop/camera_info,
 //! bebop/odom, /tf, ~path and ~target (for rviz), and /clock when
 //! /use_sim_time is set. bebop/reset puts the drone back at its start.
+//! bebop/takeoff and bebop/land (std_msgs/Empty) fly the automatic climb
+//! and descent of bebop_autonomy's driver ([`crate::plant::Flight`]); with
+//! `~start_landed` the drone starts on the floor and ignores cmd_vel until
+//! it has taken off, so launch files written for the real driver run here.
 //!
 //! The physics runs in simulated time, paced to the wall clock by
 //! `~real_time_factor`; a command older than the onboard timeout (0.2 s)
@@ -28,6 +32,7 @@ use crate::ibvs::{CameraMount, PinholeCamera};
 use crate::image::RgbImage;
 use crate::plant::controller::{BodyCommand, CommandConvention, OnboardLimits};
 use crate::plant::dynamics::{QuadParams, QuadState};
+use crate::plant::flight::{Flight, FlightConfig, FlightPhase};
 use crate::plant::render::{RenderConfig, Renderer};
 use crate::plant::world::{World, WorldKind};
 use crate::plant::Plant;
@@ -51,6 +56,10 @@ pub struct PlantParams {
     pub odom_frame: String,
     pub base_frame: String,
     pub camera_frame: String,
+    /// Start on the floor below the start pose, motors off, ignoring
+    /// cmd_vel until bebop/takeoff (which climbs to the start pose's
+    /// height), as the real drone does; false: start hovering there.
+    pub start_landed: bool,
 }
 
 impl Default for PlantParams {
@@ -70,6 +79,7 @@ impl Default for PlantParams {
             odom_frame: "odom".into(),
             base_frame: "base_link".into(),
             camera_frame: "camera_optical".into(),
+            start_landed: false,
         }
     }
 }
@@ -83,6 +93,9 @@ pub struct PlantSetup {
     pub physics_dt: f64,
     pub real_time_factor: f64,
     pub start: QuadState,
+    /// The takeoff/land state machine at the start (Landed with
+    /// `~start_landed`, else Flying).
+    pub flight: Flight,
 }
 
 impl PlantParams {
@@ -116,13 +129,21 @@ impl PlantParams {
         if ![x, y, z, yaw].iter().all(|v| v.is_finite()) {
             return Err("~start_pose must be finite".into());
         }
+        let phase = if self.start_landed {
+            FlightPhase::Landed
+        } else {
+            FlightPhase::Flying
+        };
+        let flight = Flight::new(FlightConfig::for_plant(&QuadParams::default(), z), phase)
+            .map_err(|e| format!("~start_pose's height: {e}"))?;
         Ok(PlantSetup {
             world: World::with_seed(*kind, self.world_seed),
             convention,
             frame_period: 1.0 / positive("frame_rate", self.frame_rate)?,
             physics_dt: 1.0 / positive("physics_rate", self.physics_rate)?,
             real_time_factor: real_time_factor(self.real_time_factor)?,
-            start: QuadState::hovering_at(Vector3::new(x, y, z), yaw),
+            start: QuadState::hovering_at(Vector3::new(x, y, flight.start_height()), yaw),
+            flight,
         })
     }
 }
@@ -199,6 +220,7 @@ fn run(params: &PlantParams, setup: &PlantSetup, sim_time: bool) -> Result<(), r
         .with_camera_mount(mount)
     };
     let mut plant = make_plant();
+    let mut flight = setup.flight.clone();
     let mut out = FrameOutput::new(params, camera, mount, Publishers::advertise(sim_time)?);
     let inbox = Inbox::default();
     let _subscribers = inbox.subscribe()?;
@@ -218,14 +240,34 @@ fn run(params: &PlantParams, setup: &PlantSetup, sim_time: bool) -> Result<(), r
         if inbox.take_reset() {
             sim_offset += plant.time();
             plant = make_plant();
+            flight = setup.flight.clone();
             next_frame = 0.0;
             out.path.poses.clear();
             crashed_reported = false;
             rosrust::ros_info!("plant_node: reset to the start pose");
         }
-        if let Some(cmd) = inbox.take_command() {
-            plant.command(cmd, setup.convention);
+        if inbox.take_flag(&inbox.takeoff) {
+            if flight.takeoff() {
+                rosrust::ros_info!("plant_node: taking off to {} m", flight.config().takeoff_height);
+            } else {
+                rosrust::ros_info!("plant_node: takeoff ignored ({:?})", flight.phase());
+            }
         }
+        if inbox.take_flag(&inbox.land) {
+            if flight.land() {
+                rosrust::ros_info!("plant_node: landing");
+            } else {
+                rosrust::ros_info!("plant_node: land ignored ({:?})", flight.phase());
+            }
+        }
+        // Taken every tick so that a command sent while landed or during
+        // the climb is dropped, not flown once the drone is in the air.
+        if let Some(cmd) = inbox.take_command() {
+            if flight.accepts_commands() {
+                plant.command(cmd, setup.convention);
+            }
+        }
+        let phase = flight.phase();
         let t = plant.time();
         let stamp = time_from_secs(if sim_time { sim_offset + t } else { wall_secs() });
         out.publish_clock(stamp);
@@ -237,7 +279,14 @@ fn run(params: &PlantParams, setup: &PlantSetup, sim_time: bool) -> Result<(), r
                 rosrust::ros_err!("plant_node: the drone crashed at {:?}", plant.crash_position());
             }
         }
-        let _ = plant.step(setup.physics_dt);
+        let _ = flight.step(&mut plant, setup.physics_dt);
+        if flight.phase() != phase {
+            rosrust::ros_info!(
+                "plant_node: {:?} at z = {:.2} m",
+                flight.phase(),
+                plant.state().position.z
+            );
+        }
         pacer.wait_until(plant.time() + sim_offset);
     }
     Ok(())
@@ -280,12 +329,15 @@ struct Inbox {
     latest_cmd: Arc<Mutex<Option<BodyCommand>>>,
     /// Set by bebop/reset.
     reset: Arc<AtomicBool>,
+    /// Set by bebop/takeoff and bebop/land.
+    takeoff: Arc<AtomicBool>,
+    land: Arc<AtomicBool>,
 }
 
 impl Inbox {
-    /// Subscribes bebop/cmd_vel and bebop/reset; the subscriptions last as
-    /// long as the returned handles.
-    fn subscribe(&self) -> Result<[rosrust::Subscriber; 2], rosrust::error::Error> {
+    /// Subscribes bebop/cmd_vel, bebop/reset, bebop/takeoff and
+    /// bebop/land; the subscriptions last as long as the returned handles.
+    fn subscribe(&self) -> Result<[rosrust::Subscriber; 4], rosrust::error::Error> {
         let latest = self.latest_cmd.clone();
         let cmd_sub = rosrust::subscribe("bebop/cmd_vel", 1, move |msg: Twist| {
             let [vx, vy, vz, wz] = twist_fields(&msg);
@@ -295,7 +347,13 @@ impl Inbox {
         })?;
         let reset = self.reset.clone();
         let reset_sub = rosrust::subscribe("bebop/reset", 1, move |_: Empty| reset.store(true, Ordering::SeqCst))?;
-        Ok([cmd_sub, reset_sub])
+        let takeoff = self.takeoff.clone();
+        let takeoff_sub = rosrust::subscribe("bebop/takeoff", 1, move |_: Empty| {
+            takeoff.store(true, Ordering::SeqCst)
+        })?;
+        let land = self.land.clone();
+        let land_sub = rosrust::subscribe("bebop/land", 1, move |_: Empty| land.store(true, Ordering::SeqCst))?;
+        Ok([cmd_sub, reset_sub, takeoff_sub, land_sub])
     }
 
     /// The command received since the last call, if any.
@@ -305,7 +363,12 @@ impl Inbox {
 
     /// Whether a reset was requested since the last call.
     fn take_reset(&self) -> bool {
-        self.reset.swap(false, Ordering::SeqCst)
+        self.take_flag(&self.reset)
+    }
+
+    /// Whether `flag` (one of the inbox's) was set since the last call.
+    fn take_flag(&self, flag: &AtomicBool) -> bool {
+        flag.swap(false, Ordering::SeqCst)
     }
 }
 
@@ -411,7 +474,8 @@ impl<'a> FrameOutput<'a> {
         });
     }
 
-    /// ~path (the flown path, trimmed to its last poses) and ~target.
+    /// ~path (the flown path, trimmed to its last poses) and ~target (the
+    /// print's mesh and the wall, two markers).
     fn publish_path_and_target(&mut self, plant: &Plant, stamp: rosrust::Time) {
         let odom_frame = &self.params.odom_frame;
         self.path.header = header(stamp, odom_frame);
@@ -423,10 +487,9 @@ impl<'a> FrameOutput<'a> {
             self.path.poses.drain(..1000);
         }
         let _ = self.pubs.path.send(self.path.clone());
-        let _ = self
-            .pubs
-            .target
-            .send(target_marker(plant.world(), header(stamp, odom_frame)));
+        for marker in [target_marker, wall_marker] {
+            let _ = self.pubs.target.send(marker(plant.world(), header(stamp, odom_frame)));
+        }
     }
 }
 
@@ -463,27 +526,63 @@ fn wall_time_due(sim_secs: f64, real_time_factor: f64) -> Duration {
     Duration::try_from_secs_f64(sim_secs / real_time_factor).unwrap_or(Duration::ZERO)
 }
 
+/// The mesh of the print for rviz: a unit square textured with
+/// models/target_print.png (see the .dae), scaled to the target's size.
+/// Resolved by rviz through the ROS package path, so it works from the
+/// source, devel and install spaces alike.
+pub const TARGET_MESH: &str = "package://deep_ibvs/models/target.dae";
+
+/// How far the print's mesh stands in front of the wall's face, m: enough
+/// that rviz's depth buffer does not mix the two.
+const PRINT_STANDOFF: f64 = 0.003;
+
+/// The target as rviz draws it: the print's mesh with its own texture
+/// (`mesh_use_embedded_materials`, colour all zero so rviz does not tint it).
 fn target_marker(world: &World, header: Header) -> Marker {
     let target = &world.target;
     let mut m = Marker {
         header,
         ns: "target".into(),
         id: 0,
+        type_: Marker::MESH_RESOURCE as i32,
+        action: Marker::ADD as i32,
+        mesh_resource: TARGET_MESH.into(),
+        mesh_use_embedded_materials: true,
+        ..Default::default()
+    };
+    m.pose.position.x = target.center.x;
+    m.pose.position.y = target.center.y - PRINT_STANDOFF;
+    m.pose.position.z = target.center.z;
+    m.pose.orientation.w = 1.0;
+    m.scale.x = target.width;
+    m.scale.y = 1.0;
+    m.scale.z = target.height;
+    m
+}
+
+/// The wall the target hangs on (its face is the plane y = 0, the drone
+/// flies at y < 0): a slab as wide and high as the world's, 10 cm thick.
+fn wall_marker(world: &World, header: Header) -> Marker {
+    let wall = &world.wall;
+    let thickness = 0.1;
+    let mut m = Marker {
+        header,
+        ns: "wall".into(),
+        id: 0,
         type_: Marker::CUBE as i32,
         action: Marker::ADD as i32,
         ..Default::default()
     };
-    m.pose.position.x = target.center.x;
-    m.pose.position.y = target.center.y;
-    m.pose.position.z = target.center.z;
+    m.pose.position.y = thickness / 2.0;
+    m.pose.position.z = wall.height / 2.0;
     m.pose.orientation.w = 1.0;
-    m.scale.x = target.width;
-    m.scale.y = 0.005;
-    m.scale.z = target.height;
+    m.scale.x = 2.0 * wall.half_width;
+    m.scale.y = thickness;
+    m.scale.z = wall.height;
     m.color = ColorRGBA {
-        r: 0.9,
-        g: 0.6,
-        b: 0.1,
+        r: 0.62,
+        g: 0.45,
+        b: 0.38,
         a: 1.0,
     };
     m
@@ -516,6 +615,65 @@ mod tests {
             };
             assert_eq!(params.to_setup().map(|s| s.real_time_factor), Ok(good));
         }
+    }
+
+    #[test]
+    fn start_landed_starts_on_the_floor_below_the_start_pose() {
+        let flying = PlantParams::default().to_setup().unwrap();
+        assert_eq!(flying.flight.phase(), FlightPhase::Flying);
+        assert_eq!(flying.start.position.z, 1.5);
+        let landed = PlantParams {
+            start_landed: true,
+            ..PlantParams::default()
+        }
+        .to_setup()
+        .unwrap();
+        assert_eq!(landed.flight.phase(), FlightPhase::Landed);
+        assert_eq!(landed.flight.config().takeoff_height, 1.5);
+        assert_eq!(landed.start.position.z, landed.flight.config().ground_height);
+        assert_eq!(landed.start.position.xy(), flying.start.position.xy());
+        // A start pose on the floor leaves no height to take off to.
+        let err = PlantParams {
+            start_pose: vec![0.0, -2.0, 0.1, 0.0],
+            ..PlantParams::default()
+        }
+        .to_setup()
+        .map(|_| ())
+        .unwrap_err();
+        assert!(err.contains("start_pose") && err.contains("takeoff height"), "{err}");
+    }
+
+    /// The target's mesh is one rviz can load from this package: a
+    /// package:// path to a file that is here and installed by
+    /// CMakeLists.txt, whose texture is here too.
+    #[test]
+    fn target_marker_is_the_textured_print_mesh() {
+        let world = World::new(WorldKind::Ideal);
+        let m = target_marker(&world, Header::default());
+        assert_eq!(m.type_, Marker::MESH_RESOURCE as i32);
+        assert!(m.mesh_use_embedded_materials);
+        assert_eq!((m.color.r, m.color.g, m.color.b, m.color.a), (0.0, 0.0, 0.0, 0.0));
+        assert_eq!((m.scale.x, m.scale.z), (world.target.width, world.target.height));
+        let relative = m.mesh_resource.strip_prefix("package://deep_ibvs/").unwrap();
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        let dae = std::fs::read_to_string(root.join(relative)).unwrap();
+        let texture = dae
+            .split("<init_from>")
+            .nth(1)
+            .and_then(|t| t.split("</init_from>").next())
+            .unwrap();
+        assert_eq!(texture, "target_print.png");
+        let print = root.join("models").join(texture);
+        assert!(print.metadata().unwrap().len() > 10_000, "{}", print.display());
+        let cmake = std::fs::read_to_string(root.join("CMakeLists.txt")).unwrap();
+        for installed in [relative, "models/target_print.png"] {
+            assert!(cmake.contains(installed), "CMakeLists.txt does not install {installed}");
+        }
+        // In front of the wall's face, which the wall marker starts at.
+        let wall = wall_marker(&world, Header::default());
+        assert!(m.pose.position.y < 0.0);
+        assert!((wall.pose.position.y - wall.scale.y / 2.0).abs() < 1e-12);
+        assert!(wall.scale.z >= world.target.center.z + world.target.height / 2.0);
     }
 
     #[test]
