@@ -14,16 +14,17 @@ find_package(catkin REQUIRED COMPONENTS geometry_msgs message_generation std_msg
 # definitions, where rosrust_msg reads it (msg/<package>/msg/<Name>.msg):
 # one file feeds both the Rust types and genpy/gencpp, so their md5sums
 # cannot drift apart.
-add_message_files(DIRECTORY msg/${PROJECT_NAME}/msg FILES ServoState.msg)
+add_message_files(DIRECTORY msg/${PROJECT_NAME}/msg FILES ServoState.msg NOINSTALL)
 generate_messages(DEPENDENCIES geometry_msgs std_msgs)
 
 catkin_package(CATKIN_DEPENDS geometry_msgs message_runtime std_msgs)
 
 # rosmsg reads <package>/msg/ServoState.msg from the package's share
-# folders: the devel space gets a copy (the install space gets one from
-# add_message_files).
+# folders: the devel and the install space each get it there
+# (add_message_files would install it under msg/deep_ibvs/msg/).
 file(COPY msg/${PROJECT_NAME}/msg/ServoState.msg
   DESTINATION ${CATKIN_DEVEL_PREFIX}/${CATKIN_PACKAGE_SHARE_DESTINATION}/msg)
+install(FILES msg/${PROJECT_NAME}/msg/ServoState.msg DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION}/msg)
 
 include(cmake/cargo.cmake)
 

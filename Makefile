@@ -5,7 +5,7 @@ CARGO ?= cargo
 OUT ?= out
 WORLD ?= ideal
 
-.PHONY: setup build sim sim-offline test lint latency bench clean
+.PHONY: setup build sim sim-offline test lint latency bench clean rviz-screenshot
 
 setup:
 	bash scripts/setup.sh
@@ -31,6 +31,12 @@ sim-offline: build
 	./.target/release/deep_ibvs sim --world $(WORLD) --gain constant --out $(OUT)/$(WORLD)_constant
 	./.target/release/deep_ibvs sim --world $(WORLD) --gain adaptive --out $(OUT)/$(WORLD)_adaptive
 	./.target/release/deep_ibvs sim --sweep 50 --seed 1 --world $(WORLD) --gain adaptive
+
+# docs/rviz.png: rviz (launch/deep_ibvs.rviz) under a virtual X server
+# while sim.launch flies; rviz and xvfb are installed only for this.
+rviz-screenshot: build
+	bash scripts/setup.sh --rviz
+	scripts/rviz_screenshot.sh docs/rviz.png
 
 lint: setup
 	$(CARGO) fmt --all -- --check

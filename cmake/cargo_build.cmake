@@ -1,6 +1,7 @@
 # The build step of cmake/cargo.cmake, run as `cmake -D... -P` at build
 # time: CARGO, PROFILE, MANIFEST, DEFAULT_TARGET_DIR, COPY_TO (folders
 # separated by |).
+cmake_minimum_required(VERSION 3.14)
 
 # cargo runs in the real folder of Cargo.toml, where it reads
 # .cargo/config.toml (ROSRUST_MSG_PATH: the vendored messages); a
@@ -40,9 +41,14 @@ if(NOT status EQUAL 0)
 endif()
 
 string(REPLACE "|" ";" copy_to "${COPY_TO}")
+# Hard links where the file system allows (a dev build's binaries are
+# 200 MB each), else copies. cargo replaces its output files rather than
+# writing into them, so a link keeps the build it was made from, as a
+# copy would.
 foreach(folder IN LISTS copy_to)
   file(MAKE_DIRECTORY "${folder}")
   foreach(name deep_ibvs ibvs_node plant_node)
-    file(COPY "${target_dir}/${profile_dir}/${name}" DESTINATION "${folder}")
+    file(REMOVE "${folder}/${name}")
+    file(CREATE_LINK "${target_dir}/${profile_dir}/${name}" "${folder}/${name}" COPY_ON_ERROR)
   endforeach()
 endforeach()

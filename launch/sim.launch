@@ -11,6 +11,11 @@
   <arg name="rviz" default="false"/>
   <arg name="record" default="false"/>
   <arg name="bag" default="/tmp/deep_ibvs_sim.bag"/>
+  <arg name="start_landed" default="false" doc="start on the floor; cmd_vel is ignored until `rostopic pub -1 /bebop/takeoff std_msgs/Empty` (bebop/land lands)"/>
+  <!-- Found through the package path, so that the devel and the install
+       space (catkin_make install) each use their own copy. -->
+  <arg name="model" default="$(find deep_ibvs)/models/corners.onnx"/>
+  <arg name="template" default="$(find deep_ibvs)/models/target_print.png"/>
 
   <param name="/use_sim_time" value="$(arg sim_time)"/>
 
@@ -18,6 +23,7 @@
     <param name="world" value="$(arg world)"/>
     <param name="convention" value="$(arg convention)"/>
     <param name="real_time_factor" value="$(arg real_time_factor)"/>
+    <param name="start_landed" value="$(arg start_landed)"/>
   </node>
 
   <node pkg="deep_ibvs" type="ibvs_node" name="ibvs_node" output="screen">
@@ -25,6 +31,8 @@
     <param name="gain" value="$(arg gain)"/>
     <param name="convention" value="$(arg convention)"/>
     <param name="detector" value="$(arg detector)"/>
+    <param name="model" value="$(arg model)"/>
+    <param name="template" value="$(arg template)"/>
     <param name="use_odom" value="true"/>
   </node>
 

@@ -13,6 +13,11 @@ set -euo pipefail
 #  - ros-core (rosmaster, roslaunch, rosbag, rostopic) and the Python
 #    message packages: the ROS tests, the launch files and the interop
 #    subscriber (Debian's ROS Python lives in /usr/bin/python3);
+#  - catkin, catkin-tools, catkin-lint, ros-message-generation (genmsg,
+#    genpy, gencpp) with the std_msgs/geometry_msgs definitions and C++
+#    headers, rosbash (rosrun), python3-visualization-msgs (rostopic echo
+#    of the rviz markers), cmake, make, g++: the package in a catkin
+#    workspace (tests/ros_catkin.rs);
 #  - mate-backgrounds, ukui-wallpapers: the photographs of the independent
 #    evaluation (`deep_ibvs eval-scenes`, tests/scenes_eval.rs), never
 #    trained on. Training's photographs (plasma-workspace-wallpapers,
@@ -20,9 +25,16 @@ set -euo pipefail
 #    `bash scripts/setup.sh --training`.
 APT_PACKAGES=(fonts-dejavu-core python3 python3-numpy python3-venv libopencv-dev clang libclang-dev pkg-config
   ros-core python3-rospy python3-roslib python3-rosbag python3-genpy python3-std-msgs python3-sensor-msgs
-  python3-geometry-msgs python3-nav-msgs lz4 mate-backgrounds ukui-wallpapers)
+  python3-geometry-msgs python3-nav-msgs lz4 mate-backgrounds ukui-wallpapers
+  catkin catkin-tools catkin-lint ros-message-generation python3-genmsg python3-gencpp ros-std-msgs ros-geometry-msgs
+  libstd-msgs-dev libgeometry-msgs-dev rosbash python3-visualization-msgs cmake make g++)
 if [ "${1:-}" = "--training" ]; then
   APT_PACKAGES+=(plasma-workspace-wallpapers lomiri-wallpapers)
+fi
+# rviz and a virtual X server for scripts/rviz_screenshot.sh (docs/rviz.png);
+# no test needs them.
+if [ "${1:-}" = "--rviz" ]; then
+  APT_PACKAGES+=(rviz xvfb xauth imagemagick)
 fi
 
 missing=()

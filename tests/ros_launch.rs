@@ -26,6 +26,8 @@ fn roslaunch_experiment_records_a_bag_that_report_plots() {
     let repo = common::repo();
     copy_dir(&repo.join("launch"), &pkg.join("launch"));
     copy_dir(&repo.join("config"), &pkg.join("config"));
+    // sim.launch hands ibvs_node the model and the print from the package.
+    copy_dir(&repo.join("models"), &pkg.join("models"));
     std::fs::copy(repo.join("package.xml"), pkg.join("package.xml")).unwrap();
     std::fs::create_dir_all(pkg.join("bin")).unwrap();
     for (name, exe) in [
