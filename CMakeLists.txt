@@ -27,6 +27,7 @@ file(COPY msg/${PROJECT_NAME}/msg/ServoState.msg
 install(FILES msg/${PROJECT_NAME}/msg/ServoState.msg DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION}/msg)
 
 include(cmake/cargo.cmake)
+include(cmake/onnxruntime.cmake)
 
 install(PROGRAMS ${${PROJECT_NAME}_BINARIES} DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
 install(DIRECTORY config launch DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})

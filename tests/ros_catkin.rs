@@ -305,6 +305,11 @@ fn catkin_workspaces_build_source_launch_and_fly() {
     // read with rostopic, then takeoff and land against plant_node.
     let pid = launch_sim(&master, &devel, "devel_launch", &["start_landed:=true"]);
     let state = check_state(&master, &devel);
+    // A field path, as rqt_plot /ibvs_node/state/error_norm resolves it
+    // (rqt_plot itself is not packaged in Debian).
+    let norm = echo_once(&master, &devel, "/ibvs_node/state/error_norm", Duration::from_secs(10));
+    let norm: f64 = norm.lines().find_map(|l| l.trim().parse().ok()).unwrap_or(f64::NAN);
+    assert!(norm.is_finite() && norm > 0.0, "error_norm {norm}");
     eprintln!(
         "devel space ~state:\n{}",
         state.lines().take(12).collect::<Vec<_>>().join("\n")
@@ -372,11 +377,18 @@ fn catkin_workspaces_build_source_launch_and_fly() {
         "share/deep_ibvs/models/target_print.png",
         "share/deep_ibvs/msg/ServoState.msg",
         "lib/python3/dist-packages/deep_ibvs/msg/_ServoState.py",
+        // ONNX Runtime for the CNN, found through LD_LIBRARY_PATH.
+        "lib/libonnxruntime.so.1.31.1",
     ] {
         assert!(install.join(file).is_file(), "install space lacks {file}");
     }
     check_cpp_header(&install.join("include"));
     let installed = sourced_env(&install.join("setup.bash"));
+    let ld_path = installed.get("LD_LIBRARY_PATH").cloned().unwrap_or_default();
+    assert!(
+        ld_path.split(':').any(|p| Path::new(p) == install.join("lib")),
+        "install/setup.bash: LD_LIBRARY_PATH {ld_path}"
+    );
     let mut find = ros(&master, &installed, "rospack");
     let (pkg, _) = run_ok("rospack find (install)", find.args(["find", "deep_ibvs"]));
     assert_eq!(Path::new(pkg.trim()), install.join("share/deep_ibvs"));
