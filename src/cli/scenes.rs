@@ -257,7 +257,7 @@ pub fn evaluate(
             let passes = |s: &&(bool, f64, f64)| s.1 >= threshold && s.1 > s.2;
             let fa = scored.iter().filter(|s| !s.0).filter(passes).count();
             let fr = scored.iter().filter(|s| s.0).filter(|s| !passes(s)).count();
-            eprintln!("  threshold {threshold:.1}: {fa} false accepts, {fr} false rejects");
+            eprintln!("  threshold {threshold:.2}: {fa} false accepts, {fr} false rejects");
         }
         let worst = scored
             .iter()

@@ -106,7 +106,7 @@ impl Default for AlignConfig {
     /// Templates 24-192 px wide, the 3000 strongest-gradient pixels, 30
     /// iterations per level to 0.02 px, corners within 50 % of the print's
     /// width + 6 px of the start, grey levels 0-2 and 253-255 clipped, and a
-    /// final median cell ZNCC >= 0.5 (scored with the print about 64 px across) over >= 40 % of it (values measured on the
+    /// final median cell ZNCC >= 0.5 (scored with the print about 64 px across) over >= 60 % of it (values measured on the
     /// independent scenes: README, *Perception outside the renderer*).
     fn default() -> Self {
         Self {
@@ -120,7 +120,7 @@ impl Default for AlignConfig {
             dark_clip: 2,
             bright_clip: 253,
             min_zncc: 0.5,
-            min_inlier_share: 0.4,
+            min_inlier_share: 0.6,
         }
     }
 }

@@ -324,15 +324,40 @@ impl PrintTemplate {
         Some((h, frame))
     }
 
+    /// [`PrintTemplate::score`] without the print's outermost ring of
+    /// samples (its dark border and where it meets the wall). A card of
+    /// any colour on a wall of another has an outline the border's cells
+    /// correlate with, and a blank card's inside is flat, so left out: its
+    /// outline alone passes the plain score. Inside the ring only the
+    /// print's own content counts.
+    pub fn interior_score(&self, raw: &RawImage<'_>, corners: &Corners) -> f64 {
+        let Some((h, frame)) = self.sample(raw, corners, &[0.25, 0.75]) else {
+            return 0.0;
+        };
+        self.cell_score(&h, &frame, 1)
+    }
+
     /// The median ZNCC over the seen textured cells (see [`PrintTemplate::score`]).
     fn median_cell_score(&self, h: &Matrix3<f64>, frame: &[f64]) -> f64 {
+        self.cell_score(h, frame, 0)
+    }
+
+    /// [`PrintTemplate::median_cell_score`] without the outermost `ring`
+    /// samples on each side.
+    fn cell_score(&self, h: &Matrix3<f64>, frame: &[f64], ring: usize) -> f64 {
+        let inside = |x: usize, y: usize| x >= ring && y >= ring && x + ring < self.width && y + ring < self.height;
         let mut scores: Vec<f64> = self
             .cells
             .iter()
             .filter_map(|c| {
                 let (mut a, mut b) = (Vec::new(), Vec::new());
+                let mut cell_samples = 0;
                 for y in c.y0..c.y1 {
                     for x in c.x0..c.x1 {
+                        if !inside(x, y) {
+                            continue;
+                        }
+                        cell_samples += 1;
                         let f = frame[y * self.width + x];
                         if f.is_finite() {
                             a.push(self.gray[y * self.width + x]);
@@ -340,7 +365,7 @@ impl PrintTemplate {
                         }
                     }
                 }
-                if a.len() < (c.x1 - c.x0) * (c.y1 - c.y0) / 2 {
+                if a.len() < cell_samples / 2 {
                     // Mostly outside the image: counts against.
                     return Some(0.0);
                 }
@@ -605,5 +630,28 @@ mod tests {
             let v = t.check(&RawImage::rgb8(320, 240, &noise), &corners);
             prop_assert!(!v.passes(), "{:?}", v);
         }
+    }
+
+    #[test]
+    fn the_inside_tells_the_print_from_a_blank_cards_outline() {
+        let (w, h, rgb) = print();
+        let t = PrintTemplate::from_rgb(w, h, &rgb, VerifyConfig::default()).unwrap();
+        let (frame, corners) = frame_with_print(2.0, 40.0, 30.0, 1.0, 0.0);
+        let raw = RawImage::rgb8(320, 240, &frame);
+        assert!(t.interior_score(&raw, &corners) > 0.9);
+        // A white card of the print's size on a blue wall: its edge cells
+        // correlate with the print's outer samples, its inside is flat.
+        let mut card = vec![0u8; 320 * 240 * 3];
+        for (i, px) in card.chunks_exact_mut(3).enumerate() {
+            let (x, y) = ((i % 320) as f64, (i / 320) as f64);
+            let inside = x >= 40.0 && x < 280.0 && y >= 30.0 && y < 190.0;
+            px.copy_from_slice(if inside { &[250, 250, 246] } else { &[70, 80, 200] });
+        }
+        let raw = RawImage::rgb8(320, 240, &card);
+        assert!(
+            t.interior_score(&raw, &corners) < 0.1,
+            "{}",
+            t.interior_score(&raw, &corners)
+        );
     }
 }

@@ -265,6 +265,13 @@ const CONFIDENT_SCORE: f64 = 0.9;
 /// *Perception outside the renderer*).
 const UNALIGNED_MIN_SCORE: f64 = 0.75;
 
+/// The print's inside, without its border ring
+/// ([`PrintTemplate::interior_score`]), must correlate at least this well.
+/// Measured on the independent scenes (README, *Perception outside the
+/// renderer*): true prints 0.29 and more (the lowest an occluder over a
+/// corner), blank cards and washed-out posters below 0.1.
+const INTERIOR_MIN_SCORE: f64 = 0.25;
+
 /// How far the alignment may move a corner from the detector's, px.
 const MAX_ALIGN_SHIFT_PX: f64 = 8.0;
 
@@ -531,8 +538,13 @@ impl ServoCore {
         // explanation of the frame: they pass as they are, or not at all.
         if let CornerSource::Aligned { .. } = det.source {
             let verdict = template.check_exact(raw, &det.corners);
-            return if verdict.passes() {
+            let interior = template.interior_score(raw, &det.corners);
+            return if verdict.passes() && interior >= INTERIOR_MIN_SCORE {
                 Ok(det)
+            } else if verdict.passes() {
+                Err(DetectError::TargetLost(format!(
+                    "the aligned print's inside does not match the frame (score {interior:.2} without its border, needs {INTERIOR_MIN_SCORE:.2}): an outline, not the print"
+                )))
             } else {
                 Err(DetectError::TargetLost(format!(
                     "the aligned print does not match the frame (score {:.2}, turned {:.2}, needs {:.2} and more than turned)",
@@ -582,6 +594,16 @@ impl ServoCore {
                 if passes(&v) && best.map_or(true, |(s, _)| v.score > s) {
                     best = Some((v.score, corners));
                 }
+            }
+        }
+        // The edges found an outline the print could not be aligned to:
+        // its inside must show the print too (a blank card's does not).
+        if let (Some((_, corners)), Some(reason)) = (best, strict) {
+            let interior = template.interior_score(raw, &corners);
+            if interior < INTERIOR_MIN_SCORE {
+                return Err(DetectError::TargetLost(format!(
+                    "the print could not be aligned ({reason}) and the inside of the edges' quadrilateral does not show it (score {interior:.2} without its border, needs {INTERIOR_MIN_SCORE:.2})"
+                )));
             }
         }
         match best {

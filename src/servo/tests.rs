@@ -314,6 +314,50 @@ fn aligned_corners_fly_only_where_the_print_is_and_a_failed_alignment_never_flie
     );
 }
 
+/// A white card with anti-aliased edges on a blue wall, where the print
+/// would be at the goal: the poster the independent scenes found passing.
+fn blank_card(corners: &Corners) -> RgbImage {
+    let mut img = RgbImage::new(640, 480);
+    for px in img.data.chunks_exact_mut(3) {
+        px.copy_from_slice(&[70, 80, 200]);
+    }
+    let mut card = RgbImage::new(60, 40);
+    for px in card.data.chunks_exact_mut(3) {
+        px.copy_from_slice(&[250, 250, 246]);
+    }
+    crate::dataset::scenes::warp_onto(&mut img, &card, corners, 4, 1.0);
+    img
+}
+
+#[test]
+fn a_blank_cards_outline_is_not_the_print_whatever_the_detector_says() {
+    use crate::perception::align::AlignError;
+    use crate::perception::CornerSource;
+    let truth = goal_truth().corners;
+    let card = blank_card(&truth);
+    let sources = [
+        CornerSource::Aligned {
+            score: 0.6,
+            inlier_share: 0.8,
+        },
+        CornerSource::EdgesAfterAlignFailed(AlignError::NoContrast(0.01)),
+    ];
+    for source in sources {
+        let mut servo = ServoCore::with_detector(ServoConfig::paper(), Box::new(FixedFrom(truth, source))).unwrap();
+        // The print itself at the same corners flies ...
+        let step = step_on(&mut servo, &rendered(Pose4::paper_goal()), 1.0);
+        assert!(step.status.is_servoing(), "{source}: {}", step.status_text);
+        // ... its outline alone does not.
+        let step = step_on(&mut servo, &card, 2.0);
+        assert_eq!(
+            (step.status, step.command),
+            (ServoStatus::TargetLost, [0.0; 4]),
+            "{source}: {}",
+            step.status_text
+        );
+    }
+}
+
 #[test]
 fn a_misplaced_corner_is_rebuilt_from_the_three_the_print_confirms_and_a_phantom_is_rejected() {
     let img = rendered(Pose4::paper_goal());
