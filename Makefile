@@ -2,6 +2,13 @@
 # `make test` (every test). Both install what they need first.
 
 CARGO ?= cargo
+
+# What a sourced catkin workspace exports is kept from cargo, as
+# cmake/cargo_build.cmake does in the workspace: rosrust_msg would generate
+# types from every message package under these paths, and pkg-config's
+# path would rebuild the opencv bindings. Both builds then see the same
+# environment and share what cargo has built.
+unexport CMAKE_PREFIX_PATH ROS_PACKAGE_PATH PKG_CONFIG_PATH
 OUT ?= out
 WORLD ?= ideal
 
