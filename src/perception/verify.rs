@@ -644,7 +644,7 @@ mod tests {
         let mut card = vec![0u8; 320 * 240 * 3];
         for (i, px) in card.chunks_exact_mut(3).enumerate() {
             let (x, y) = ((i % 320) as f64, (i / 320) as f64);
-            let inside = x >= 40.0 && x < 280.0 && y >= 30.0 && y < 190.0;
+            let inside = (40.0..280.0).contains(&x) && (30.0..190.0).contains(&y);
             px.copy_from_slice(if inside { &[250, 250, 246] } else { &[70, 80, 200] });
         }
         let raw = RawImage::rgb8(320, 240, &card);
