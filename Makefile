@@ -53,11 +53,13 @@ test: lint
 	$(CARGO) test --all-targets --locked
 	$(CARGO) test --doc --locked
 
-# End-to-end latency on a real master: image header stamp -> cmd_vel at a
-# separate rospy subscriber, 150 frames at 30 Hz, with frames answered and
-# ibvs_node's CPU use (the interop test, which prints the figures).
-latency: setup
-	$(CARGO) test --release --locked --test ros_faults rospy -- --nocapture 2>&1 | grep -E "end-to-end|rostopic hz|test result"
+# End-to-end latency on a master of its own, no test harness: the same
+# frame at 30 and 60 Hz to ibvs_node and to a minimal rospy baseline node,
+# image stamp -> cmd_vel at a separate subscriber, per stage, frames
+# answered and CPU (scripts/latency/bench.py; FRAMES=300 per rate).
+FRAMES ?= 300
+latency: build
+	.venv-baseline/bin/python scripts/latency/bench.py --frames $(FRAMES) --rates 30 60
 
 bench: setup
 	$(CARGO) bench --locked --bench core --bench render

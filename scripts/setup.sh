@@ -13,6 +13,7 @@ set -euo pipefail
 #  - ros-core (rosmaster, roslaunch, rosbag, rostopic) and the Python
 #    message packages: the ROS tests, the launch files and the interop
 #    subscriber (Debian's ROS Python lives in /usr/bin/python3);
+#  - python3-opencv: the rospy baseline node of `make latency`;
 #  - catkin, catkin-tools, catkin-lint, ros-message-generation (genmsg,
 #    genpy, gencpp) with the std_msgs/geometry_msgs definitions and C++
 #    headers, rosbash (rosrun), python3-visualization-msgs (rostopic echo
@@ -25,7 +26,7 @@ set -euo pipefail
 #    `bash scripts/setup.sh --training`.
 APT_PACKAGES=(fonts-dejavu-core python3 python3-numpy python3-venv libopencv-dev clang libclang-dev pkg-config
   ros-core python3-rospy python3-roslib python3-rosbag python3-genpy python3-std-msgs python3-sensor-msgs
-  python3-geometry-msgs python3-nav-msgs lz4 mate-backgrounds ukui-wallpapers
+  python3-geometry-msgs python3-nav-msgs python3-opencv lz4 mate-backgrounds ukui-wallpapers
   catkin catkin-tools catkin-lint ros-message-generation python3-genmsg python3-gencpp ros-std-msgs ros-geometry-msgs
   libstd-msgs-dev libgeometry-msgs-dev rosbash python3-visualization-msgs cmake make g++)
 if [ "${1:-}" = "--training" ]; then
@@ -65,6 +66,19 @@ if ! ls .venv/lib/python3*/site-packages/onnxruntime/capi/libonnxruntime.so.$ORT
   .venv/bin/pip install -q --disable-pip-version-check "onnxruntime==$ORT_VERSION"
 else
   echo "setup: onnxruntime $ORT_VERSION present in .venv"
+fi
+
+# The latency benchmark's baseline node (`make latency`,
+# scripts/latency/baseline_node.py) runs on Debian's Python, where rospy and
+# python3-opencv live, with the same onnxruntime wheel in a second virtual
+# environment that sees the system's packages (.venv-baseline, git-ignored).
+if ! .venv-baseline/bin/python -c "import onnxruntime, cv2, rospy" >/dev/null 2>&1; then
+  echo "setup: making .venv-baseline (Debian's python3 + onnxruntime==$ORT_VERSION)"
+  rm -rf .venv-baseline
+  /usr/bin/python3 -m venv --system-site-packages .venv-baseline
+  .venv-baseline/bin/pip install -q --disable-pip-version-check "onnxruntime==$ORT_VERSION"
+else
+  echo "setup: .venv-baseline present"
 fi
 
 if ! command -v cargo >/dev/null; then

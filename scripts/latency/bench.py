@@ -1,0 +1,279 @@
+#!/usr/bin/env python3
+"""`make latency`: end-to-end latency of ibvs_node and of a minimal rospy
+baseline (baseline_node.py), in one run, on a master of their own.
+
+For each node and each frame rate it publishes the same camera frame (the
+paper's start view, grabbed once from plant_node) on bebop/image_raw, each
+stamped just before it is sent, and a separate subscriber (this process)
+receives bebop/cmd_vel and the node's answer (ibvs_node's ~state, the
+baseline's ~answer), both carrying the image's stamp; each node publishes
+cmd_vel and then its answer, one pair per frame it answered. End to end is
+the image stamp to the cmd_vel's arrival here. Per stage: ibvs_node's
+latency_* fields; the baseline's own timings. CPU: the node's user + system
+time over the frames' wall time, from /proc.
+
+    bench.py [--frames 300] [--rates 30 60] [--json] [--bin DIR] [--python PY]
+"""
+import argparse
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+
+import genpy.dynamic
+import rospy
+from geometry_msgs.msg import Twist
+from sensor_msgs.msg import Image
+from std_msgs.msg import Float64MultiArray
+
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+STAGES = ["convert", "preprocess", "infer", "decode", "control", "total"]
+BASELINE_STAGES = ["preprocess", "infer", "control", "total"]
+
+
+def free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def cpu_seconds(pid):
+    """User + system seconds of a process (fields 14 and 15 of /proc/PID/stat)."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def percentile(sorted_values, p):
+    if not sorted_values:
+        return float("nan")
+    return sorted_values[round((len(sorted_values) - 1) * p)]
+
+
+def summary_ms(values):
+    v = sorted(values)
+    return {"median": percentile(v, 0.5) * 1e3, "p99": percentile(v, 0.99) * 1e3, "max": percentile(v, 1.0) * 1e3}
+
+
+class Processes:
+    """Child processes, stopped last first with SIGINT (then SIGKILL)."""
+
+    def __init__(self, env, log_dir):
+        self.env, self.log_dir, self.children = env, log_dir, []
+
+    def start(self, name, argv):
+        log = open(os.path.join(self.log_dir, name + ".log"), "w")
+        p = subprocess.Popen(argv, cwd=REPO, env=self.env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        self.children.append((name, p))
+        return p
+
+    def stop(self, p):
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGINT)
+            try:
+                p.wait(5)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+
+    def stop_all(self):
+        for _, p in reversed(self.children):
+            self.stop(p)
+
+
+class Answers:
+    """cmd_vel arrivals and the answers that follow them, in order."""
+
+    def __init__(self, answer_topic, kind):
+        self.lock = threading.Lock()
+        self.cmds, self.answers = [], []
+        self.kind, self.cls = kind, None
+        self.subs = [
+            rospy.Subscriber("/bebop/cmd_vel", Twist, self.on_cmd, tcp_nodelay=True),
+            rospy.Subscriber(answer_topic, rospy.AnyMsg, self.on_answer, tcp_nodelay=True),
+        ]
+
+    def on_cmd(self, _):
+        t = time.time()
+        with self.lock:
+            self.cmds.append(t)
+
+    def on_answer(self, raw):
+        if self.cls is None:
+            header = raw._connection_header
+            if self.kind == "baseline":
+                self.cls = Float64MultiArray
+            else:
+                self.cls = genpy.dynamic.generate_dynamic(header["type"], header["message_definition"])[header["type"]]
+        msg = self.cls()
+        msg.deserialize(raw._buff)
+        if self.kind == "baseline":
+            stamp, stages = msg.data[0], dict(zip(BASELINE_STAGES, msg.data[1:]))
+            status = 0
+        else:
+            # The watchdog's hover (no frame answered in time) is not an
+            # answer to a frame: it is paired with its own cmd_vel and left
+            # out of the figures.
+            if msg.status == 5 and msg.status_text.startswith("no frame answered"):
+                stamp, stages, status = None, None, msg.status
+            else:
+                stamp = msg.header.stamp.to_sec()
+                stages = {s: getattr(msg, "latency_" + s) for s in STAGES}
+                status = msg.status
+            self.desired = list(msg.desired_corners)
+        with self.lock:
+            self.answers.append((stamp, stages, status))
+
+    def take(self):
+        with self.lock:
+            cmds, answers = self.cmds, self.answers
+            self.cmds, self.answers = [], []
+        return cmds, answers
+
+    def close(self):
+        for s in self.subs:
+            s.unregister()
+
+
+def publish(pub, frame, rate, count):
+    period = 1.0 / rate
+    start = time.time()
+    for k in range(count):
+        due = start + k * period
+        time.sleep(max(0.0, due - time.time()))
+        frame.header.stamp = rospy.Time.from_sec(time.time())
+        pub.publish(frame)
+
+
+def measure(pub, frame, answers, pid, rate, frames):
+    publish(pub, frame, rate, 15)  # warm-up, not counted
+    time.sleep(0.5)
+    answers.take()
+    cpu0, wall0 = cpu_seconds(pid), time.time()
+    publish(pub, frame, rate, frames)
+    time.sleep(1.0 / rate)
+    cpu = (cpu_seconds(pid) - cpu0) / (time.time() - wall0)
+    time.sleep(0.5)
+    cmds, got = answers.take()
+    n = min(len(cmds), len(got))
+    end_to_end = [cmds[j] - got[j][0] for j in range(n) if got[j][0] is not None]
+    watchdog = sum(1 for g in got if g[0] is None)
+    got = [g for g in got if g[0] is not None]
+    stages = {s: summary_ms([g[1][s] for g in got]) for s in got[0][1]} if got else {}
+    return {
+        "rate_hz": rate,
+        "published": frames,
+        "answered": len(got),
+        "end_to_end_ms": summary_ms(end_to_end),
+        "stages_ms": stages,
+        "cpu_share": cpu,
+        "watchdog_hovers": watchdog,
+        "statuses": sorted({g[2] for g in got}),
+    }
+
+
+def wait_for(condition, seconds, what):
+    deadline = time.time() + seconds
+    while not condition():
+        if time.time() > deadline:
+            raise RuntimeError(f"timed out waiting for {what}")
+        time.sleep(0.05)
+
+
+def grab_frame(procs, bin_dir):
+    plant = procs.start("plant_node", [os.path.join(bin_dir, "plant_node")])
+    try:
+        frame = rospy.wait_for_message("/bebop/image_raw", Image, timeout=30)
+    finally:
+        procs.stop(plant)
+    frame.header.frame_id = "camera_optical"
+    return frame
+
+
+def run_node(procs, pub, frame, kind, argv, answer_topic, rates, frames, desired=None):
+    node = procs.start(kind, argv)
+    answers = Answers(answer_topic, kind)
+    try:
+        wait_for(lambda: pub.get_num_connections() > 0 or node.poll() is not None, 30, f"{kind} to subscribe")
+        if node.poll() is not None:
+            raise RuntimeError(f"{kind} exited with {node.returncode}; see its log")
+        rows = [measure(pub, frame, answers, node.pid, rate, frames) for rate in rates]
+        return rows, getattr(answers, "desired", desired)
+    finally:
+        answers.close()
+        procs.stop(node)
+
+
+def table(results):
+    lines = [
+        "| node | rate | frames answered | end to end median / p99 / max, ms | CPU, % of a core | per stage median / p99 / max, ms |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name, rows in results.items():
+        for r in rows:
+            e = r["end_to_end_ms"]
+            stages = "; ".join(
+                f"{s} {v['median']:.2f} / {v['p99']:.2f} / {v['max']:.2f}" for s, v in r["stages_ms"].items()
+            )
+            lines.append(
+                f"| {name} | {r['rate_hz']:g} Hz | {r['answered']} of {r['published']} "
+                f"| {e['median']:.2f} / {e['p99']:.2f} / {e['max']:.2f} | {100 * r['cpu_share']:.0f} | {stages} |"
+            )
+    return "\n".join(lines)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--frames", type=int, default=300)
+    parser.add_argument("--rates", type=float, nargs="+", default=[30.0, 60.0])
+    parser.add_argument("--json", action="store_true", help="print the figures as JSON after the table")
+    parser.add_argument("--python", default=sys.executable, help="the interpreter of the baseline node")
+    parser.add_argument("--bin", default=os.path.join(REPO, "bin"), help="where ibvs_node and plant_node are")
+    args = parser.parse_args()
+
+    home = tempfile.mkdtemp(prefix="deep_ibvs_latency_")
+    port = free_port()
+    env = dict(os.environ, ROS_MASTER_URI=f"http://127.0.0.1:{port}", ROS_HOME=home, ROS_LOG_DIR=home, ROS_IP="127.0.0.1")
+    env.pop("ROS_HOSTNAME", None)
+    os.environ.update(ROS_MASTER_URI=env["ROS_MASTER_URI"], ROS_HOME=home, ROS_LOG_DIR=home, ROS_IP="127.0.0.1")
+    procs = Processes(env, home)
+    try:
+        procs.start("rosmaster", ["rosmaster", "--core", "-p", str(port)])
+
+        def master_up():
+            with socket.socket() as s:
+                return s.connect_ex(("127.0.0.1", port)) == 0
+
+        wait_for(master_up, 20, "the master")
+        rospy.init_node("latency_bench", anonymous=True, disable_signals=True)
+        frame = grab_frame(procs, args.bin)
+        pub = rospy.Publisher("/bebop/image_raw", Image, queue_size=1, tcp_nodelay=True)
+        results = {}
+        rows, desired = run_node(
+            procs, pub, frame, "ibvs_node", [os.path.join(args.bin, "ibvs_node")], "/ibvs_node/state",
+            args.rates, args.frames,
+        )
+        results["ibvs_node"] = rows
+        if not desired:
+            raise RuntimeError("ibvs_node published no state: no desired corners for the baseline")
+        baseline = [
+            args.python, os.path.join(REPO, "scripts", "latency", "baseline_node.py"),
+            "--model", os.path.join(REPO, "models", "corners.onnx"), "--desired", *[str(d) for d in desired],
+        ]
+        rows, _ = run_node(procs, pub, frame, "baseline", baseline, "/baseline_node/answer", args.rates, args.frames)
+        results["rospy baseline"] = rows
+    finally:
+        procs.stop_all()
+    print(table(results))
+    if args.json:
+        print(json.dumps(results))
+    print(f"(logs in {home})", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()

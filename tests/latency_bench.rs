@@ -1,0 +1,67 @@
+//! `make latency`'s harness (scripts/latency/bench.py) end to end on a
+//! master of its own, with few frames: both nodes answer, the figures are
+//! there and plausible. Timings are the benchmark's business, not this
+//! test's: it checks that the benchmark measures, not how fast.
+
+use std::path::Path;
+use std::process::Command;
+
+mod common;
+
+#[test]
+fn the_latency_benchmark_measures_ibvs_node_and_the_rospy_baseline() {
+    let repo = common::repo();
+    let python = repo.join(".venv-baseline/bin/python");
+    assert!(
+        python.exists(),
+        "{} missing: scripts/setup.sh makes it",
+        python.display()
+    );
+    let bin = Path::new(env!("CARGO_BIN_EXE_ibvs_node")).parent().unwrap();
+    let out = Command::new(&python)
+        .arg(repo.join("scripts/latency/bench.py"))
+        .args(["--frames", "30", "--rates", "30", "--json", "--bin"])
+        .arg(bin)
+        .current_dir(&repo)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "bench.py failed:\n{stdout}\n{stderr}");
+    // The table, then one JSON line.
+    assert!(stdout.contains("| ibvs_node | 30 Hz |"), "{stdout}");
+    assert!(stdout.contains("| rospy baseline | 30 Hz |"), "{stdout}");
+    let json: serde_json::Value = stdout
+        .lines()
+        .rev()
+        .find_map(|l| serde_json::from_str(l).ok())
+        .unwrap_or_else(|| panic!("no JSON line:\n{stdout}"));
+    for (node, stages) in [
+        (
+            "ibvs_node",
+            &["convert", "preprocess", "infer", "decode", "control", "total"][..],
+        ),
+        ("rospy baseline", &["preprocess", "infer", "control", "total"][..]),
+    ] {
+        let row = &json[node][0];
+        let answered = row["answered"].as_u64().unwrap();
+        assert!(answered >= 27, "{node}: {answered} of 30 frames answered: {row}");
+        let e2e = &row["end_to_end_ms"];
+        let (median, max) = (e2e["median"].as_f64().unwrap(), e2e["max"].as_f64().unwrap());
+        // A command before its image, or one a second late, is a pairing
+        // bug of the harness, whatever the machine.
+        assert!(median > 0.0 && median <= max && max < 1000.0, "{node}: {e2e}");
+        for stage in stages {
+            let s = row["stages_ms"][stage]["median"].as_f64().unwrap_or(f64::NAN);
+            assert!(s >= 0.0 && s < median, "{node} {stage}: {s} ms (end to end {median})");
+        }
+        let cpu = row["cpu_share"].as_f64().unwrap();
+        assert!(cpu > 0.0 && cpu < 2.5, "{node}: CPU {cpu}");
+    }
+    // ibvs_node servoed the start view: its answers are commands.
+    assert!(
+        json["ibvs_node"][0]["statuses"].as_array().unwrap().contains(&0.into()),
+        "{}",
+        json["ibvs_node"][0]
+    );
+}
