@@ -10,6 +10,19 @@ detector: cnn
 model: ""
 intra_threads: 1
 cuda: false
+# The print the CNN aligns and every detection is verified against (PNG or
+# JPEG; empty: the shipped models/target_print.png; `deep_ibvs teach IMAGE
+# --template-out PNG` writes one from an image of the desired view).
+# align_target: align the whole print on the frame after the network (else
+# edge refinement only); second_look: when it does not align, run the
+# network again on four windows of the frame; verify_target: a frame flies
+# only when the print matches where the corners put it (median cell ZNCC >=
+# min_target_score).
+template: ""
+align_target: true
+second_look: true
+verify_target: true
+min_target_score: 0.5
 
 # Gain: constant (the paper's lambda = 0.1) or adaptive (ViSP's).
 gain: constant

@@ -105,3 +105,47 @@ fn the_cnn_reports_aligned_corners_on_a_scene_and_the_reason_when_it_cannot() {
         );
     }
 }
+
+#[test]
+fn the_second_look_finds_prints_the_first_look_missed_and_only_where_they_are() {
+    let photos = photos();
+    let print = deep_ibvs::cli::detect::load_rgb(&deep_ibvs::perception::verify::default_template_path()).unwrap();
+    let camera = deep_ibvs::ibvs::PinholeCamera::paper();
+    let mut once = CnnDetector::load(CnnConfig {
+        second_look: false,
+        ..CnnConfig::default()
+    })
+    .unwrap();
+    let mut twice = CnnDetector::load(CnnConfig::default()).unwrap();
+    let (mut missed, mut found) = (0, 0);
+    for category in [
+        deep_ibvs::dataset::scenes::SceneCategory::Clutter,
+        deep_ibvs::dataset::scenes::SceneCategory::Dark,
+        deep_ibvs::dataset::scenes::SceneCategory::Bright,
+    ] {
+        for i in 0..30 {
+            let s = deep_ibvs::dataset::scenes::scene(&photos, &print, &camera, category, 7000, i).unwrap();
+            let raw = RawImage::rgb8(640, 480, &s.image.data);
+            let first = once.detect_raw(&raw);
+            if matches!(&first, Ok(d) if matches!(d.source, CornerSource::Aligned { .. })) {
+                continue;
+            }
+            missed += 1;
+            if let Ok(d) = twice.detect_raw(&raw) {
+                if let CornerSource::Aligned { .. } = d.source {
+                    let e = (0..4).map(|k| (d.corners[k] - s.corners[k]).norm()).fold(0.0, f64::max);
+                    assert!(e < 3.0, "{category} {i}: the second look aligned {e:.1} px off");
+                    found += 1;
+                }
+            }
+        }
+    }
+    assert!(
+        missed > 0,
+        "the first look missed nothing: the set no longer tests the second look"
+    );
+    assert!(
+        found > 0,
+        "the second look found none of the {missed} prints the first look missed"
+    );
+}

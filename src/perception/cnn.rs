@@ -73,6 +73,10 @@ pub struct CnnConfig {
     /// The print aligned against (`models/target_print.png` by default; a
     /// user's own printed target replaces it).
     pub template: PathBuf,
+    /// When the network's corners are implausible or the print does not
+    /// align from them, run it again on four windows of the frame
+    /// ([`CnnDetector::second_look`]; needs `align`).
+    pub second_look: bool,
     /// Run the network on CUDA (needs the `cuda` cargo feature and a GPU
     /// build of ONNX Runtime at `ORT_DYLIB_PATH`, e.g. from the
     /// onnxruntime-gpu wheel); loading fails rather than silently falling
@@ -92,6 +96,7 @@ impl Default for CnnConfig {
             completion: Some(CompletionConfig::default()),
             align: Some(AlignConfig::default()),
             template: super::verify::default_template_path(),
+            second_look: true,
             cuda: false,
         }
     }
@@ -398,10 +403,17 @@ impl CnnDetector {
     /// sanity checks.
     pub fn detect_raw(&mut self, raw: &RawImage<'_>) -> Result<Detection, DetectError> {
         let mut det = self.infer(raw)?;
-        // Only a plausible coarse detection is worth refining.
-        check(&det, raw.width, raw.height, &self.config.sanity)?;
         if self.aligner.is_some() || self.config.refine.is_some() {
             self.update_gray()?;
+        }
+        // Only a plausible coarse detection is worth refining; an
+        // implausible one may be the network drawn to something else, so
+        // it looks again before the frame is given up.
+        if let Err(e) = check(&det, raw.width, raw.height, &self.config.sanity) {
+            return match self.second_look(raw)? {
+                Some(a) => Ok(aligned_detection(&a)),
+                None => Err(e),
+            };
         }
         match self.align(&det)? {
             Some(Ok(a)) => {
@@ -413,7 +425,12 @@ impl CnnDetector {
                     return Ok(aligned);
                 }
             }
-            Some(Err(e)) => det.source = CornerSource::EdgesAfterAlignFailed(e),
+            Some(Err(e)) => {
+                if let Some(a) = self.second_look(raw)? {
+                    return Ok(aligned_detection(&a));
+                }
+                det.source = CornerSource::EdgesAfterAlignFailed(e)
+            }
             None => {}
         }
         let completed = self.refine(&mut det)?;
@@ -440,6 +457,70 @@ impl CnnDetector {
             }
         }
         Ok(det)
+    }
+}
+
+impl CnnDetector {
+    /// The network once more on each of four overlapping windows of the
+    /// frame (two thirds of its width and height, at its corners), when
+    /// its look at the whole frame gave nothing the print aligns to: among
+    /// look-alike patches, in a dark room or under a hotspot it can pick
+    /// the wrong thing, and a window shows the print larger and with fewer
+    /// distractions. Only an alignment of the print on the whole frame
+    /// counts (the best, by its score); the servo verifies it as any
+    /// other. `None` without an aligner, when disabled, or when no window
+    /// aligns.
+    fn second_look(&mut self, raw: &RawImage<'_>) -> Result<Option<super::align::Alignment>, CnnError> {
+        if self.aligner.is_none() || !self.config.second_look {
+            return Ok(None);
+        }
+        let t = Instant::now();
+        let first = self.times;
+        let (w, h) = (raw.width as usize, raw.height as usize);
+        let (cw, ch) = (w * 2 / 3, h * 2 / 3);
+        if cw < 32 || ch < 32 {
+            return Ok(None);
+        }
+        use opencv::prelude::*;
+        let cv = |e: opencv::Error| CnnError::Preprocess(PreprocessError::from(e));
+        // The full frame in RGB, as the first look converted it (a crop of
+        // any encoding is then a plain copy of rows).
+        let rgb = self.pre.rgb().data_bytes().map_err(cv)?.to_vec();
+        if rgb.len() != w * h * 3 {
+            return Ok(None);
+        }
+        let mut crop = vec![0u8; cw * ch * 3];
+        let mut best: Option<super::align::Alignment> = None;
+        for (x0, y0) in [(0, 0), (w - cw, 0), (0, h - ch), (w - cw, h - ch)] {
+            for (row, out) in crop.chunks_exact_mut(cw * 3).enumerate() {
+                let start = ((y0 + row) * w + x0) * 3;
+                out.copy_from_slice(&rgb[start..start + cw * 3]);
+            }
+            let window = RawImage::rgb8(cw as u32, ch as u32, &crop);
+            let mut det = self.infer(&window)?;
+            if check(&det, window.width, window.height, &self.config.sanity).is_err() {
+                continue;
+            }
+            for p in det.corners.iter_mut() {
+                *p += nalgebra::Vector2::new(x0 as f64, y0 as f64);
+            }
+            let Some(aligner) = &self.aligner else { break };
+            let pyramid = GrayPyramid::new(self.gray_view()?, 4);
+            if let Ok(a) = aligner.align(&pyramid, &det.corners) {
+                if check(&aligned_detection(&a), raw.width, raw.height, &self.config.sanity).is_ok()
+                    && best.map_or(true, |b| a.score > b.score)
+                {
+                    best = Some(a);
+                }
+            }
+        }
+        // The first look's stage times stay those of the frame; the
+        // windows' inference and alignment count as alignment time.
+        self.times = CnnTimes {
+            align_ms: first.align_ms + t.elapsed().as_secs_f64() * 1000.0,
+            ..first
+        };
+        Ok(best)
     }
 }
 

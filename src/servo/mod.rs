@@ -101,6 +101,11 @@ pub struct ServoConfig {
     /// The CNN's direct alignment of the print after the network (see
     /// [`crate::perception::align`]); `None`: edge refinement only.
     pub align: Option<AlignConfig>,
+    /// The CNN looks again at four windows of a frame whose print it could
+    /// not align (see `CnnDetector::second_look`): one frame in 20-40 more
+    /// verified among clutter, dark and bright scenes, at 4 more
+    /// inferences on those frames.
+    pub second_look: bool,
     /// Every detection on a frame is verified against the print (see
     /// [`crate::perception::verify`]); `None` turns the check off.
     pub verify: Option<VerifyConfig>,
@@ -134,6 +139,7 @@ impl ServoConfig {
             min_brightness_spread: 1.0,
             template: crate::perception::verify::default_template_path(),
             align: Some(AlignConfig::default()),
+            second_look: true,
             verify: Some(VerifyConfig::default()),
         }
     }
@@ -310,6 +316,7 @@ pub fn load_detector(config: &ServoConfig) -> Result<BoxedDetector, ServoError> 
                 cuda: config.cuda,
                 completion: config.complete_corners.then(|| completion_for(config, &config.camera)),
                 align: config.align,
+                second_look: config.second_look,
                 template: config.template.clone(),
                 ..CnnConfig::default()
             })

@@ -135,6 +135,9 @@ pub struct ServoParams {
     /// Align the print on the frame after the network (direct alignment
     /// of its whole appearance); false: edge refinement only.
     pub align_target: bool,
+    /// When the print does not align from the network's corners, run the
+    /// network again on four windows of the frame.
+    pub second_look: bool,
     /// Hover when no frame has been answered for this long (wall time), s.
     pub frame_timeout: f64,
     /// Rate of the watchdog, which publishes hover while no frame is
@@ -206,6 +209,7 @@ impl Default for ServoParams {
             template: String::new(),
             min_target_score: VerifyConfig::default().min_score,
             align_target: true,
+            second_look: true,
             frame_timeout: 0.07,
             watchdog_rate: 50.0,
             use_odom: false,
@@ -312,6 +316,7 @@ impl ServoParams {
             verify: self.verify()?,
             template: self.template_path(),
             align: self.align_target.then(crate::perception::align::AlignConfig::default),
+            second_look: self.second_look,
         };
         self.timing()?;
         Ok(config)
@@ -463,6 +468,18 @@ mod tests {
     use super::*;
     use proptest::prelude::*;
     use serde_json::json;
+
+    #[test]
+    fn the_shipped_yaml_names_every_parameter_with_its_default() {
+        let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/config/ibvs.yaml")).unwrap();
+        assert_eq!(ServoParams::from_yaml(&text).unwrap(), ServoParams::default());
+        // Every key of the parameters is written out in the file.
+        let yaml: serde_yaml::Value = serde_yaml::from_str(&text).unwrap();
+        let defaults = serde_json::to_value(ServoParams::default()).unwrap();
+        for key in defaults.as_object().unwrap().keys() {
+            assert!(yaml.get(key.as_str()).is_some(), "config/ibvs.yaml lacks {key}");
+        }
+    }
 
     #[test]
     fn defaults_are_the_papers_setup() {
