@@ -37,6 +37,10 @@ pub struct BenchArgs {
     /// print (edge refinement instead), in the same run.
     #[arg(long)]
     pub without_alignment: bool,
+    /// Also time the first model without the second look (the network
+    /// again on four windows of a frame whose print did not align).
+    #[arg(long)]
+    pub without_second_look: bool,
 }
 
 fn quantile(v: &mut [f64], q: f64) -> f64 {
@@ -70,20 +74,24 @@ pub fn main(args: &BenchArgs, stdout: &mut dyn Write) -> Result<(), String> {
     writeln!(stdout, "| model | input | stage | median | p99 |").map_err(w)?;
     writeln!(stdout, "|---|---|---|---|---|").map_err(w)?;
     let mut totals = Vec::new();
-    // (model, with completion, with alignment)
-    let mut runs: Vec<(PathBuf, bool, bool)> = models.iter().map(|m| (m.clone(), true, true)).collect();
+    // (model, with completion, with alignment, with the second look)
+    let mut runs: Vec<(PathBuf, bool, bool, bool)> = models.iter().map(|m| (m.clone(), true, true, true)).collect();
     if args.without_completion {
-        runs.insert(1, (models[0].clone(), false, true));
+        runs.insert(1, (models[0].clone(), false, true, true));
     }
     if args.without_alignment {
-        runs.insert(1, (models[0].clone(), true, false));
+        runs.insert(1, (models[0].clone(), true, false, false));
     }
-    for (path, completion, align) in &runs {
+    if args.without_second_look {
+        runs.insert(1, (models[0].clone(), true, true, false));
+    }
+    for (path, completion, align, second_look) in &runs {
         let mut det = CnnDetector::load(CnnConfig {
             model: path.clone(),
             intra_threads: args.threads,
             completion: completion.then(CompletionConfig::default),
             align: if *align { CnnConfig::default().align } else { None },
+            second_look: *second_look,
             ..CnnConfig::default()
         })
         .map_err(|e| e.to_string())?;
@@ -128,10 +136,11 @@ pub fn main(args: &BenchArgs, stdout: &mut dyn Write) -> Result<(), String> {
         let name = path
             .file_name()
             .map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().to_string());
-        let name = match (completion, align) {
-            (true, true) => name,
-            (false, _) => format!("{name} without completion"),
-            (true, false) => format!("{name} without alignment"),
+        let name = match (completion, align, second_look) {
+            (true, true, true) => name,
+            (false, _, _) => format!("{name} without completion"),
+            (true, false, _) => format!("{name} without alignment"),
+            (true, true, false) => format!("{name} without the second look"),
         };
         for (k, stage) in names.iter().enumerate() {
             let med = quantile(&mut stages[k], 0.5);
