@@ -6,7 +6,7 @@
 //! catkin_lint, rosmsg, rosrun, roslaunch, rostopic, rospack.
 //!
 //! The workspace's `src/deep_ibvs` is a folder of links to this checkout
-//! (everything but .git, .target, bin, .venv and out), and cargo's target
+//! (everything but .git, .target, bin, .venv, .venv-baseline and out), and cargo's target
 //! dir is the checkout's .target with the dev profile: cargo then finds the
 //! nodes built by `cargo test` and rebuilds nothing, while catkin does all
 //! of its own work (configure, message generation, install) from scratch.
@@ -31,7 +31,7 @@ fn workspace(home: &Path, name: &str) -> PathBuf {
     for entry in std::fs::read_dir(&repo).unwrap() {
         let entry = entry.unwrap();
         let file_name = entry.file_name();
-        if [".git", ".target", "bin", ".venv", "out"]
+        if [".git", ".target", "bin", ".venv", ".venv-baseline", "out"]
             .iter()
             .any(|s| file_name == *s)
         {

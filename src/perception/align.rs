@@ -688,7 +688,9 @@ impl PrintAligner {
             let (g, b) = (gain, bias);
             (gain, bias) = fit(&|_| (g, b), *sigma, None);
         }
-        if gain.is_nan() || gain <= 0.05 {
+        // A dark room at 15 % brightness still fits a gain of 0.05 and
+        // aligns; below 0.02 the frame barely follows the print at all.
+        if gain.is_nan() || gain <= 0.02 {
             return Err(AlignError::NoContrast(gain));
         }
         // Per cell, under the global fit's weights; a cell that cannot be
