@@ -490,27 +490,29 @@ impl CnnDetector {
             return Ok(None);
         }
         let mut crop = vec![0u8; cw * ch * 3];
-        let mut best: Option<super::align::Alignment> = None;
+        let mut starts = Vec::new();
         for (x0, y0) in [(0, 0), (w - cw, 0), (0, h - ch), (w - cw, h - ch)] {
             for (row, out) in crop.chunks_exact_mut(cw * 3).enumerate() {
                 let start = ((y0 + row) * w + x0) * 3;
                 out.copy_from_slice(&rgb[start..start + cw * 3]);
             }
             let window = RawImage::rgb8(cw as u32, ch as u32, &crop);
-            let mut det = self.infer(&window)?;
-            if check(&det, window.width, window.height, &self.config.sanity).is_err() {
-                continue;
+            let det = self.infer(&window)?;
+            if check(&det, window.width, window.height, &self.config.sanity).is_ok() {
+                starts.push(det.corners.map(|p| p + nalgebra::Vector2::new(x0 as f64, y0 as f64)));
             }
-            for p in det.corners.iter_mut() {
-                *p += nalgebra::Vector2::new(x0 as f64, y0 as f64);
-            }
-            let Some(aligner) = &self.aligner else { break };
+        }
+        // One pyramid of the whole frame for every window's start.
+        let mut best: Option<super::align::Alignment> = None;
+        if let (Some(aligner), false) = (&self.aligner, starts.is_empty()) {
             let pyramid = GrayPyramid::new(self.gray_view()?, 4);
-            if let Ok(a) = aligner.align(&pyramid, &det.corners) {
-                if check(&aligned_detection(&a), raw.width, raw.height, &self.config.sanity).is_ok()
-                    && best.map_or(true, |b| a.score > b.score)
-                {
-                    best = Some(a);
+            for start in &starts {
+                if let Ok(a) = aligner.align(&pyramid, start) {
+                    if check(&aligned_detection(&a), raw.width, raw.height, &self.config.sanity).is_ok()
+                        && best.map_or(true, |b| a.score > b.score)
+                    {
+                        best = Some(a);
+                    }
                 }
             }
         }
