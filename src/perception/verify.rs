@@ -419,6 +419,16 @@ impl PrintTemplate {
         self.verdict(raw, corners, self.score(raw, corners))
     }
 
+    /// [`PrintTemplate::check_exact`] and [`PrintTemplate::interior_score`]
+    /// from one sampling of the frame (every aligned frame needs both).
+    pub fn check_exact_and_interior(&self, raw: &RawImage<'_>, corners: &Corners) -> (Verdict, f64) {
+        let (score, interior) = match self.sample(raw, corners, &[0.25, 0.75]) {
+            Some((h, frame)) => (self.cell_score(&h, &frame, 0), self.cell_score(&h, &frame, 1)),
+            None => (0.0, 0.0),
+        };
+        (self.verdict(raw, corners, score), interior)
+    }
+
     fn verdict(&self, raw: &RawImage<'_>, corners: &Corners, score: f64) -> Verdict {
         // The turns only matter for a score that passes on its own (a
         // failing one is not checked against them: NaN).

@@ -544,8 +544,7 @@ impl ServoCore {
         // Corners from the print's aligned homography are its best
         // explanation of the frame: they pass as they are, or not at all.
         if let CornerSource::Aligned { .. } = det.source {
-            let verdict = template.check_exact(raw, &det.corners);
-            let interior = template.interior_score(raw, &det.corners);
+            let (verdict, interior) = template.check_exact_and_interior(raw, &det.corners);
             return if verdict.passes() && interior >= INTERIOR_MIN_SCORE {
                 Ok(det)
             } else if verdict.passes() {
