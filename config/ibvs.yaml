@@ -15,12 +15,16 @@ cuda: false
 # --template-out PNG` writes one from an image of the desired view).
 # align_target: align the whole print on the frame after the network (else
 # edge refinement only); second_look: when it does not align, run the
-# network again on four windows of the frame; verify_target: a frame flies
+# network again on four windows of the frame; track_print: align the print
+# from the last flown frame's corners first, and run the network only when
+# that fails (most frames of a flight cost no inference); verify_target: a
+# frame flies
 # only when the print matches where the corners put it (median cell ZNCC >=
 # min_target_score).
 template: ""
 align_target: true
 second_look: true
+track_print: true
 verify_target: true
 min_target_score: 0.5
 

@@ -31,17 +31,31 @@ fn the_latency_benchmark_measures_ibvs_node_and_the_rospy_baseline() {
     // The table, then one JSON line.
     assert!(stdout.contains("| ibvs_node | 30 Hz |"), "{stdout}");
     assert!(stdout.contains("| rospy baseline | 30 Hz |"), "{stdout}");
+    assert!(
+        stdout.contains("| ibvs_node, network every frame | 30 Hz |"),
+        "{stdout}"
+    );
     let json: serde_json::Value = stdout
         .lines()
         .rev()
         .find_map(|l| serde_json::from_str(l).ok())
         .unwrap_or_else(|| panic!("no JSON line:\n{stdout}"));
+    let node_stages = &[
+        "convert",
+        "preprocess",
+        "infer",
+        "decode",
+        "control",
+        "total",
+        "receive",
+    ][..];
     for (node, stages) in [
+        ("ibvs_node", node_stages),
+        ("ibvs_node, network every frame", node_stages),
         (
-            "ibvs_node",
-            &["convert", "preprocess", "infer", "decode", "control", "total"][..],
+            "rospy baseline",
+            &["preprocess", "infer", "control", "total", "receive"][..],
         ),
-        ("rospy baseline", &["preprocess", "infer", "control", "total"][..]),
     ] {
         let row = &json[node][0];
         let answered = row["answered"].as_u64().unwrap();
@@ -58,6 +72,12 @@ fn the_latency_benchmark_measures_ibvs_node_and_the_rospy_baseline() {
         let cpu = row["cpu_share"].as_f64().unwrap();
         assert!(cpu > 0.0 && cpu < 2.5, "{node}: CPU {cpu}");
     }
+    // The same view frame after frame: ibvs_node tracks the print and
+    // runs no network on most of them; with tracking off it runs it on
+    // every one.
+    let infer = |node: &str| json[node][0]["stages_ms"]["infer"]["median"].as_f64().unwrap();
+    assert_eq!(infer("ibvs_node"), 0.0, "{}", json["ibvs_node"][0]);
+    assert!(infer("ibvs_node, network every frame") > 0.0);
     // ibvs_node servoed the start view: its answers are commands.
     assert!(
         json["ibvs_node"][0]["statuses"].as_array().unwrap().contains(&0.into()),

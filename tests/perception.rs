@@ -27,9 +27,14 @@ fn load(model: PathBuf) -> Result<CnnDetector, CnnError> {
 }
 
 fn goal_view(world: WorldKind) -> (RgbImage, [nalgebra::Point2<f64>; 4]) {
+    view_from(0.0, world)
+}
+
+/// The view from the goal moved `dx` m along the wall.
+fn view_from(dx: f64, world: WorldKind) -> (RgbImage, [nalgebra::Point2<f64>; 4]) {
     let cam = PinholeCamera::paper();
     let body = Isometry3::from_parts(
-        Translation3::new(0.0, -0.8, 1.0),
+        Translation3::new(dx, -0.8, 1.0),
         UnitQuaternion::from_euler_angles(0.0, 0.0, std::f64::consts::FRAC_PI_2),
     );
     let w_t_c = body * CameraMount::default().body_from_camera();
@@ -220,4 +225,57 @@ fn cuda_without_the_feature_is_a_clear_error_not_a_silent_cpu_fallback() {
     .err()
     .expect("loading with cuda must fail without the feature");
     assert!(err.to_string().contains("`cuda` feature"), "{err}");
+}
+
+#[test]
+fn a_flight_is_tracked_without_the_network_and_a_lost_print_brings_it_back() {
+    let mut det = load(default_model_path()).unwrap();
+    let error = |a: &[nalgebra::Point2<f64>; 4], b: &[nalgebra::Point2<f64>; 4]| {
+        (0..4).map(|i| (a[i] - b[i]).norm()).fold(0.0, f64::max)
+    };
+    // 1 cm per frame along the wall: the print moves about 6 px a frame.
+    for k in 0..6 {
+        let (img, truth) = view_from(-0.03 + 0.01 * k as f64, WorldKind::Ideal);
+        let d = det.detect(&Frame::rgb(k as f64, &img)).unwrap();
+        assert!(
+            error(&d.corners, &truth) < 0.5,
+            "frame {k}: {:?} vs {truth:?}",
+            d.corners
+        );
+        if k == 0 {
+            assert!(
+                !det.times.tracked && det.times.infer_ms > 0.0,
+                "the first frame runs the network"
+            );
+        } else {
+            assert!(det.times.tracked, "frame {k} is tracked");
+            assert_eq!(det.times.infer_ms, 0.0, "frame {k} runs no inference");
+        }
+    }
+    // The print gone: tracking fails and the network looks; the next
+    // frame has nothing to track from.
+    let blank = RgbImage {
+        width: 640,
+        height: 480,
+        data: vec![128; 640 * 480 * 3],
+    };
+    let _ = det.detect(&Frame::rgb(6.0, &blank));
+    assert!(!det.times.tracked && det.times.infer_ms > 0.0);
+    let (img, truth) = goal_view(WorldKind::Ideal);
+    let d = det.detect(&Frame::rgb(7.0, &img)).unwrap();
+    assert!(!det.times.tracked && error(&d.corners, &truth) < 0.5);
+    assert!(det.detect(&Frame::rgb(8.0, &img)).is_ok() && det.times.tracked);
+    // `forget` drops the track; with tracking off there is none.
+    det.forget();
+    det.detect(&Frame::rgb(9.0, &img)).unwrap();
+    assert!(!det.times.tracked);
+    let mut untracked = CnnDetector::load(CnnConfig {
+        track: false,
+        ..CnnConfig::default()
+    })
+    .unwrap();
+    for k in 0..2 {
+        untracked.detect(&Frame::rgb(k as f64, &img)).unwrap();
+        assert!(!untracked.times.tracked && untracked.times.infer_ms > 0.0);
+    }
 }

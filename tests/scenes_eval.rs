@@ -113,6 +113,7 @@ fn the_second_look_finds_prints_the_first_look_missed_and_only_where_they_are() 
     let camera = deep_ibvs::ibvs::PinholeCamera::paper();
     let mut once = CnnDetector::load(CnnConfig {
         second_look: false,
+        track: false,
         ..CnnConfig::default()
     })
     .unwrap();

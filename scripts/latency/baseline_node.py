@@ -56,6 +56,8 @@ class Baseline:
 
     def on_image(self, msg):
         t0 = time.perf_counter()
+        # The image's transport: its stamp (wall time) to this callback.
+        receive = time.time() - msg.header.stamp.to_sec()
         frame = np.frombuffer(msg.data, np.uint8).reshape(msg.height, msg.width, 3)
         small = cv2.resize(frame, (self.in_w, self.in_h), interpolation=cv2.INTER_AREA)
         ycc = cv2.cvtColor(small, cv2.COLOR_RGB2YCrCb)
@@ -77,7 +79,7 @@ class Baseline:
         cmd.linear.x, cmd.linear.y, cmd.linear.z, cmd.angular.z = (float(b) for b in body)
         t3 = time.perf_counter()
         self.cmd.publish(cmd)
-        self.answer.publish(Float64MultiArray(data=[msg.header.stamp.to_sec(), t1 - t0, t2 - t1, t3 - t2, time.perf_counter() - t0]))
+        self.answer.publish(Float64MultiArray(data=[msg.header.stamp.to_sec(), t1 - t0, t2 - t1, t3 - t2, time.perf_counter() - t0, receive]))
 
 
 def main():

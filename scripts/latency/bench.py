@@ -33,7 +33,7 @@ from std_msgs.msg import Float64MultiArray
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 STAGES = ["convert", "preprocess", "infer", "decode", "control", "total"]
-BASELINE_STAGES = ["preprocess", "infer", "control", "total"]
+BASELINE_STAGES = ["preprocess", "infer", "control", "total", "receive"]
 
 
 def free_port():
@@ -124,6 +124,8 @@ class Answers:
             else:
                 stamp = msg.header.stamp.to_sec()
                 stages = {s: getattr(msg, "latency_" + s) for s in STAGES}
+                # The image's transport: its stamp to the callback's entry.
+                stages["receive"] = msg.image_age
                 status = msg.status
             self.desired = list(msg.desired_corners)
         with self.lock:
@@ -259,6 +261,14 @@ def main():
             args.rates, args.frames,
         )
         results["ibvs_node"] = rows
+        # The same node with every frame through the network (no tracking
+        # of the print from one frame to the next): what a frame costs when
+        # the print is first found, or found again.
+        rows, _ = run_node(
+            procs, pub, frame, "ibvs_node", [os.path.join(args.bin, "ibvs_node"), "_track_print:=false"],
+            "/ibvs_node/state", args.rates, args.frames,
+        )
+        results["ibvs_node, network every frame"] = rows
         if not desired:
             raise RuntimeError("ibvs_node published no state: no desired corners for the baseline")
         baseline = [

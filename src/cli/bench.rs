@@ -92,6 +92,8 @@ pub fn main(args: &BenchArgs, stdout: &mut dyn Write) -> Result<(), String> {
             completion: completion.then(CompletionConfig::default),
             align: if *align { CnnConfig::default().align } else { None },
             second_look: *second_look,
+            // Independent frames: nothing to track from one to the next.
+            track: false,
             ..CnnConfig::default()
         })
         .map_err(|e| e.to_string())?;
@@ -105,6 +107,7 @@ pub fn main(args: &BenchArgs, stdout: &mut dyn Write) -> Result<(), String> {
             "decode+check",
             "align",
             "refine+complete",
+            "unattributed",
             "total",
         ];
         let mut stages: Vec<Vec<f64>> = vec![Vec::new(); names.len()];
@@ -127,8 +130,12 @@ pub fn main(args: &BenchArgs, stdout: &mut dyn Write) -> Result<(), String> {
                 s.decode_ms,
                 s.align_ms,
                 s.refine_ms,
+                0.0,
                 total,
             ];
+            let mut v = v;
+            let attributed: f64 = v[..v.len() - 2].iter().sum();
+            v[v.len() - 2] = total - attributed;
             for (k, x) in v.iter().enumerate() {
                 stages[k].push(*x);
             }

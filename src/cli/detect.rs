@@ -81,6 +81,8 @@ pub fn main(args: &DetectArgs, stdout: &mut dyn Write) -> Result<(), String> {
             CnnDetector::load(CnnConfig {
                 model: args.model.clone().unwrap_or_else(default_model_path),
                 intra_threads: args.threads,
+                // Independent frames: nothing to track from one to the next.
+                track: false,
                 ..CnnConfig::default()
             })
             .map_err(|e| e.to_string())?,

@@ -165,6 +165,8 @@ pub fn main(args: &EvalArgs, stdout: &mut dyn Write) -> Result<(), String> {
                     } else {
                         CnnConfig::default().align
                     },
+                    // Independent frames: nothing to track from one to the next.
+                    track: false,
                     ..CnnConfig::default()
                 })
                 .map_err(|e| e.to_string())?,

@@ -115,6 +115,8 @@ fn detect(args: &TeachArgs, path: &Path) -> Result<(Detection, u32, u32), String
         ImageDetector::Cnn => {
             let mut cnn = CnnDetector::load(CnnConfig {
                 model: args.model.clone().unwrap_or_else(default_model_path),
+                // Independent frames: nothing to track from one to the next.
+                track: false,
                 ..CnnConfig::default()
             })
             .map_err(|e| e.to_string())?;

@@ -100,6 +100,11 @@ pub struct AlignConfig {
     pub min_zncc: f64,
     /// ... over at least this share of its pixels.
     pub min_inlier_share: f64,
+    /// Align a blurred frame with the print blurred as much (the variant
+    /// that correlates best with the frame where the print is, chosen per
+    /// level): the sharp print against a blurred frame pulls the corners
+    /// inward, a pixel or more.
+    pub match_blur: bool,
 }
 
 impl Default for AlignConfig {
@@ -121,6 +126,7 @@ impl Default for AlignConfig {
             bright_clip: 253,
             min_zncc: 0.5,
             min_inlier_share: 0.6,
+            match_blur: true,
         }
     }
 }
@@ -153,6 +159,38 @@ struct TemplateLevel {
     q: Vec<[f64; 2]>,
     t: Vec<f64>,
     sd: Vec<[f64; 8]>,
+    /// Which of the [`PHOTO_CELLS`] each driving pixel's light is fitted in.
+    cell: Vec<u8>,
+}
+
+/// Weighted sums of a photometric fit `frame = gain * print + bias`.
+#[derive(Debug, Clone, Copy, Default)]
+struct LightSums {
+    w: f64,
+    t: f64,
+    i: f64,
+    tt: f64,
+    ti: f64,
+}
+
+impl LightSums {
+    fn add(&mut self, w: f64, t: f64, i: f64) {
+        self.w += w;
+        self.t += w * t;
+        self.i += w * i;
+        self.tt += w * t * t;
+        self.ti += w * t * i;
+    }
+
+    /// (gain, bias), or NaNs with too little weight or no contrast.
+    fn solve(&self) -> (f64, f64) {
+        let var = self.tt * self.w - self.t * self.t;
+        if self.w < 16.0 || var.abs() < 1e-9 {
+            return (f64::NAN, f64::NAN);
+        }
+        let gain = (self.ti * self.w - self.t * self.i) / var;
+        (gain, (self.i - gain * self.t) / self.w)
+    }
 }
 
 /// The print prepared for alignment at several resolutions.
@@ -161,7 +199,81 @@ pub struct PrintAligner {
     /// Height over width of the print.
     aspect: f64,
     levels: Vec<TemplateLevel>,
+    /// Per level, the print blurred by each of [`BLUR_SIGMAS`] (those that
+    /// leave enough of its inside to align on).
+    blurred: Vec<Vec<TemplateLevel>>,
+    /// Per level, the brightness of the sharp print and of each blurred
+    /// one at the sharp level's driving pixels: what the blur is chosen by.
+    blur_probes: Vec<Vec<Vec<f64>>>,
     config: AlignConfig,
+}
+
+/// Gaussian blurs (template pixels) of the print's variants.
+const BLUR_SIGMAS: [f64; 4] = [1.0, 2.0, 3.5, 5.5];
+
+/// A blurred variant replaces the sharp print only when it correlates
+/// this much better with the frame.
+const BLUR_MARGIN: f64 = 0.01;
+
+/// Separable Gaussian blur of a `w` x `h` grid, edges clamped.
+fn gaussian_blur(src: &[f64], w: usize, h: usize, sigma: f64) -> Vec<f64> {
+    let r = (3.0 * sigma).ceil() as isize;
+    let kernel: Vec<f64> = (-r..=r)
+        .map(|k| (-(k * k) as f64 / (2.0 * sigma * sigma)).exp())
+        .collect();
+    let norm: f64 = kernel.iter().sum();
+    let kernel: Vec<f64> = kernel.iter().map(|k| k / norm).collect();
+    let rows = blur_pass(src, w, h, &kernel, true);
+    blur_pass(&rows, w, h, &kernel, false)
+}
+
+/// One 1-D pass of [`gaussian_blur`], along rows (`horizontal`) or columns.
+fn blur_pass(src: &[f64], w: usize, h: usize, kernel: &[f64], horizontal: bool) -> Vec<f64> {
+    let r = (kernel.len() / 2) as isize;
+    let mut out = vec![0.0; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            out[y * w + x] = kernel
+                .iter()
+                .enumerate()
+                .map(|(i, k)| {
+                    let d = i as isize - r;
+                    let at = if horizontal {
+                        y * w + (x as isize + d).clamp(0, w as isize - 1) as usize
+                    } else {
+                        (y as isize + d).clamp(0, h as isize - 1) as usize * w + x
+                    };
+                    k * src[at]
+                })
+                .sum();
+        }
+    }
+    out
+}
+
+/// Zero-mean normalized cross-correlation of the pairs where `b` is
+/// finite; NaN with too few or a flat side.
+fn zncc_where_seen(a: &[f64], b: &[f64]) -> f64 {
+    let (mut n, mut sa, mut sb) = (0.0, 0.0, 0.0);
+    for (x, y) in a.iter().zip(b).filter(|(_, y)| y.is_finite()) {
+        n += 1.0;
+        sa += x;
+        sb += y;
+    }
+    if n < 32.0 {
+        return f64::NAN;
+    }
+    let (ma, mb) = (sa / n, sb / n);
+    let (mut saa, mut sbb, mut sab) = (0.0, 0.0, 0.0);
+    for (x, y) in a.iter().zip(b).filter(|(_, y)| y.is_finite()) {
+        saa += (x - ma) * (x - ma);
+        sbb += (y - mb) * (y - mb);
+        sab += (x - ma) * (y - mb);
+    }
+    if saa <= 0.0 || sbb <= 0.0 {
+        return f64::NAN;
+    }
+    sab / (saa * sbb).sqrt()
 }
 
 /// Luma (ITU-R BT.601, as OpenCV's RGB2GRAY) of an RGB8 pixel.
@@ -391,11 +503,40 @@ impl PrintAligner {
         }
         let gray: Vec<f64> = rgb.chunks_exact(3).map(luma).collect();
         let aspect = h as f64 / w as f64;
-        let mut levels = Vec::new();
+        let (mut levels, mut blurred, mut blur_probes) = (Vec::new(), Vec::new(), Vec::new());
         for tw in template_widths(&config) {
             let th = ((tw as f64 * aspect).round() as usize).max(4);
             let t = area_resample(&gray, w, h, tw, th);
-            levels.push(Self::level(tw, th, aspect, t, config.max_pixels));
+            let sharp = Self::level(tw, th, aspect, t.clone(), config.max_pixels, 1);
+            // The driving pixels' grid indices, where each variant is probed.
+            let at: Vec<usize> = sharp
+                .q
+                .iter()
+                .map(|q| {
+                    let i = ((q[0] + 1.0) / 2.0 * tw as f64 - 0.5).round() as usize;
+                    let j = ((q[1] / aspect + 1.0) / 2.0 * th as f64 - 0.5).round() as usize;
+                    j.min(th - 1) * tw + i.min(tw - 1)
+                })
+                .collect();
+            let mut probes = vec![at.iter().map(|&k| t[k]).collect::<Vec<f64>>()];
+            let mut variants = Vec::new();
+            if config.match_blur {
+                // A variant whose inside is too small to drive the update
+                // (a blur that wide on a template that small) is left out.
+                for sigma in BLUR_SIGMAS {
+                    let b = gaussian_blur(&t, tw, th, sigma);
+                    let margin = (2.0 * sigma).ceil() as usize;
+                    let probe = at.iter().map(|&k| b[k]).collect();
+                    let variant = Self::level(tw, th, aspect, b, config.max_pixels, margin);
+                    if variant.q.len() >= 64 {
+                        probes.push(probe);
+                        variants.push(variant);
+                    }
+                }
+            }
+            levels.push(sharp);
+            blurred.push(variants);
+            blur_probes.push(probes);
         }
         let spread = {
             let finest = levels.last().map_or(&[][..], |l: &TemplateLevel| &l.all_t[..]);
@@ -408,7 +549,13 @@ impl PrintAligner {
                 "the print is too plain to align (brightness spread under 10 grey levels)".into(),
             ));
         }
-        Ok(Self { aspect, levels, config })
+        Ok(Self {
+            aspect,
+            levels,
+            blurred,
+            blur_probes,
+            config,
+        })
     }
 
     /// Loads a PNG or JPEG of the print.
@@ -426,7 +573,10 @@ impl PrintAligner {
         &self.config
     }
 
-    fn level(tw: usize, th: usize, aspect: f64, t: Vec<f64>, max_pixels: usize) -> TemplateLevel {
+    /// The print at one resolution; the driving pixels keep `margin`
+    /// pixels from its outline (a blurred print's outline mixes with a
+    /// wall the template does not know).
+    fn level(tw: usize, th: usize, aspect: f64, t: Vec<f64>, max_pixels: usize, margin: usize) -> TemplateLevel {
         let q_of = |i: usize, j: usize| {
             [
                 (i as f64 + 0.5) / tw as f64 * 2.0 - 1.0,
@@ -436,8 +586,9 @@ impl PrintAligner {
         // d(pixel)/d(q): the same across and down, since th/tw = aspect.
         let (sx, sy) = (tw as f64 / 2.0, th as f64 / (2.0 * aspect));
         let mut candidates: Vec<(f64, usize, usize, [f64; 2])> = Vec::new();
-        for j in 1..th - 1 {
-            for i in 1..tw - 1 {
+        let m = margin.max(1);
+        for j in m..th.saturating_sub(m) {
+            for i in m..tw.saturating_sub(m) {
                 let gx = (t[j * tw + i + 1] - t[j * tw + i - 1]) / 2.0 * sx;
                 let gy = (t[(j + 1) * tw + i] - t[(j - 1) * tw + i]) / 2.0 * sy;
                 let g2 = gx * gx + gy * gy;
@@ -453,10 +604,13 @@ impl PrintAligner {
         candidates.truncate((max_pixels * 2).min(candidates.len()));
         candidates.sort_by_key(|c| (c.2, c.1));
         let stride = candidates.len().div_ceil(max_pixels).max(1);
-        let (mut q, mut tv, mut sd) = (Vec::new(), Vec::new(), Vec::new());
+        let (mut q, mut tv, mut sd, mut cell) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for (_, i, j, [gx, gy]) in candidates.into_iter().step_by(stride) {
             let [x, y] = q_of(i, j);
             q.push([x, y]);
+            let cx = (((x + 1.0) / 2.0 * PHOTO_CELLS.0 as f64) as usize).min(PHOTO_CELLS.0 - 1);
+            let cy = (((y / aspect + 1.0) / 2.0 * PHOTO_CELLS.1 as f64) as usize).min(PHOTO_CELLS.1 - 1);
+            cell.push((cy * PHOTO_CELLS.0 + cx) as u8);
             tv.push(t[j * tw + i]);
             sd.push([
                 gx * x,
@@ -480,6 +634,7 @@ impl PrintAligner {
             q,
             t: tv,
             sd,
+            cell,
         }
     }
 
@@ -535,48 +690,29 @@ impl PrintAligner {
             schedule.insert(0, fine + 1);
         }
         let mut iterations = 0;
-        for &level in &schedule {
-            let template = &self.levels[self.nearest_level(across / (1usize << level) as f64)];
+        for (n, &level) in schedule.iter().enumerate() {
             let (inv_s, off) = (1.0 / (1usize << level) as f64, to_level(0.0, level));
             let scale = Matrix3::new(inv_s, 0.0, off, 0.0, inv_s, off, 0.0, 0.0, 1.0);
-            let mut sigma = f64::INFINITY;
-            // The best estimate of this level by the residuals' mean
-            // absolute value: a step that makes it clearly worse (on a
-            // blurred frame the inverse-compositional step can drift, one
-            // side of the print stretching by a pixel each iteration) is
-            // undone and the level ends.
-            let mut best: Option<(f64, Matrix3<f64>)> = None;
-            for k in 0..cfg.max_iterations {
-                iterations += 1;
-                // Huber while the scale of the residuals is still that of
-                // the start's misalignment, then Tukey, which gives an
-                // occluder no weight at all.
-                let robust = if k < 2 { Robust::Huber } else { Robust::Tukey };
-                let hl = scale * h;
-                let (dp, cost) = self.iteration(frame, level, template, &hl, robust, &mut sigma)?;
-                match best {
-                    Some((c, previous)) if k >= 3 && cost > c * 1.02 => {
-                        h = previous;
-                        break;
-                    }
-                    Some((c, _)) if cost >= c => {}
-                    _ => best = Some((cost, h)),
-                }
-                let inv = warp_matrix(&dp).try_inverse().ok_or(AlignError::Singular)?;
-                let before = self.corners_of(&h).ok_or(AlignError::Collapsed)?;
-                h *= inv;
-                let after = self.corners_of(&h).ok_or(AlignError::Collapsed)?;
-                if !is_convex(&after) {
-                    return Err(AlignError::Collapsed);
-                }
-                let moved = (0..4).map(|i| (after[i] - start[i]).norm()).fold(0.0, f64::max);
-                if moved > max_shift {
-                    return Err(AlignError::Diverged(moved));
-                }
-                let change = (0..4).map(|i| (after[i] - before[i]).norm()).fold(0.0, f64::max);
-                if change / ((1usize << level) as f64) < cfg.tolerance_px {
+            let k = self.nearest_level(across / (1usize << level) as f64);
+            // The blur is judged only where the print already sits (a
+            // blurred print correlates better with a misplaced start than
+            // the sharp one does): the first level starts sharp, a later
+            // one from the estimate of the level before; after a pass, a
+            // print blurred differently that explains the frame better
+            // runs the level again, at most twice.
+            let mut variant = if n == 0 {
+                0
+            } else {
+                self.blur_variant(frame, level, k, &(scale * h))
+            };
+            for _pass in 0..3 {
+                let template = self.variant(k, variant);
+                iterations += self.align_level(frame, level, template, &scale, &mut h, start, max_shift)?;
+                let next = self.blur_variant(frame, level, k, &(scale * h));
+                if next == variant {
                     break;
                 }
+                variant = next;
             }
         }
         let corners = self.corners_of(&h).ok_or(AlignError::Collapsed)?;
@@ -603,6 +739,102 @@ impl PrintAligner {
             iterations,
             moved_px,
         })
+    }
+
+    /// The print at template level `k`: sharp (variant 0) or blurred
+    /// (`blurred[k][variant - 1]`).
+    fn variant(&self, k: usize, variant: usize) -> &TemplateLevel {
+        match variant {
+            0 => &self.levels[k],
+            v => &self.blurred[k][v - 1],
+        }
+    }
+
+    /// Which variant of the print at template level `k` correlates best
+    /// with the frame where `hl` (the warp into pyramid level `level`)
+    /// puts it; a blurred one must beat the sharper ones by
+    /// [`BLUR_MARGIN`].
+    fn blur_variant(&self, frame: &GrayPyramid<'_>, level: usize, k: usize, hl: &Matrix3<f64>) -> usize {
+        if self.blurred[k].is_empty() {
+            return 0;
+        }
+        let values: Vec<f64> = self.levels[k]
+            .q
+            .iter()
+            .map(|q| {
+                project(hl, *q)
+                    .and_then(|(x, y)| frame.sample(level, x, y))
+                    .unwrap_or(f64::NAN)
+            })
+            .collect();
+        let scores: Vec<f64> = self.blur_probes[k]
+            .iter()
+            .map(|p| zncc_where_seen(p, &values))
+            .collect();
+        let mut best = 0;
+        for (j, s) in scores.iter().enumerate().skip(1) {
+            if *s > scores[best] + BLUR_MARGIN || (scores[best].is_nan() && s.is_finite()) {
+                best = j;
+            }
+        }
+        best
+    }
+
+    /// Gauss-Newton on one pyramid level, updating `h`; the iterations
+    /// run.
+    #[allow(clippy::too_many_arguments)]
+    fn align_level(
+        &self,
+        frame: &GrayPyramid<'_>,
+        level: usize,
+        template: &TemplateLevel,
+        scale: &Matrix3<f64>,
+        h: &mut Matrix3<f64>,
+        start: &Corners,
+        max_shift: f64,
+    ) -> Result<usize, AlignError> {
+        let cfg = &self.config;
+        let mut iterations = 0;
+        let mut sigma = f64::INFINITY;
+        // The best estimate of this level by the residuals' mean absolute
+        // value: a step that makes it clearly worse (on a blurred frame the
+        // inverse-compositional step can drift, one side of the print
+        // stretching by a pixel each iteration) is undone and the level
+        // ends.
+        let mut best: Option<(f64, Matrix3<f64>)> = None;
+        for k in 0..cfg.max_iterations {
+            iterations += 1;
+            // Huber while the scale of the residuals is still that of the
+            // start's misalignment, then Tukey, which gives an occluder no
+            // weight at all.
+            let robust = if k < 2 { Robust::Huber } else { Robust::Tukey };
+            let hl = scale * *h;
+            let (dp, cost) = self.iteration(frame, level, template, &hl, robust, &mut sigma)?;
+            match best {
+                Some((c, previous)) if k >= 3 && cost > c * 1.02 => {
+                    *h = previous;
+                    break;
+                }
+                Some((c, _)) if cost >= c => {}
+                _ => best = Some((cost, *h)),
+            }
+            let inv = warp_matrix(&dp).try_inverse().ok_or(AlignError::Singular)?;
+            let before = self.corners_of(h).ok_or(AlignError::Collapsed)?;
+            *h *= inv;
+            let after = self.corners_of(h).ok_or(AlignError::Collapsed)?;
+            if !is_convex(&after) {
+                return Err(AlignError::Collapsed);
+            }
+            let moved = (0..4).map(|i| (after[i] - start[i]).norm()).fold(0.0, f64::max);
+            if moved > max_shift {
+                return Err(AlignError::Diverged(moved));
+            }
+            let change = (0..4).map(|i| (after[i] - before[i]).norm()).fold(0.0, f64::max);
+            if change / ((1usize << level) as f64) < cfg.tolerance_px {
+                break;
+            }
+        }
+        Ok(iterations)
     }
 
     /// One Gauss-Newton step: the frame sampled at the driving pixels, the
@@ -648,61 +880,47 @@ impl PrintAligner {
             }
             robust.weight((v - bias) / gain - template.t[k], sigma)
         };
-        // The print's 4 x 3 cells: the light is fitted per cell (a lamp's
-        // glow over one corner, a window on one side), not only globally.
-        let aspect = self.aspect;
-        let cell_of = |k: usize| -> usize {
-            let [x, y] = template.q[k];
-            let cx = (((x + 1.0) / 2.0 * PHOTO_CELLS.0 as f64) as usize).min(PHOTO_CELLS.0 - 1);
-            let cy = (((y / aspect + 1.0) / 2.0 * PHOTO_CELLS.1 as f64) as usize).min(PHOTO_CELLS.1 - 1);
-            cy * PHOTO_CELLS.0 + cx
-        };
-        let fit = |params: &dyn Fn(usize) -> (f64, f64), sigma: f64, cell: Option<usize>| -> (f64, f64) {
-            let (mut sw, mut st, mut si, mut stt, mut sti) = (0.0, 0.0, 0.0, 0.0, 0.0);
-            for k in 0..n {
-                if cell.is_some_and(|c| cell_of(k) != c) {
-                    continue;
-                }
-                let (gain, bias) = params(k);
-                let w = weight_of(k, gain, bias, sigma);
-                if w > 0.0 {
-                    let (t, i) = (template.t[k], values[k]);
-                    sw += w;
-                    st += w * t;
-                    si += w * i;
-                    stt += w * t * t;
-                    sti += w * t * i;
-                }
-            }
-            let var = stt * sw - st * st;
-            if sw < 16.0 || var.abs() < 1e-9 {
-                return (f64::NAN, f64::NAN);
-            }
-            let gain = (sti * sw - st * si) / var;
-            (gain, (si - gain * st) / sw)
-        };
         // Plain least squares first, then once more under the weights of
         // its residuals (an occluder must not bias the gain).
-        let (mut gain, mut bias) = fit(&|_| (1.0, 0.0), f64::INFINITY, None);
+        let fit_global = |gain: f64, bias: f64, sigma: f64| -> (f64, f64) {
+            let mut sums = LightSums::default();
+            for k in 0..n {
+                let w = weight_of(k, gain, bias, sigma);
+                if w > 0.0 {
+                    sums.add(w, template.t[k], values[k]);
+                }
+            }
+            sums.solve()
+        };
+        let (mut gain, mut bias) = fit_global(1.0, 0.0, f64::INFINITY);
         if sigma.is_finite() && gain.is_finite() && gain > 0.0 {
-            let (g, b) = (gain, bias);
-            (gain, bias) = fit(&|_| (g, b), *sigma, None);
+            (gain, bias) = fit_global(gain, bias, *sigma);
         }
         // A dark room at 15 % brightness still fits a gain of 0.05 and
         // aligns; below 0.02 the frame barely follows the print at all.
         if gain.is_nan() || gain <= 0.02 {
             return Err(AlignError::NoContrast(gain));
         }
-        // Per cell, under the global fit's weights; a cell that cannot be
-        // fitted (too few pixels seen, no contrast) keeps the global light.
+        // The print's 4 x 3 cells: the light is fitted per cell (a lamp's
+        // glow over one corner, a window on one side), not only globally,
+        // under the global fit's weights, all cells in one pass; a cell
+        // that cannot be fitted (too few pixels seen, no contrast) keeps the
+        // global light.
+        let mut cell_sums = [LightSums::default(); PHOTO_CELLS.0 * PHOTO_CELLS.1];
+        for k in 0..n {
+            let w = weight_of(k, gain, bias, *sigma);
+            if w > 0.0 {
+                cell_sums[template.cell[k] as usize].add(w, template.t[k], values[k]);
+            }
+        }
         let mut cells = [(gain, bias); PHOTO_CELLS.0 * PHOTO_CELLS.1];
-        for (c, cell) in cells.iter_mut().enumerate() {
-            let (g, b) = fit(&|_| (gain, bias), *sigma, Some(c));
+        for (cell, sums) in cells.iter_mut().zip(&cell_sums) {
+            let (g, b) = sums.solve();
             if g.is_finite() && g > 0.2 * gain && g < 5.0 * gain {
                 *cell = (g, b);
             }
         }
-        let light = |k: usize| cells[cell_of(k)];
+        let light = |k: usize| cells[template.cell[k] as usize];
         let residual = |k: usize| {
             let (g, b) = light(k);
             (values[k] - b) / g - template.t[k]
@@ -956,5 +1174,60 @@ mod tests {
         assert!(PrintAligner::from_rgb(p.width, p.height, &p.data, bad).is_err());
         let flat = vec![128u8; 64 * 64 * 3];
         assert!(PrintAligner::from_rgb(64, 64, &flat, AlignConfig::default()).is_err());
+    }
+
+    /// A print `half_w` px half-wide on a plain wall, box-blurred twice
+    /// with `radius`, aligned from 2 px off by `aligner`: the worst corner
+    /// error over a few positions and walls.
+    fn blurred_error(aligner: &PrintAligner, half_w: f64, radius: usize) -> f64 {
+        let mut worst: f64 = 0.0;
+        for seed in 0..3u64 {
+            let truth = quad(
+                320.0 + seed as f64 * 3.1,
+                240.0 - seed as f64 * 2.3,
+                half_w,
+                half_w * 0.04,
+            );
+            let mut img = wall([60 + 40 * seed as u8, 140, 120]);
+            warp_onto(&mut img, &print(), &truth, 4, 1.0);
+            crate::dataset::augment::box_blur(&mut img, radius);
+            crate::dataset::augment::box_blur(&mut img, radius);
+            let g = gray(&img);
+            let view = GrayView {
+                width: 640,
+                height: 480,
+                data: &g,
+            };
+            let a = aligner
+                .align(&GrayPyramid::new(view, 4), &perturbed(&truth, 2.0, seed))
+                .unwrap_or_else(|e| panic!("half width {half_w}, blur {radius}: {e}"));
+            worst = worst.max(max_error(&a.corners, &truth));
+        }
+        worst
+    }
+
+    #[test]
+    fn a_blurred_print_is_aligned_with_a_blurred_print_not_pulled_inward() {
+        let p = print();
+        let sharp_only = PrintAligner::from_rgb(
+            p.width,
+            p.height,
+            &p.data,
+            AlignConfig {
+                match_blur: false,
+                ..AlignConfig::default()
+            },
+        )
+        .unwrap();
+        let matched = aligner();
+        // Box radius 6 twice: a Gaussian of about 5 px.
+        let before = blurred_error(&sharp_only, 100.0, 6);
+        assert!(before > 4.0, "the sharp print alone is pulled inward: {before:.2} px");
+        for (half_w, radius) in [(60.0, 4), (100.0, 6), (150.0, 6), (100.0, 2)] {
+            let e = blurred_error(&matched, half_w, radius);
+            assert!(e < 1.3, "half width {half_w}, blur {radius}: {e:.2} px");
+        }
+        // A sharp frame keeps the sharp print's precision.
+        assert!(blurred_error(&matched, 100.0, 0) < 0.15);
     }
 }

@@ -7,6 +7,8 @@ use std::sync::OnceLock;
 use std::time::Instant;
 
 use nalgebra::Point2;
+
+use crate::ibvs::Corners;
 use ort::session::builder::GraphOptimizationLevel;
 use ort::session::Session;
 use ort::value::TensorRef;
@@ -77,6 +79,13 @@ pub struct CnnConfig {
     /// align from them, run it again on four windows of the frame
     /// ([`CnnDetector::second_look`]; needs `align`).
     pub second_look: bool,
+    /// Align the print from the last frame's aligned corners first, and
+    /// run the network only when that fails (needs `align`): between two
+    /// frames at 30 Hz the print moves a few pixels, well inside the
+    /// alignment's reach, and the alignment's own checks and the servo's
+    /// verification judge a tracked frame exactly as a detected one. The
+    /// prior is dropped on any failure and by [`CornerDetector::forget`].
+    pub track: bool,
     /// Run the network on CUDA (needs the `cuda` cargo feature and a GPU
     /// build of ONNX Runtime at `ORT_DYLIB_PATH`, e.g. from the
     /// onnxruntime-gpu wheel); loading fails rather than silently falling
@@ -97,6 +106,7 @@ impl Default for CnnConfig {
             align: Some(AlignConfig::default()),
             template: super::verify::default_template_path(),
             second_look: true,
+            track: true,
             cuda: false,
         }
     }
@@ -163,6 +173,8 @@ pub struct CnnTimes {
     pub decode_ms: f64,
     pub refine_ms: f64,
     pub align_ms: f64,
+    /// The frame's print was tracked from the last frame's (no inference).
+    pub tracked: bool,
 }
 
 /// The CNN detector.
@@ -173,6 +185,8 @@ pub struct CnnDetector {
     pre: Preprocessor,
     gray: opencv::core::Mat,
     aligner: Option<PrintAligner>,
+    /// The last frame's aligned corners, where tracking starts from.
+    prior: Option<Corners>,
     /// Stage times of the last call.
     pub times: CnnTimes,
     /// The architecture named in the model's metadata.
@@ -267,6 +281,7 @@ impl CnnDetector {
             pre: Preprocessor::new(),
             gray: opencv::core::Mat::default(),
             aligner,
+            prior: None,
             times: CnnTimes::default(),
             arch,
         })
@@ -332,13 +347,7 @@ impl CnnDetector {
     }
 
     fn gray_view(&self) -> Result<GrayView<'_>, CnnError> {
-        use opencv::prelude::*;
-        let cv = |e: opencv::Error| CnnError::Preprocess(PreprocessError::from(e));
-        Ok(GrayView {
-            width: self.gray.cols() as usize,
-            height: self.gray.rows() as usize,
-            data: self.gray.data_bytes().map_err(cv)?,
-        })
+        gray_view_of(&self.gray)
     }
 
     /// Refines corners on the full-resolution frame of the last inference;
@@ -395,13 +404,51 @@ impl CnnDetector {
                 result = Ok(b);
             }
         }
-        self.times.align_ms = t.elapsed().as_secs_f64() * 1000.0;
+        self.times.align_ms += t.elapsed().as_secs_f64() * 1000.0;
         Ok(Some(result))
+    }
+
+    /// The print tracked from the last frame's aligned corners, else
+    /// inference, alignment (else refinement and completion) and the
+    /// sanity checks.
+    pub fn detect_raw(&mut self, raw: &RawImage<'_>) -> Result<Detection, DetectError> {
+        self.times = CnnTimes::default();
+        if let Some(prior) = self.prior.take().filter(|_| self.config.track) {
+            if let Some(a) = self.track(raw, &prior)? {
+                self.prior = Some(a.corners);
+                return Ok(aligned_detection(&a));
+            }
+        }
+        let result = self.detect_untracked(raw);
+        self.prior = match &result {
+            Ok(det) if matches!(det.source, CornerSource::Aligned { .. }) => Some(det.corners),
+            _ => None,
+        };
+        result
+    }
+
+    /// The print aligned from `prior` on this frame, if it aligns and the
+    /// result is plausible.
+    fn track(&mut self, raw: &RawImage<'_>, prior: &Corners) -> Result<Option<super::align::Alignment>, DetectError> {
+        let Some(aligner) = &self.aligner else { return Ok(None) };
+        let t = Instant::now();
+        Preprocessor::to_gray(raw, &mut self.gray).map_err(CnnError::Preprocess)?;
+        self.times.preprocess.convert_ms = t.elapsed().as_secs_f64() * 1000.0;
+        let t = Instant::now();
+        let view = gray_view_of(&self.gray)?;
+        let result = aligner.align(&GrayPyramid::new(view, 4), prior);
+        self.times.align_ms = t.elapsed().as_secs_f64() * 1000.0;
+        let tracked = result
+            .ok()
+            .filter(|a| check(&aligned_detection(a), raw.width, raw.height, &self.config.sanity).is_ok());
+        self.times.tracked = tracked.is_some();
+        Ok(tracked)
     }
 
     /// Inference, alignment (else refinement and completion) and the
     /// sanity checks.
-    pub fn detect_raw(&mut self, raw: &RawImage<'_>) -> Result<Detection, DetectError> {
+    fn detect_untracked(&mut self, raw: &RawImage<'_>) -> Result<Detection, DetectError> {
+        // A failed tracking attempt's time stays in `align_ms`.
         let mut det = self.infer(raw)?;
         if self.aligner.is_some() || self.config.refine.is_some() {
             self.update_gray()?;
@@ -526,6 +573,17 @@ impl CnnDetector {
     }
 }
 
+/// A gray Mat as the alignment's view of it.
+fn gray_view_of(gray: &opencv::core::Mat) -> Result<GrayView<'_>, CnnError> {
+    use opencv::prelude::*;
+    let cv = |e: opencv::Error| CnnError::Preprocess(PreprocessError::from(e));
+    Ok(GrayView {
+        width: gray.cols() as usize,
+        height: gray.rows() as usize,
+        data: gray.data_bytes().map_err(cv)?,
+    })
+}
+
 /// The detection of an alignment. Every corner comes from the whole
 /// print's homography, not from what the network saw at that corner: a
 /// hidden corner is as sure as the others (the law then keeps all four,
@@ -548,8 +606,11 @@ impl CornerDetector for CnnDetector {
 
     fn detect(&mut self, frame: &Frame<'_>) -> Result<Detection, DetectError> {
         let image = frame.image.ok_or(DetectError::NoImage)?;
-        self.times = CnnTimes::default();
         self.detect_raw(&image)
+    }
+
+    fn forget(&mut self) {
+        self.prior = None;
     }
 
     fn times(&self) -> DetectTimes {

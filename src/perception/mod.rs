@@ -162,4 +162,8 @@ pub trait CornerDetector {
     /// New intrinsics (from camera_info): detectors whose geometry depends
     /// on them (the CNN's corner completion) follow.
     fn set_camera(&mut self, _camera: &PinholeCamera) {}
+    /// Drops what the detector carries from one frame to the next (the
+    /// CNN's tracked print): the servo calls it on every frame it did not
+    /// fly on, so a rejected detection is never the start of the next.
+    fn forget(&mut self) {}
 }

@@ -225,11 +225,37 @@ impl Preprocessor {
 
     /// Converts a raw frame to an owned RGB8 Mat.
     pub fn to_rgb(raw: &RawImage<'_>, dst: &mut Mat) -> Result<(), PreprocessError> {
+        let src = Self::borrow(raw)?;
+        match raw.encoding {
+            Encoding::Rgb8 => src.copy_to(dst)?,
+            Encoding::Bgr8 => imgproc::cvt_color(&src, dst, imgproc::COLOR_BGR2RGB, 0)?,
+            Encoding::Rgba8 => imgproc::cvt_color(&src, dst, imgproc::COLOR_RGBA2RGB, 0)?,
+            Encoding::Bgra8 => imgproc::cvt_color(&src, dst, imgproc::COLOR_BGRA2RGB, 0)?,
+            Encoding::Mono8 => imgproc::cvt_color(&src, dst, imgproc::COLOR_GRAY2RGB, 0)?,
+        }
+        Ok(())
+    }
+
+    /// Converts a raw frame straight to an owned 8-bit gray Mat (the
+    /// luma of [`Preprocessor::to_rgb`]'s result, without the RGB copy).
+    pub fn to_gray(raw: &RawImage<'_>, dst: &mut Mat) -> Result<(), PreprocessError> {
+        let src = Self::borrow(raw)?;
+        match raw.encoding {
+            Encoding::Rgb8 => imgproc::cvt_color(&src, dst, imgproc::COLOR_RGB2GRAY, 0)?,
+            Encoding::Bgr8 => imgproc::cvt_color(&src, dst, imgproc::COLOR_BGR2GRAY, 0)?,
+            Encoding::Rgba8 => imgproc::cvt_color(&src, dst, imgproc::COLOR_RGBA2GRAY, 0)?,
+            Encoding::Bgra8 => imgproc::cvt_color(&src, dst, imgproc::COLOR_BGRA2GRAY, 0)?,
+            Encoding::Mono8 => src.copy_to(dst)?,
+        }
+        Ok(())
+    }
+
+    /// The raw frame as a Mat over its own bytes, after validation.
+    fn borrow<'a>(raw: &RawImage<'a>) -> Result<opencv::boxed_ref::BoxedRef<'a, Mat>, PreprocessError> {
         raw.validate()?;
         // SAFETY: `validate` checked that `data` holds exactly `height` rows
-        // of `step` bytes, each at least a full row. The Mat borrows the
-        // slice only inside this function, and OpenCV reads it as an input
-        // and never writes to it.
+        // of `step` bytes, each at least a full row. The returned Mat borrows
+        // the slice for its lifetime, and OpenCV only reads it as an input.
         let src = unsafe {
             Mat::new_rows_cols_with_data_unsafe(
                 raw.height as i32,
@@ -239,14 +265,7 @@ impl Preprocessor {
                 raw.step,
             )?
         };
-        match raw.encoding {
-            Encoding::Rgb8 => src.copy_to(dst)?,
-            Encoding::Bgr8 => imgproc::cvt_color(&src, dst, imgproc::COLOR_BGR2RGB, 0)?,
-            Encoding::Rgba8 => imgproc::cvt_color(&src, dst, imgproc::COLOR_RGBA2RGB, 0)?,
-            Encoding::Bgra8 => imgproc::cvt_color(&src, dst, imgproc::COLOR_BGRA2RGB, 0)?,
-            Encoding::Mono8 => imgproc::cvt_color(&src, dst, imgproc::COLOR_GRAY2RGB, 0)?,
-        }
-        Ok(())
+        Ok(opencv::boxed_ref::BoxedRef::from(src))
     }
 
     /// Runs the whole pipeline; the result is in `self.tensor`

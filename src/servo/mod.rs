@@ -106,6 +106,11 @@ pub struct ServoConfig {
     /// verified among clutter, dark and bright scenes, at 4 more
     /// inferences on those frames.
     pub second_look: bool,
+    /// The CNN aligns the print from the last flown frame's corners first,
+    /// and runs the network only when that fails (see
+    /// `CnnConfig::track`): most frames of a flight then cost an alignment
+    /// and no inference.
+    pub track_print: bool,
     /// Every detection on a frame is verified against the print (see
     /// [`crate::perception::verify`]); `None` turns the check off.
     pub verify: Option<VerifyConfig>,
@@ -140,6 +145,7 @@ impl ServoConfig {
             template: crate::perception::verify::default_template_path(),
             align: Some(AlignConfig::default()),
             second_look: true,
+            track_print: true,
             verify: Some(VerifyConfig::default()),
         }
     }
@@ -317,6 +323,7 @@ pub fn load_detector(config: &ServoConfig) -> Result<BoxedDetector, ServoError> 
                 completion: config.complete_corners.then(|| completion_for(config, &config.camera)),
                 align: config.align,
                 second_look: config.second_look,
+                track: config.track_print,
                 template: config.template.clone(),
                 ..CnnConfig::default()
             })
@@ -455,6 +462,9 @@ impl ServoCore {
         let start = Instant::now();
         let stamp_went_back = self.last_stamp.is_some_and(|last| frame.stamp < last);
         self.last_stamp = Some(frame.stamp);
+        if stamp_went_back {
+            self.detector.forget();
+        }
         let mut latency = StageLatency::default();
         let detection = self.detect(frame, &mut latency);
         let checked =
@@ -467,6 +477,8 @@ impl ServoCore {
                 step
             }
             Err(e) => {
+                // What was not flown on must not start the next frame.
+                self.detector.forget();
                 let status = match e {
                     DetectError::BadImage(_) | DetectError::NoImage => ServoStatus::BadImage,
                     _ => ServoStatus::TargetLost,
@@ -484,6 +496,7 @@ impl ServoCore {
     /// frame's checks, the detector and the verification, without the
     /// tracker (for evaluating perception on independent frames).
     pub fn perceive(&mut self, frame: &Frame<'_>) -> Result<Detection, DetectError> {
+        self.detector.forget();
         let mut latency = StageLatency::default();
         let det = self.detect(frame, &mut latency)?;
         self.verify(frame, det)

@@ -138,6 +138,9 @@ pub struct ServoParams {
     /// When the print does not align from the network's corners, run the
     /// network again on four windows of the frame.
     pub second_look: bool,
+    /// Align the print from the last flown frame's corners first and run
+    /// the network only when that fails.
+    pub track_print: bool,
     /// Hover when no frame has been answered for this long (wall time), s.
     pub frame_timeout: f64,
     /// Rate of the watchdog, which publishes hover while no frame is
@@ -210,6 +213,7 @@ impl Default for ServoParams {
             min_target_score: VerifyConfig::default().min_score,
             align_target: true,
             second_look: true,
+            track_print: true,
             frame_timeout: 0.07,
             watchdog_rate: 50.0,
             use_odom: false,
@@ -317,6 +321,7 @@ impl ServoParams {
             template: self.template_path(),
             align: self.align_target.then(crate::perception::align::AlignConfig::default),
             second_look: self.second_look,
+            track_print: self.track_print,
         };
         self.timing()?;
         Ok(config)

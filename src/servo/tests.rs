@@ -441,3 +441,48 @@ mod untrusted {
         }
     }
 }
+
+/// Fixed aligned corners, counting the servo's calls to `forget`.
+struct Forgetful(Corners, std::sync::Arc<std::sync::atomic::AtomicUsize>);
+
+impl CornerDetector for Forgetful {
+    fn name(&self) -> &str {
+        "forgetful"
+    }
+    fn detect(&mut self, _: &Frame<'_>) -> Result<Detection, DetectError> {
+        Ok(Detection {
+            corners: self.0,
+            confidence: [1.0; 4],
+            source: crate::perception::CornerSource::Aligned {
+                score: 0.97,
+                inlier_share: 0.9,
+            },
+        })
+    }
+    fn forget(&mut self) {
+        self.1.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+    }
+}
+
+#[test]
+fn a_frame_not_flown_on_is_never_the_start_of_the_next() {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    let forgotten = std::sync::Arc::new(AtomicUsize::new(0));
+    let detector = Forgetful(goal_truth().corners, forgotten.clone());
+    let mut servo = ServoCore::with_detector(ServoConfig::paper(), Box::new(detector)).unwrap();
+    let img = rendered(Pose4::paper_goal());
+    assert!(step_on(&mut servo, &img, 1.0).status.is_servoing());
+    assert!(step_on(&mut servo, &img, 2.0).status.is_servoing());
+    assert_eq!(forgotten.load(Ordering::SeqCst), 0, "verified frames keep the track");
+    // The same corners where the print is not: not flown on, forgotten.
+    let wall = RgbImage {
+        width: 640,
+        height: 480,
+        data: (0..640usize * 480 * 3).map(|i| ((i * 7919) % 251) as u8).collect(),
+    };
+    assert_eq!(step_on(&mut servo, &wall, 3.0).status, ServoStatus::TargetLost);
+    assert_eq!(forgotten.load(Ordering::SeqCst), 1);
+    // A bag played again (the stamp goes back) starts afresh.
+    assert!(step_on(&mut servo, &img, 0.5).status.is_servoing());
+    assert_eq!(forgotten.load(Ordering::SeqCst), 2);
+}
