@@ -205,6 +205,9 @@ pub struct PrintAligner {
     /// Per level, the brightness of the sharp print and of each blurred
     /// one at the sharp level's driving pixels: what the blur is chosen by.
     blur_probes: Vec<Vec<Vec<f64>>>,
+    /// Per level, the sharpness of the sharp print and of each variant in
+    /// `blurred` (see [`crate::perception::verify::sharpness`]).
+    sharpness: Vec<Vec<f64>>,
     config: AlignConfig,
 }
 
@@ -216,7 +219,7 @@ const BLUR_SIGMAS: [f64; 4] = [1.0, 2.0, 3.5, 5.5];
 const BLUR_MARGIN: f64 = 0.01;
 
 /// Separable Gaussian blur of a `w` x `h` grid, edges clamped.
-fn gaussian_blur(src: &[f64], w: usize, h: usize, sigma: f64) -> Vec<f64> {
+pub(crate) fn gaussian_blur(src: &[f64], w: usize, h: usize, sigma: f64) -> Vec<f64> {
     let r = (3.0 * sigma).ceil() as isize;
     let kernel: Vec<f64> = (-r..=r)
         .map(|k| (-(k * k) as f64 / (2.0 * sigma * sigma)).exp())
@@ -503,7 +506,8 @@ impl PrintAligner {
         }
         let gray: Vec<f64> = rgb.chunks_exact(3).map(luma).collect();
         let aspect = h as f64 / w as f64;
-        let (mut levels, mut blurred, mut blur_probes) = (Vec::new(), Vec::new(), Vec::new());
+        let (mut levels, mut blurred, mut blur_probes, mut sharpness) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for tw in template_widths(&config) {
             let th = ((tw as f64 * aspect).round() as usize).max(4);
             let t = area_resample(&gray, w, h, tw, th);
@@ -534,6 +538,12 @@ impl PrintAligner {
                     }
                 }
             }
+            sharpness.push(
+                std::iter::once(&sharp)
+                    .chain(&variants)
+                    .map(|l| crate::perception::verify::sharpness(&l.all_t, tw))
+                    .collect(),
+            );
             levels.push(sharp);
             blurred.push(variants);
             blur_probes.push(probes);
@@ -554,6 +564,7 @@ impl PrintAligner {
             levels,
             blurred,
             blur_probes,
+            sharpness,
             config,
         })
     }
@@ -723,7 +734,12 @@ impl PrintAligner {
         while level + 1 < frame.levels() && across / (1usize << level) as f64 > SCORE_WIDTH * 1.25 {
             level += 1;
         }
-        let template = &self.levels[self.nearest_level(across / (1usize << level) as f64)];
+        // Judged against the print blurred as much as the frame is there,
+        // by the frame's own sharpness (not by the score, which a blurred
+        // print raises on anything smooth: the servo's verification reads
+        // the blur the same way).
+        let k = self.nearest_level(across / (1usize << level) as f64);
+        let template = self.variant(k, self.sharpness_variant(frame, &h, k, level));
         let (score, inlier_share) = self.final_score(frame, &h, template, level);
         if score.is_nan() || score < cfg.min_zncc || inlier_share.is_nan() || inlier_share < cfg.min_inlier_share {
             return Err(AlignError::PoorMatch {
@@ -778,6 +794,33 @@ impl PrintAligner {
             }
         }
         best
+    }
+
+    /// The variant of the print at template level `k` whose
+    /// [`crate::perception::verify::sharpness`] is nearest the frame's
+    /// where `h` puts the print (pyramid level `level`).
+    fn sharpness_variant(&self, frame: &GrayPyramid<'_>, h: &Matrix3<f64>, k: usize, level: usize) -> usize {
+        let template = &self.levels[k];
+        let s = (1usize << level) as f64;
+        let off = to_level(0.0, level);
+        let values: Vec<f64> = template
+            .all_q
+            .iter()
+            .map(|q| {
+                project(h, *q)
+                    .and_then(|(x, y)| frame.sample(level, x / s + off, y / s + off))
+                    .unwrap_or(f64::NAN)
+            })
+            .collect();
+        let seen = crate::perception::verify::sharpness(&values, template.width);
+        let mut nearest = (0, f64::INFINITY);
+        for (j, v) in self.sharpness[k].iter().enumerate() {
+            let distance = (v / seen).ln().abs();
+            if distance < nearest.1 {
+                nearest = (j, distance);
+            }
+        }
+        nearest.0
     }
 
     /// Gauss-Newton on one pyramid level, updating `h`; the iterations

@@ -69,6 +69,14 @@ pub struct PrintTemplate {
     width: usize,
     height: usize,
     gray: Vec<f64>,
+    /// The samples of the print blurred by each of [`BLUR_SAMPLES`]: a
+    /// blurred frame is compared with a print blurred as much (only where
+    /// the alignment placed the corners, see
+    /// [`PrintTemplate::check_exact_and_interior`]).
+    blurred: Vec<Vec<f64>>,
+    /// [`sharpness`] of the sharp print's samples, then of each blurred
+    /// variant's.
+    sharpness: Vec<f64>,
     config: VerifyConfig,
     /// Cells whose print has texture enough to correlate.
     cells: Vec<Cell>,
@@ -118,6 +126,39 @@ fn brightness_at(raw: &RawImage<'_>, x: f64, y: f64) -> Option<f64> {
     let top = px(x0, y0) * (1.0 - fx) + px(x1, y0) * fx;
     let bottom = px(x0, y1) * (1.0 - fx) + px(x1, y1) * fx;
     Some(top * (1.0 - fy) + bottom * fy)
+}
+
+/// Gaussian blurs, in the template's samples, of the print's variants.
+const BLUR_SAMPLES: [f64; 4] = [0.5, 1.0, 1.5, 2.5];
+
+/// A verdict against a blurred print needs at least this inside score ...
+const BLURRED_MIN_INTERIOR: f64 = 0.6;
+
+/// ... and this lead of its score over the best turn.
+const BLURRED_MIN_LEAD: f64 = 0.25;
+
+/// How sharp a grid of samples is, whatever its gain: the mean absolute
+/// difference of neighbouring samples over their standard deviation (both
+/// over the finite samples). Blur lowers it; brightness and contrast do
+/// not change it.
+pub(crate) fn sharpness(values: &[f64], width: usize) -> f64 {
+    let (mut diff, mut pairs) = (0.0, 0.0);
+    for (k, v) in values.iter().enumerate().filter(|(_, v)| v.is_finite()) {
+        for n in [k + 1, k + width] {
+            if (n != k + 1 || n % width != 0) && n < values.len() && values[n].is_finite() {
+                diff += (v - values[n]).abs();
+                pairs += 1.0;
+            }
+        }
+    }
+    let seen: Vec<f64> = values.iter().copied().filter(|v| v.is_finite()).collect();
+    let n = seen.len() as f64;
+    let mean = seen.iter().sum::<f64>() / n;
+    let std = (seen.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / n).sqrt();
+    if pairs == 0.0 || std.is_nan() || std <= 0.0 {
+        return f64::NAN;
+    }
+    diff / pairs / std
 }
 
 /// A verdict needs at least this many cells seen: the median of a few
@@ -192,10 +233,20 @@ impl PrintTemplate {
                 gray[ty * tw + tx] = sum / n;
             }
         }
+        let blurred = BLUR_SAMPLES
+            .iter()
+            .map(|sigma| crate::perception::align::gaussian_blur(&gray, tw, th, *sigma))
+            .collect();
+        let sharpness = std::iter::once(&gray)
+            .chain(&blurred)
+            .map(|v: &Vec<f64>| sharpness(v, tw))
+            .collect();
         let mut template = Self {
             width: tw,
             height: th,
             gray,
+            blurred,
+            sharpness,
             config,
             cells: Vec::new(),
         };
@@ -258,10 +309,12 @@ impl PrintTemplate {
         self.score_sampled(raw, corners, &[0.25, 0.75])
     }
 
-    /// [`PrintTemplate::score`] with one sample per grid point: enough to
-    /// tell a turned print, at a quarter of the cost.
-    fn quick_score(&self, raw: &RawImage<'_>, corners: &Corners) -> f64 {
-        self.score_sampled(raw, corners, &[0.5])
+    /// [`PrintTemplate::score`] against the print's samples `print`, with
+    /// one sample per grid point: enough to tell a turned print, at a
+    /// quarter of the cost.
+    fn quick_score_against(&self, print: &[f64], raw: &RawImage<'_>, corners: &Corners) -> f64 {
+        self.sample(raw, corners, &[0.5])
+            .map_or(0.0, |(h, frame)| self.cell_score_against(print, &h, &frame, 0))
     }
 
     /// Each grid sample averages the frame at `sub` x `sub` points of its
@@ -342,9 +395,15 @@ impl PrintTemplate {
         self.cell_score(h, frame, 0)
     }
 
+    fn cell_score(&self, h: &Matrix3<f64>, frame: &[f64], ring: usize) -> f64 {
+        self.cell_score_against(&self.gray, h, frame, ring)
+    }
+
     /// [`PrintTemplate::median_cell_score`] without the outermost `ring`
     /// samples on each side.
-    fn cell_score(&self, h: &Matrix3<f64>, frame: &[f64], ring: usize) -> f64 {
+    /// [`PrintTemplate::cell_score`] against the print's samples `print`
+    /// (sharp or blurred).
+    fn cell_score_against(&self, print: &[f64], h: &Matrix3<f64>, frame: &[f64], ring: usize) -> f64 {
         let inside = |x: usize, y: usize| x >= ring && y >= ring && x + ring < self.width && y + ring < self.height;
         let mut scores: Vec<f64> = self
             .cells
@@ -360,7 +419,7 @@ impl PrintTemplate {
                         cell_samples += 1;
                         let f = frame[y * self.width + x];
                         if f.is_finite() {
-                            a.push(self.gray[y * self.width + x]);
+                            a.push(print[y * self.width + x]);
                             b.push(f);
                         }
                     }
@@ -421,20 +480,68 @@ impl PrintTemplate {
 
     /// [`PrintTemplate::check_exact`] and [`PrintTemplate::interior_score`]
     /// from one sampling of the frame (every aligned frame needs both).
-    pub fn check_exact_and_interior(&self, raw: &RawImage<'_>, corners: &Corners) -> (Verdict, f64) {
-        let (score, interior) = match self.sample(raw, corners, &[0.25, 0.75]) {
-            Some((h, frame)) => (self.cell_score(&h, &frame, 0), self.cell_score(&h, &frame, 1)),
-            None => (0.0, 0.0),
+    ///
+    /// A frame the sharp print does not confirm is judged once more
+    /// against the print blurred as much as the frame is there (its turns
+    /// included): a frame blurred by a few pixels scores under 0.5 against
+    /// the sharp print where the alignment placed it exactly. The blur is
+    /// read from the frame's own [`sharpness`], not chosen by the score
+    /// (a blurred print correlates better with anything smooth), and a
+    /// blurred verdict must be clear: an inside score of at least
+    /// [`BLURRED_MIN_INTERIOR`] and a lead of [`BLURRED_MIN_LEAD`] over the
+    /// turns. Blurred prints in the held-out renders have insides of 0.77
+    /// and more and leads of 0.44 and more; the posters and look-alikes a
+    /// blurred print let through (4-10 of 1080 independent frames without
+    /// the print) had insides of 0.16-0.72 or leads of 0.05-0.28. Only for
+    /// corners the print was aligned to.
+    ///
+    /// The sharp print's verdict is kept when it passes with an inside
+    /// score of at least `min_interior` (the caller's bar), else the
+    /// blurred one's when it clears the bars above, else the sharp one's.
+    pub fn check_exact_and_interior(&self, raw: &RawImage<'_>, corners: &Corners, min_interior: f64) -> (Verdict, f64) {
+        let Some((h, frame)) = self.sample(raw, corners, &[0.25, 0.75]) else {
+            return (self.verdict(raw, corners, 0.0), 0.0);
         };
-        (self.verdict(raw, corners, score), interior)
+        let sharp = self.verdict(raw, corners, self.cell_score(&h, &frame, 0));
+        let sharp_interior = self.cell_score(&h, &frame, 1);
+        if sharp.passes() && sharp_interior >= min_interior {
+            return (sharp, sharp_interior);
+        }
+        let seen = sharpness(&frame, self.width);
+        let mut nearest = (0, f64::INFINITY);
+        for (k, s) in self.sharpness.iter().enumerate() {
+            let distance = (s / seen).ln().abs();
+            if distance < nearest.1 {
+                nearest = (k, distance);
+            }
+        }
+        let Some(print) = nearest.0.checked_sub(1).and_then(|k| self.blurred.get(k)) else {
+            return (sharp, sharp_interior);
+        };
+        let blurred = self.verdict_against(print, raw, corners, self.cell_score_against(print, &h, &frame, 0));
+        let interior = self.cell_score_against(print, &h, &frame, 1);
+        if blurred.passes()
+            && interior >= BLURRED_MIN_INTERIOR.max(min_interior)
+            && blurred.score >= blurred.turned + BLURRED_MIN_LEAD
+        {
+            (blurred, interior)
+        } else {
+            (sharp, sharp_interior)
+        }
     }
 
     fn verdict(&self, raw: &RawImage<'_>, corners: &Corners, score: f64) -> Verdict {
+        self.verdict_against(&self.gray, raw, corners, score)
+    }
+
+    /// The verdict with the turns scored against the print's samples
+    /// `print` (sharp or blurred, as the score was).
+    fn verdict_against(&self, print: &[f64], raw: &RawImage<'_>, corners: &Corners, score: f64) -> Verdict {
         // The turns only matter for a score that passes on its own (a
         // failing one is not checked against them: NaN).
         let turned = if score >= self.config.min_score {
             (1..4)
-                .map(|k| self.quick_score(raw, &[0, 1, 2, 3].map(|i| corners[(i + k) % 4])))
+                .map(|k| self.quick_score_against(print, raw, &[0, 1, 2, 3].map(|i| corners[(i + k) % 4])))
                 .fold(f64::NEG_INFINITY, f64::max)
         } else {
             f64::NAN
@@ -624,6 +731,71 @@ mod tests {
     fn shipped() -> &'static PrintTemplate {
         static T: std::sync::OnceLock<PrintTemplate> = std::sync::OnceLock::new();
         T.get_or_init(|| PrintTemplate::load(&default_template_path(), VerifyConfig::default()).unwrap())
+    }
+
+    #[test]
+    fn a_blurred_print_is_judged_against_a_print_blurred_as_much() {
+        use crate::image::RgbImage;
+        use rand::SeedableRng;
+        let img = image::open(default_template_path()).unwrap().to_rgb8();
+        let print = RgbImage {
+            width: img.width(),
+            height: img.height(),
+            data: img.into_raw(),
+        };
+        // A distant print (36 px across), smeared by 7 px of motion, with
+        // sensor noise: the sharp print scores it 0.42.
+        let (cx, cy, half) = (320.0, 240.0, 18.0);
+        let corners = [
+            (cx - half, cy - half * 0.66),
+            (cx + half, cy - half * 0.64),
+            (cx + half * 0.98, cy + half * 0.68),
+            (cx - half * 1.01, cy + half * 0.66),
+        ]
+        .map(|(x, y)| Point2::new(x, y));
+        let mut frame = RgbImage::new(640, 480);
+        for px in frame.data.chunks_exact_mut(3) {
+            px.copy_from_slice(&[90, 130, 110]);
+        }
+        crate::dataset::scenes::warp_onto(&mut frame, &print, &corners, 4, 1.0);
+        crate::dataset::augment::motion_blur(&mut frame, 7, 0.7);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        crate::dataset::augment::gaussian_noise(&mut frame, 5.0, &mut rng);
+        let raw = RawImage::rgb8(640, 480, &frame.data);
+        let t = shipped();
+        let sharp = t.check_exact(&raw, &corners);
+        assert!(!sharp.passes(), "the sharp print alone rejects it: {sharp:?}");
+        let (verdict, interior) = t.check_exact_and_interior(&raw, &corners, 0.25);
+        assert!(
+            verdict.passes() && interior >= BLURRED_MIN_INTERIOR && verdict.score >= verdict.turned + BLURRED_MIN_LEAD,
+            "{verdict:?}, inside {interior}"
+        );
+        // The same frame with the corners a quarter turn round, or where
+        // the print is not, still fails.
+        let turned = [1, 2, 3, 0].map(|i| corners[i]);
+        assert!(!t.check_exact_and_interior(&raw, &turned, 0.25).0.passes());
+        let elsewhere = corners.map(|p| p + nalgebra::Vector2::new(-200.0, 150.0));
+        assert!(!t.check_exact_and_interior(&raw, &elsewhere, 0.25).0.passes());
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
+        /// Smooth noise (blurred, so that a blurred print could match it)
+        /// with random quadrilaterals never passes the aligned check.
+        #[test]
+        fn blurred_noise_never_passes_as_an_aligned_print(seed in any::<u64>(), q in proptest::array::uniform8(0.0f64..320.0), radius in 0usize..4) {
+            use rand::{Rng, SeedableRng};
+            let t = shipped();
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let mut noise = crate::image::RgbImage::new(320, 240);
+            for v in noise.data.iter_mut() {
+                *v = rng.gen();
+            }
+            crate::dataset::augment::box_blur(&mut noise, radius);
+            let corners = [0, 1, 2, 3].map(|i| Point2::new(q[2 * i], q[2 * i + 1] * 0.75));
+            let (v, interior) = t.check_exact_and_interior(&RawImage::rgb8(320, 240, &noise.data), &corners, 0.25);
+            prop_assert!(!(v.passes() && interior >= 0.25), "{:?} inside {}", v, interior);
+        }
     }
 
     proptest! {

@@ -557,7 +557,7 @@ impl ServoCore {
         // Corners from the print's aligned homography are its best
         // explanation of the frame: they pass as they are, or not at all.
         if let CornerSource::Aligned { .. } = det.source {
-            let (verdict, interior) = template.check_exact_and_interior(raw, &det.corners);
+            let (verdict, interior) = template.check_exact_and_interior(raw, &det.corners, INTERIOR_MIN_SCORE);
             return if verdict.passes() && interior >= INTERIOR_MIN_SCORE {
                 Ok(det)
             } else if verdict.passes() {
