@@ -1,20 +1,30 @@
-//! A pure-Rust ray-casting camera for the simulated worlds.
+//! The camera renderer for the simulated worlds, in pure Rust.
 //!
-//! The scene is simple enough to intersect analytically (one wall plane, the
-//! floor, at most one box), so each pixel costs one ray: intersect, pick the
-//! decal or wall texture under the hit point, sample it from a mip level that
-//! matches the pixel's footprint, light it, and quantize. There are no
-//! per-frame allocations once `out` has the right size, and the result
-//! depends only on (world, camera, pose, time).
+//! [`Renderer::render`] rasterizes (module `raster`): the wall, its decals,
+//! the floor and the occluder are convex polygons on planes, painted back to
+//! front span by span with a homography per plane, and their edges are
+//! anti-aliased by the exact area of each edge pixel inside them. The
+//! original ray caster (module `reference`: one ray per pixel centre, no
+//! anti-aliasing) stays as [`Renderer::render_reference`]: the tests and the
+//! benchmark compare against it, `supersampling` > 1 uses it with n x n rays
+//! per pixel, and the rasterizer hands it the poses it does not handle (a
+//! camera behind the wall, under the floor or inside the occluder). Both
+//! shade the same model (textures from a mip level that matches the pixel's
+//! footprint, bilinear, the world's light and hotspot), have no per-frame
+//! allocations once `out` has the right size, and give a result that depends
+//! only on (world, camera, pose, time).
 
-use nalgebra::{Isometry3, Point3, Vector3};
+use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
 
-use super::texture::{fast_floor, fast_log2, Filter, Texture};
-use super::world::{ray_box, ImageEffects, World};
+use super::texture::{fast_floor, Filter};
+use super::world::{ImageEffects, World};
 use super::PlantError;
 use crate::ibvs::camera::PinholeCamera;
 use crate::image::RgbImage;
+
+mod raster;
+mod reference;
 
 /// Renderer settings.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -23,8 +33,9 @@ pub struct RenderConfig {
     pub camera: PinholeCamera,
     /// Texel filter within a mip level.
     pub filter: Filter,
-    /// Rays per pixel along each axis (1 = off). Anti-aliases the decal
-    /// edges at n^2 times the cost.
+    /// 1: the rasterizer, edges anti-aliased analytically. n > 1: the
+    /// reference ray caster with n x n rays per pixel (n^2 times its cost;
+    /// the ground truth the rasterizer's edges are tested against).
     pub supersampling: u32,
     /// Pick the mip level from the pixel footprint (off: always level 0,
     /// which aliases at a distance).
@@ -35,7 +46,7 @@ pub struct RenderConfig {
 
 impl Default for RenderConfig {
     /// The paper's 640x480 camera, bilinear filtering with mip-mapping, no
-    /// supersampling, the world's image effects applied.
+    /// supersampling (the rasterizer), the world's image effects applied.
     fn default() -> Self {
         Self {
             camera: PinholeCamera::paper(),
@@ -51,251 +62,21 @@ impl Default for RenderConfig {
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Renderer {
     pub config: RenderConfig,
+    /// Threads to shade rows on; `None`: [`render_threads`]'s choice.
+    threads: Option<usize>,
 }
 
 /// Largest number of wall decals taken into account per frame.
 pub const MAX_DECALS: usize = 32;
 
-/// A decal with everything the inner loop needs precomputed.
-#[derive(Clone, Copy)]
-struct PreparedDecal<'a> {
-    x0: f64,
-    x1: f64,
-    z0: f64,
-    z1: f64,
-    inv_w: f64,
-    inv_h: f64,
-    /// log2(texels per metre) of level 0.
-    lod_bias: f32,
-    texture: &'a Texture,
-}
-
-/// Per-frame constants.
-struct Frame<'a> {
-    origin: Point3<f64>,
-    light: Point3<f64>,
-    /// Specular spot on the wall: (x, z, 1 / (2 sigma^2), intensity).
-    spot: Option<(f64, f64, f64, f32)>,
-    occluder: Option<(Point3<f64>, Point3<f64>, [f32; 3])>,
-    decals: [Option<PreparedDecal<'a>>; MAX_DECALS],
-    decal_count: usize,
-    wall_lod_bias: f32,
-    floor_lod_bias: f32,
-    world: &'a World,
-    config: &'a RenderConfig,
-    /// 1 / focal length (mean of fx, fy) divided by the supersampling.
-    inv_focal: f64,
-}
-
-fn log2_density(texels: u32, metres: f64) -> f32 {
-    if metres > 0.0 && texels > 0 {
-        (texels as f64 / metres).log2() as f32
-    } else {
-        0.0
-    }
-}
-
-impl<'a> Frame<'a> {
-    fn new(world: &'a World, config: &'a RenderConfig, w_t_c: &Isometry3<f64>, time: f64) -> Self {
-        let origin = Point3::from(w_t_c.translation.vector);
-        let light = world.lighting.light_at(time);
-        // The specular spot: where the line from the camera to the light's
-        // mirror image (through the wall plane) meets the wall.
-        let spot = world.lighting.specular.and_then(|s| {
-            let mirror = Point3::new(light.x, -light.y, light.z);
-            let d = mirror - origin;
-            if origin.y < 0.0 && d.y > 1e-9 && s.sigma > 0.0 {
-                let t = -origin.y / d.y;
-                let p = origin + d * t;
-                Some((p.x, p.z, 1.0 / (2.0 * s.sigma * s.sigma), s.intensity))
-            } else {
-                None
-            }
-        });
-        let occluder = world.occluder.map(|o| {
-            let (lo, hi) = o.bounds_at(time);
-            (lo, hi, o.color)
-        });
-        let decals = std::array::from_fn(|i| {
-            world.decals.get(i).map(|d| PreparedDecal {
-                x0: d.center[0] - d.size[0] / 2.0,
-                x1: d.center[0] + d.size[0] / 2.0,
-                z0: d.center[1] - d.size[1] / 2.0,
-                z1: d.center[1] + d.size[1] / 2.0,
-                inv_w: 1.0 / d.size[0].max(1e-9),
-                inv_h: 1.0 / d.size[1].max(1e-9),
-                lod_bias: log2_density(d.texture.width(), d.size[0]),
-                texture: &d.texture,
-            })
-        });
-        let cam = &config.camera;
-        let ss = config.supersampling.max(1) as f64;
-        Self {
-            origin,
-            light,
-            spot,
-            occluder,
-            decals,
-            decal_count: world.decals.len().min(MAX_DECALS),
-            wall_lod_bias: log2_density(world.wall.texture.width(), world.wall.tile_metres),
-            floor_lod_bias: log2_density(world.floor.texture.width(), world.floor.tile_metres),
-            world,
-            config,
-            inv_focal: 2.0 / (cam.fx + cam.fy) / ss,
-        }
-    }
-
-    /// Diffuse + ambient light factor at `p` with surface normal `n`
-    /// (computed in f32: it only scales a colour).
-    #[inline(always)]
-    fn light_factor(&self, p: &Point3<f64>, n: &Vector3<f64>) -> f32 {
-        let lx = (self.light.x - p.x) as f32;
-        let ly = (self.light.y - p.y) as f32;
-        let lz = (self.light.z - p.z) as f32;
-        let d2 = lx * lx + ly * ly + lz * lz;
-        let ndotl = (n.x as f32 * lx + n.y as f32 * ly + n.z as f32 * lz).max(0.0);
-        let lt = &self.world.lighting;
-        lt.ambient + lt.diffuse * ndotl / (d2.sqrt().max(1e-6) * (1.0 + lt.attenuation * d2))
-    }
-
-    /// log2 of the pixel footprint (m) at ray parameter `t` on a surface
-    /// whose normal has |cos| = `cos_n` * |d| with the ray.
-    #[inline(always)]
-    fn lod_base(&self, t: f64, d_norm2: f64, d_n: f64) -> f32 {
-        if !self.config.mipmaps {
-            return f32::NEG_INFINITY;
-        }
-        let footprint = (t * d_norm2 * self.inv_focal) as f32 / (d_n.abs() as f32).max(1e-9);
-        fast_log2(footprint)
-    }
-
-    /// The colour seen along world direction `d` (not normalized; its
-    /// camera-frame z is 1, so `t` is the depth).
-    #[inline(always)]
-    fn trace(&self, d: &Vector3<f64>) -> [f32; 3] {
-        let o = &self.origin;
-        let world = self.world;
-        let filter = self.config.filter;
-        let mut best = f64::INFINITY;
-        #[derive(Clone, Copy)]
-        enum Hit {
-            None,
-            Wall,
-            Floor,
-            Box(usize, f64),
-        }
-        let mut hit = Hit::None;
-        let wall = &world.wall;
-        if o.y < 0.0 && d.y > 1e-12 {
-            let t = -o.y / d.y;
-            let x = o.x + t * d.x;
-            let z = o.z + t * d.z;
-            if z >= 0.0 && z <= wall.height && x.abs() <= wall.half_width {
-                best = t;
-                hit = Hit::Wall;
-            }
-        }
-        if o.z > 0.0 && d.z < -1e-12 {
-            let t = -o.z / d.z;
-            if t < best && o.y + t * d.y <= 0.0 {
-                best = t;
-                hit = Hit::Floor;
-            }
-        }
-        if let Some((lo, hi, _)) = &self.occluder {
-            if let Some((t, n)) = ray_box(o, d, lo, hi) {
-                if t < best {
-                    best = t;
-                    let axis = if n.x != 0.0 {
-                        0
-                    } else if n.y != 0.0 {
-                        1
-                    } else {
-                        2
-                    };
-                    hit = Hit::Box(axis, n[axis]);
-                }
-            }
-        }
-        match hit {
-            Hit::Wall => {
-                let t = best;
-                let p = o + d * t;
-                let lod = self.lod_base(t, d.norm_squared(), d.y);
-                let mut albedo = None;
-                for dec in self.decals[..self.decal_count].iter().flatten() {
-                    if p.x >= dec.x0 && p.x <= dec.x1 && p.z >= dec.z0 && p.z <= dec.z1 {
-                        let u = ((p.x - dec.x0) * dec.inv_w) as f32;
-                        let v = ((dec.z1 - p.z) * dec.inv_h) as f32;
-                        albedo = Some(dec.texture.sample(u, v, lod + dec.lod_bias, filter));
-                        break;
-                    }
-                }
-                let rgb = match albedo {
-                    Some(a) => a,
-                    None => {
-                        let inv_tile = 1.0 / wall.tile_metres;
-                        let u = ((p.x + wall.tile_offset[0]) * inv_tile) as f32;
-                        let v = ((wall.height - p.z + wall.tile_offset[1]) * inv_tile) as f32;
-                        let a = wall.texture.sample(frac(u), frac(v), lod + self.wall_lod_bias, filter);
-                        [a[0] * wall.tint[0], a[1] * wall.tint[1], a[2] * wall.tint[2]]
-                    }
-                };
-                let k = self.light_factor(&p, &Vector3::new(0.0, -1.0, 0.0));
-                let mut out = [rgb[0] * k, rgb[1] * k, rgb[2] * k];
-                if let Some((sx, sz, inv2s2, intensity)) = self.spot {
-                    let r2 = (p.x - sx).powi(2) + (p.z - sz).powi(2);
-                    let e = r2 * inv2s2;
-                    if e < 12.0 {
-                        let add = intensity * (-e as f32).exp();
-                        for c in &mut out {
-                            *c += add;
-                        }
-                    }
-                }
-                out
-            }
-            Hit::Floor => {
-                let t = best;
-                let p = o + d * t;
-                let lod = self.lod_base(t, d.norm_squared(), d.z);
-                let f = &world.floor;
-                let inv_tile = 1.0 / f.tile_metres;
-                let u = (p.x * inv_tile) as f32;
-                let v = (p.y * inv_tile) as f32;
-                let a = f.texture.sample(frac(u), frac(v), lod + self.floor_lod_bias, filter);
-                let k = self.light_factor(&p, &Vector3::new(0.0, 0.0, 1.0));
-                [a[0] * f.tint[0] * k, a[1] * f.tint[1] * k, a[2] * f.tint[2] * k]
-            }
-            Hit::Box(axis, sign) => {
-                let p = o + d * best;
-                let mut n = Vector3::zeros();
-                n[axis] = sign;
-                let color = self.occluder.map(|(_, _, c)| c).unwrap_or([60.0; 3]);
-                let k = self.light_factor(&p, &n);
-                [color[0] * k, color[1] * k, color[2] * k]
-            }
-            Hit::None => {
-                let up = (d.z / d.norm().max(1e-12)).clamp(0.0, 1.0) as f32;
-                let [h, z] = world.backdrop;
-                [
-                    h[0] + (z[0] - h[0]) * up,
-                    h[1] + (z[1] - h[1]) * up,
-                    h[2] + (z[2] - h[2]) * up,
-                ]
-            }
-        }
-    }
-}
-
 /// x - floor(x), in [0, 1), without a libm call; keeps tiled texture
 /// coordinates small so f32 keeps its precision far from the origin.
-#[inline]
+#[inline(always)]
 fn frac(x: f32) -> f32 {
     x - fast_floor(x) as f32
 }
 
-#[inline]
+#[inline(always)]
 fn quantize(v: f32) -> u8 {
     // NaN casts to 0 in Rust; clamp keeps the rest in range.
     (v + 0.5).clamp(0.0, 255.0) as u8
@@ -313,18 +94,54 @@ fn fit_image(out: &mut RgbImage, width: u32, height: u32) {
 
 impl Renderer {
     pub fn new(config: RenderConfig) -> Self {
-        Self { config }
+        Self { config, threads: None }
+    }
+
+    /// The same renderer shading on exactly `threads` threads (at least 1,
+    /// at most one per 32 rows), whatever `DEEP_IBVS_RENDER_THREADS` says.
+    pub fn with_threads(self, threads: usize) -> Self {
+        Self {
+            threads: Some(threads.max(1)),
+            ..self
+        }
     }
 
     /// Renders the world as seen by a camera at wT_c = `w_t_c` (optical
     /// frame) at world time `time` into `out`, resizing it to the camera's
-    /// size if needed.
+    /// size if needed: rasterized, or by the reference ray caster when
+    /// `supersampling` > 1, the pose needs it, or the environment says
+    /// `DEEP_IBVS_RENDERER=reference` (for comparisons, e.g. the
+    /// simulator's speed with the old renderer).
     pub fn render(
         &self,
         world: &World,
         w_t_c: &Isometry3<f64>,
         time: f64,
         out: &mut RgbImage,
+    ) -> Result<(), PlantError> {
+        self.render_with(world, w_t_c, time, out, false)
+    }
+
+    /// The reference ray caster (the renderer before the rasterizer: one
+    /// ray per pixel centre, or n x n with `supersampling` n; no
+    /// anti-aliasing at n = 1).
+    pub fn render_reference(
+        &self,
+        world: &World,
+        w_t_c: &Isometry3<f64>,
+        time: f64,
+        out: &mut RgbImage,
+    ) -> Result<(), PlantError> {
+        self.render_with(world, w_t_c, time, out, true)
+    }
+
+    fn render_with(
+        &self,
+        world: &World,
+        w_t_c: &Isometry3<f64>,
+        time: f64,
+        out: &mut RgbImage,
+        reference: bool,
     ) -> Result<(), PlantError> {
         let cfg = &self.config;
         let cam = &cfg.camera;
@@ -354,68 +171,29 @@ impl Renderer {
             )));
         }
         fit_image(out, cam.width, cam.height);
-
-        let frame = Frame::new(world, cfg, w_t_c, time);
-        let rot = w_t_c.rotation.to_rotation_matrix();
-        let r = rot.matrix();
-        let c0 = r.column(0).into_owned();
-        let c1 = r.column(1).into_owned();
-        let c2 = r.column(2).into_owned();
-        let (inv_fx, inv_fy) = (1.0 / cam.fx, 1.0 / cam.fy);
-        let ss = cfg.supersampling.max(1);
+        let height = cam.height as usize;
         let width = cam.width as usize;
-        if ss == 1 {
-            // Rows are independent: split them over the cores (the frame
-            // period is 33 ms and a single core needs about 18 ms here).
-            let threads = render_threads(cam.height as usize);
-            let rows_per_chunk = (cam.height as usize).div_ceil(threads);
-            let frame = &frame;
-            let shade_rows = |first_row: usize, lines: &mut [u8]| {
-                for (i, line) in lines.chunks_exact_mut(width * 3).enumerate() {
-                    let yn = ((first_row + i) as f64 - cam.cy) * inv_fy;
-                    let base = c2 + c1 * yn;
-                    let x_first = -cam.cx * inv_fx;
-                    for (col, px) in line.chunks_exact_mut(3).enumerate() {
-                        let xn = x_first + col as f64 * inv_fx;
-                        let d = base + c0 * xn;
-                        let rgb = frame.trace(&d);
-                        px[0] = quantize(rgb[0]);
-                        px[1] = quantize(rgb[1]);
-                        px[2] = quantize(rgb[2]);
-                    }
-                }
-            };
-            if threads <= 1 {
-                shade_rows(0, &mut out.data);
-            } else {
-                std::thread::scope(|scope| {
-                    for (k, chunk) in out.data.chunks_mut(rows_per_chunk * width * 3).enumerate() {
-                        let shade_rows = &shade_rows;
-                        scope.spawn(move || shade_rows(k * rows_per_chunk, chunk));
-                    }
-                });
-            }
+        let threads = self
+            .threads
+            .map_or_else(|| render_threads(height), |t| t.clamp(1, (height / 32).max(1)));
+        let reference = reference || std::env::var_os("DEEP_IBVS_RENDERER").is_some_and(|v| v == "reference");
+        let scene = if reference || cfg.supersampling > 1 {
+            None
         } else {
-            let n = ss as f64;
-            let inv_n2 = 1.0 / (n * n) as f32;
-            for (row, line) in out.data.chunks_exact_mut(width * 3).enumerate() {
-                for (col, px) in line.chunks_exact_mut(3).enumerate() {
-                    let mut acc = [0.0f32; 3];
-                    for sy in 0..ss {
-                        let yn = (row as f64 + (sy as f64 + 0.5) / n - 0.5 - cam.cy) * inv_fy;
-                        for sx in 0..ss {
-                            let xn = (col as f64 + (sx as f64 + 0.5) / n - 0.5 - cam.cx) * inv_fx;
-                            let d = c2 + c1 * yn + c0 * xn;
-                            let rgb = frame.trace(&d);
-                            for k in 0..3 {
-                                acc[k] += rgb[k].clamp(0.0, 255.0);
-                            }
-                        }
-                    }
-                    for k in 0..3 {
-                        px[k] = quantize(acc[k] * inv_n2);
-                    }
-                }
+            raster::Scene::new(world, cfg, w_t_c, time)
+        };
+        if let Some(scene) = &scene {
+            shade_in_parallel(&mut out.data, width, height, threads, |first, lines| {
+                scene.shade_rows(first, lines)
+            });
+        } else {
+            let frame = reference::Frame::new(world, cfg, w_t_c, time);
+            if cfg.supersampling > 1 {
+                reference::shade_supersampled(&frame, w_t_c, cfg.supersampling, &mut out.data);
+            } else {
+                shade_in_parallel(&mut out.data, width, height, threads, |first, lines| {
+                    reference::shade_rows(&frame, w_t_c, first, lines)
+                });
             }
         }
         if cfg.apply_effects {
@@ -425,10 +203,37 @@ impl Renderer {
     }
 }
 
+/// Splits the image's rows into `threads` bands and shades each on its own
+/// thread (rows are independent); one band runs on the caller's thread.
+fn shade_in_parallel(
+    data: &mut [u8],
+    width: usize,
+    height: usize,
+    threads: usize,
+    shade: impl Fn(usize, &mut [u8]) + Sync,
+) {
+    if threads <= 1 {
+        shade(0, data);
+        return;
+    }
+    let rows_per_chunk = height.div_ceil(threads);
+    let shade = &shade;
+    std::thread::scope(|scope| {
+        let mut chunks = data.chunks_mut(rows_per_chunk * width * 3).enumerate();
+        let first = chunks.next();
+        for (k, chunk) in chunks {
+            scope.spawn(move || shade(k * rows_per_chunk, chunk));
+        }
+        if let Some((_, chunk)) = first {
+            shade(0, chunk);
+        }
+    });
+}
+
 /// How many threads to shade with: the cores available (overridable with
 /// `DEEP_IBVS_RENDER_THREADS`, e.g. 1 when sweeps already use every core),
 /// at most one per 32 rows.
-fn render_threads(rows: usize) -> usize {
+pub fn render_threads(rows: usize) -> usize {
     let available = std::thread::available_parallelism().map_or(1, |n| n.get());
     let wanted = std::env::var("DEEP_IBVS_RENDER_THREADS")
         .ok()
@@ -450,6 +255,22 @@ pub fn render(
         ..RenderConfig::default()
     })
     .render(world, w_t_c, time, out)
+}
+
+/// Renders one frame with the reference ray caster (the renderer before the
+/// rasterizer) and the default configuration for `camera`.
+pub fn render_reference(
+    world: &World,
+    camera: &PinholeCamera,
+    w_t_c: &Isometry3<f64>,
+    time: f64,
+    out: &mut RgbImage,
+) -> Result<(), PlantError> {
+    Renderer::new(RenderConfig {
+        camera: *camera,
+        ..RenderConfig::default()
+    })
+    .render_reference(world, w_t_c, time, out)
 }
 
 /// The camera-side post-processing of a world (exposure, contrast,
@@ -476,7 +297,7 @@ mod tests {
     use super::*;
     use crate::ibvs::camera::CameraMount;
     use crate::plant::world::WorldKind;
-    use nalgebra::{Point2, Translation3, UnitQuaternion};
+    use nalgebra::{Point2, Point3, Translation3, UnitQuaternion};
     use std::f64::consts::PI;
 
     fn camera_at(x: f64, y: f64, z: f64, yaw: f64) -> Isometry3<f64> {
@@ -590,11 +411,344 @@ mod tests {
         }
     }
 
+    fn small_camera() -> PinholeCamera {
+        PinholeCamera::new(160, 120, 115.5, 115.5, 80.0, 60.0).unwrap_or_default()
+    }
+
+    fn render_cfg(cfg: RenderConfig, world: &World, pose: &Isometry3<f64>, time: f64, reference: bool) -> RgbImage {
+        let mut img = RgbImage::new(1, 1);
+        let r = Renderer::new(cfg);
+        let res = if reference {
+            r.render_reference(world, pose, time, &mut img)
+        } else {
+            r.render(world, pose, time, &mut img)
+        };
+        res.unwrap_or_else(|e| panic!("{e}"));
+        img
+    }
+
+    /// Per-pixel largest channel difference.
+    fn channel_diffs(a: &RgbImage, b: &RgbImage) -> Vec<u8> {
+        a.data
+            .chunks_exact(3)
+            .zip(b.data.chunks_exact(3))
+            .map(|(p, q)| p.iter().zip(q).map(|(x, y)| x.abs_diff(*y)).max().unwrap_or(0))
+            .collect()
+    }
+
+    /// Pixels within `r` px of a pixel where the reference changes by more
+    /// than `jump` (in any channel) from its neighbour: the edges, and
+    /// sharp print detail.
+    fn near_edges(img: &RgbImage, jump: u8, r: i64) -> Vec<bool> {
+        let (w, h) = (img.width as i64, img.height as i64);
+        let at = |x: i64, y: i64| {
+            let i = ((y * w + x) * 3) as usize;
+            [img.data[i], img.data[i + 1], img.data[i + 2]]
+        };
+        let mut edge = vec![false; (w * h) as usize];
+        for y in 0..h {
+            for x in 0..w {
+                let c = at(x, y);
+                let big = |o: [u8; 3]| c.iter().zip(&o).any(|(p, q)| p.abs_diff(*q) > jump);
+                if (x + 1 < w && big(at(x + 1, y))) || (y + 1 < h && big(at(x, y + 1))) {
+                    edge[(y * w + x) as usize] = true;
+                }
+            }
+        }
+        let mut near = vec![false; edge.len()];
+        for y in 0..h {
+            for x in 0..w {
+                if edge[(y * w + x) as usize] {
+                    for yy in (y - r).max(0)..=(y + r).min(h - 1) {
+                        for xx in (x - r).max(0)..=(x + r).min(w - 1) {
+                            near[(yy * w + xx) as usize] = true;
+                        }
+                    }
+                }
+            }
+        }
+        near
+    }
+
+    #[test]
+    fn rasterizer_agrees_with_the_reference_away_from_edges() {
+        let cfg = RenderConfig::default();
+        let poses = [
+            ("goal", goal()),
+            ("start", start()),
+            ("tilted", camera_at(0.4, -1.4, 1.3, PI / 2.0 + 0.35)),
+        ];
+        for kind in WorldKind::ALL {
+            let world = World::new(kind);
+            for (name, pose) in &poses {
+                let a = render_cfg(cfg, &world, pose, 4.0, false);
+                let b = render_cfg(cfg, &world, pose, 4.0, true);
+                let near = near_edges(&b, 40, 2);
+                let d = channel_diffs(&a, &b);
+                let (mut n, mut sum, mut over) = (0usize, 0u64, 0usize);
+                for (dd, nr) in d.iter().zip(&near) {
+                    if !nr {
+                        n += 1;
+                        sum += *dd as u64;
+                        over += (*dd > 4) as usize;
+                    }
+                }
+                let mean = sum as f64 / n.max(1) as f64;
+                let share = over as f64 / n.max(1) as f64;
+                assert!(n > 100_000, "{kind} {name}: only {n} pixels away from edges");
+                assert!(mean < 0.3, "{kind} {name}: mean difference {mean:.3}");
+                assert!(
+                    share < 0.003,
+                    "{kind} {name}: {:.3} % of pixels differ by > 4",
+                    share * 100.0
+                );
+            }
+        }
+    }
+
+    /// A world of flat colours (the print dark, wall and floor light) so
+    /// that every difference between renderers is a geometric edge, not
+    /// texture detail at another mip level.
+    fn flat_world(kind: WorldKind) -> World {
+        let flat = |rgb: [u8; 3]| {
+            let mut img = RgbImage::new(8, 8);
+            for y in 0..8 {
+                for x in 0..8 {
+                    img.put(x, y, rgb);
+                }
+            }
+            std::sync::Arc::new(crate::plant::texture::Texture::new(
+                img,
+                crate::plant::texture::Wrap::Repeat,
+            ))
+        };
+        let mut world = World::new(kind);
+        world.wall.texture = flat([205, 200, 190]);
+        world.floor.texture = flat([120, 110, 100]);
+        for (i, d) in world.decals.iter_mut().enumerate() {
+            d.texture = flat(if i == 0 { [30, 40, 70] } else { [90, 20, 20] });
+        }
+        world
+    }
+
+    #[test]
+    fn edges_match_a_supersampled_reference() {
+        // The box-filtered image: the reference at 8 x 8 rays per pixel,
+        // averaged over four renders shifted by +-1/32 px (a 16 x 16 grid
+        // of rays per pixel, so a straight edge's coverage is within 1/32).
+        let cam = small_camera();
+        let plain = RenderConfig {
+            camera: cam,
+            ..RenderConfig::default()
+        };
+        let truth_of = |world: &World, pose: &Isometry3<f64>, time: f64| {
+            let mut sum = vec![0.0f64; (cam.width * cam.height * 3) as usize];
+            for (dx, dy) in [(-1.0, -1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, 1.0)] {
+                let mut shifted = cam;
+                shifted.cx += dx / 32.0;
+                shifted.cy += dy / 32.0;
+                let cfg = RenderConfig {
+                    camera: shifted,
+                    supersampling: 8,
+                    ..plain
+                };
+                for (s, v) in sum.iter_mut().zip(&render_cfg(cfg, world, pose, time, true).data) {
+                    *s += *v as f64 / 4.0;
+                }
+            }
+            sum
+        };
+        let diffs = |img: &RgbImage, truth: &[f64]| -> Vec<f64> {
+            img.data
+                .chunks_exact(3)
+                .zip(truth.chunks_exact(3))
+                .map(|(p, q)| p.iter().zip(q).map(|(a, b)| (*a as f64 - b).abs()).fold(0.0, f64::max))
+                .collect()
+        };
+        for (kind, time) in [
+            (WorldKind::Ideal, 0.0),
+            (WorldKind::Occlusion, 4.0),
+            (WorldKind::Clutter, 0.0),
+        ] {
+            let world = flat_world(kind);
+            for pose in [
+                goal(),
+                camera_at(0.2, -1.1, 1.15, PI / 2.0 + 0.2),
+                camera_at(-0.3, -1.6, 0.6, PI / 2.0 - 0.4),
+            ] {
+                let truth = truth_of(&world, &pose, time);
+                let d_raster = diffs(&render_cfg(plain, &world, &pose, time, false), &truth);
+                let d_aliased = diffs(&render_cfg(plain, &world, &pose, time, true), &truth);
+                // The edge pixels: where one ray per pixel is far off.
+                let edges: Vec<usize> = (0..d_aliased.len()).filter(|&i| d_aliased[i] > 20.0).collect();
+                assert!(edges.len() > 50, "{kind}: only {} edge pixels", edges.len());
+                let mean = |d: &[f64]| edges.iter().map(|&i| d[i]).sum::<f64>() / edges.len() as f64;
+                let (ma, mr) = (mean(&d_aliased), mean(&d_raster));
+                let worst = edges.iter().map(|&i| d_raster[i]).fold(0.0, f64::max);
+                assert!(
+                    mr < 0.1 * ma && mr < 4.0,
+                    "{kind}: edge error {mr:.2} (one ray per pixel: {ma:.1})"
+                );
+                assert!(worst < 12.0, "{kind}: worst edge pixel off by {worst:.1}");
+                // And everywhere (smooth shading elsewhere).
+                let all = d_raster.iter().sum::<f64>() / d_raster.len() as f64;
+                eprintln!(
+                    "{kind} at {:?}: {} edge pixels off by {mr:.2} on average, at most {worst:.1} (one ray per pixel: \
+                     {ma:.1}); all pixels {all:.2}",
+                    pose.translation.vector.as_slice(),
+                    edges.len()
+                );
+                assert!(all < 0.8, "{kind}: mean difference {all:.2}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_subpixel_shift_moves_an_edge_pixel_monotonically() {
+        // The camera slides right in steps of 1/8 px (at the print's depth)
+        // so the print's left edge (dark on the light wall) slides left
+        // by 2 px, across a pixel: the pixel's value must pass through
+        // intermediate values in order, where the reference jumps.
+        let world = flat_world(WorldKind::Ideal);
+        let cam = PinholeCamera::paper();
+        let depth = 0.8;
+        let step = depth / cam.fx / 8.0;
+        let steps = 16;
+        let lum_at = |reference: bool, k: usize| {
+            let pose = camera_at(k as f64 * step, -0.8, 1.0, PI / 2.0);
+            let img = render_cfg(RenderConfig::default(), &world, &pose, 0.0, reference);
+            // At the goal the edge (x = -0.15 m) is at column 221.0 +- 0.5
+            // px (the mount is 0.1 m ahead of the base).
+            (0..3)
+                .map(|dx| lum(img.get(220 + dx, 240).unwrap_or_default()))
+                .collect::<Vec<_>>()
+        };
+        let raster: Vec<Vec<u32>> = (0..=steps).map(|k| lum_at(false, k)).collect();
+        let reference: Vec<Vec<u32>> = (0..=steps).map(|k| lum_at(true, k)).collect();
+        // The column the edge crosses: the one whose value changes most.
+        let col = (0..3)
+            .max_by_key(|&c| raster[0][c].abs_diff(raster[steps][c]))
+            .unwrap_or(1);
+        let raster: Vec<u32> = raster.iter().map(|v| v[col]).collect();
+        let reference: Vec<u32> = reference.iter().map(|v| v[col]).collect();
+        let rising = raster[steps] > raster[0];
+        for w in raster.windows(2) {
+            let ok = if rising { w[1] + 1 >= w[0] } else { w[1] <= w[0] + 1 };
+            assert!(ok, "not monotonic: {raster:?}");
+        }
+        assert!(raster[0].abs_diff(raster[steps]) > 200, "{raster:?}");
+        let (lo, hi) = (raster[0].min(raster[steps]) + 15, raster[0].max(raster[steps]) - 15);
+        let between = raster.iter().filter(|&&v| v > lo && v < hi).count();
+        assert!(between >= 6, "too few intermediate values: {raster:?}");
+        let between_ref = reference.iter().filter(|&&v| v > lo && v < hi).count();
+        assert!(
+            between_ref == 0,
+            "the reference was not expected to anti-alias: {reference:?}"
+        );
+    }
+
+    #[test]
+    fn threads_do_not_change_the_image() {
+        let world = World::new(WorldKind::Clutter);
+        let cfg = RenderConfig::default();
+        let mut a = RgbImage::new(1, 1);
+        let mut b = RgbImage::new(1, 1);
+        Renderer::new(cfg)
+            .with_threads(1)
+            .render(&world, &start(), 1.0, &mut a)
+            .unwrap_or_else(|e| panic!("{e}"));
+        Renderer::new(cfg)
+            .with_threads(3)
+            .render(&world, &start(), 1.0, &mut b)
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(a, b);
+    }
+
+    #[test]
+    fn poses_the_rasterizer_leaves_alone_render_as_the_reference() {
+        let world = World::new(WorldKind::Occlusion);
+        let cfg = RenderConfig {
+            camera: small_camera(),
+            ..RenderConfig::default()
+        };
+        let inside_box = {
+            // The camera is 0.1 m ahead of the base (along +y here).
+            let c = world.occluder.map(|o| o.center_at(0.0)).unwrap_or_else(Point3::origin);
+            camera_at(c.x, c.y - 0.1, c.z, PI / 2.0)
+        };
+        for pose in [
+            camera_at(0.0, 0.5, 1.0, PI / 2.0),
+            camera_at(0.0, -1.0, -0.5, 0.0),
+            inside_box,
+        ] {
+            let a = render_cfg(cfg, &world, &pose, 0.0, false);
+            let b = render_cfg(cfg, &world, &pose, 0.0, true);
+            assert_eq!(a, b);
+        }
+    }
+
+    #[test]
+    fn world_features_show_in_the_rasterized_frame() {
+        let cam = PinholeCamera::paper();
+        let at = |kind: WorldKind, time: f64| {
+            let mut img = RgbImage::new(1, 1);
+            render(&World::new(kind), &cam, &goal(), time, &mut img).unwrap_or_else(|e| panic!("{e}"));
+            img
+        };
+        let ideal = at(WorldKind::Ideal, 0.0);
+        // The occluder: a dark brown box in front of the print's top edge
+        // at some time of its swing.
+        let occluded = (0..20).any(|i| {
+            let img = at(WorldKind::Occlusion, i as f64);
+            img.data
+                .chunks_exact(3)
+                .filter(|p| p[0] > p[2] + 12 && p[0] < 110 && p[1] < 90)
+                .count()
+                > 1500
+        });
+        assert!(occluded, "no occluder pixels");
+        // The hotspot: a patch near white.
+        let hot = at(WorldKind::Illumination, 0.0);
+        let bright = |img: &RgbImage| img.data.chunks_exact(3).filter(|p| p.iter().all(|&c| c >= 250)).count();
+        assert!(
+            bright(&hot) > 2000 && bright(&hot) > 10 * bright(&ideal).max(1),
+            "{}",
+            bright(&hot)
+        );
+        // Brick: strong red-dominant pixels around the print.
+        let brick = at(WorldKind::Background, 0.0);
+        let reddish = |img: &RgbImage| {
+            img.data
+                .chunks_exact(3)
+                .filter(|p| p[0] as i32 > p[2] as i32 + 40)
+                .count()
+        };
+        assert!(
+            reddish(&brick) > reddish(&ideal) + 100_000,
+            "{} vs {}",
+            reddish(&brick),
+            reddish(&ideal)
+        );
+        // Markers: black squares on the light wall.
+        let markers = at(WorldKind::Markers, 0.0);
+        let black = |img: &RgbImage| img.data.chunks_exact(3).filter(|p| p.iter().all(|&c| c < 50)).count();
+        assert!(
+            black(&markers) > black(&ideal) + 3000,
+            "{} vs {}",
+            black(&markers),
+            black(&ideal)
+        );
+        // Clutter: many pixels differ from the plain wall.
+        let clutter = at(WorldKind::Clutter, 0.0);
+        let changed = channel_diffs(&clutter, &ideal).iter().filter(|&&d| d > 30).count();
+        assert!(changed > 30_000, "{changed}");
+    }
+
     #[test]
     fn supersampling_renders_close_to_single_sample() {
         let world = World::new(WorldKind::Ideal);
         let cfg = RenderConfig {
-            camera: PinholeCamera::new(160, 120, 115.5, 115.5, 80.0, 60.0).unwrap_or_default(),
+            camera: small_camera(),
             supersampling: 2,
             ..RenderConfig::default()
         };

@@ -20,6 +20,9 @@ pub use super::texgen::{
     MARKER_CELLS, PLAIN_WALL_TEXTURE_SIZE, PLAIN_WALL_TILE_METRES, TARGET_TEXTURE_SIZE,
 };
 
+/// The most coordinates [`Texture::sample_bilinear_batch`] takes at once.
+pub const SAMPLE_BATCH: usize = 64;
+
 /// How texture coordinates outside [0, 1] are treated.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Wrap {
@@ -62,6 +65,47 @@ impl Level {
     }
 }
 
+/// A mip level with a border of one texel all round (the edge texel
+/// repeated for a clamped texture, the opposite edge for a tiled one), so
+/// that a bilinear lookup from coordinates in range needs no wrapping or
+/// clamping of the second texel: rows of `width + 2` texels.
+#[derive(Clone)]
+struct PaddedLevel {
+    width: f32,
+    height: f32,
+    /// Largest first texel index along x and y (width - 1, height - 1).
+    x_max: i32,
+    y_max: i32,
+    stride: usize,
+    texels: Vec<u32>,
+}
+
+impl PaddedLevel {
+    fn new(level: &Level, wrap: Wrap) -> Self {
+        let (w, h) = (level.width, level.height);
+        let stride = w as usize + 2;
+        let mut texels = Vec::with_capacity(stride * (h as usize + 2));
+        let source = |i: i32, n: i32| match wrap {
+            Wrap::Clamp => i.clamp(0, n - 1),
+            Wrap::Repeat => i.rem_euclid(n),
+        };
+        for y in -1..=h {
+            let row = source(y, h) as usize * w as usize;
+            for x in -1..=w {
+                texels.push(level.texels.get(row + source(x, w) as usize).copied().unwrap_or(0));
+            }
+        }
+        Self {
+            width: w as f32,
+            height: h as f32,
+            x_max: w - 1,
+            y_max: h - 1,
+            stride,
+            texels,
+        }
+    }
+}
+
 /// Blends two packed texels with weight `f` in 0..=256 for `b`.
 #[inline(always)]
 fn lerp_packed(a: u32, b: u32, f: u32) -> u32 {
@@ -83,7 +127,9 @@ fn unpack(p: u32) -> [f32; 3] {
 pub struct Texture {
     base: RgbImage,
     levels: Vec<Level>,
-    pub wrap: Wrap,
+    /// The same levels with a border, for [`Texture::sample_bilinear_packed`].
+    padded: Vec<PaddedLevel>,
+    wrap: Wrap,
 }
 
 impl std::fmt::Debug for Texture {
@@ -146,7 +192,18 @@ impl Texture {
             current = downsample(&current);
             levels.push(Level::from_image(&current));
         }
-        Self { base, levels, wrap }
+        let padded = levels.iter().map(|l| PaddedLevel::new(l, wrap)).collect();
+        Self {
+            base,
+            levels,
+            padded,
+            wrap,
+        }
+    }
+
+    /// How coordinates outside [0, 1] are treated.
+    pub fn wrap(&self) -> Wrap {
+        self.wrap
     }
 
     /// Shares a texture built once per process.
@@ -209,6 +266,88 @@ impl Texture {
         }
     }
 
+    /// [`Texture::sample`] with [`Filter::Bilinear`] (the same texels and
+    /// weights, so the same result), as a packed texel 0x00BBGGRR, for
+    /// coordinates that a tiled texture has wrapped into [0, 1) (a clamped
+    /// one takes any): the padded levels need no wrapping, which makes it
+    /// the renderer's fast path.
+    #[inline(always)]
+    pub fn sample_bilinear_packed(&self, u: f32, v: f32, lod: f32) -> u32 {
+        let li = if lod > 0.5 {
+            ((lod + 0.5) as usize).min(self.padded.len().saturating_sub(1))
+        } else {
+            0
+        };
+        let Some(lv) = self.padded.get(li) else {
+            return 0;
+        };
+        let x = u * lv.width - 0.5;
+        let y = v * lv.height - 0.5;
+        let x0 = fast_floor(x);
+        let y0 = fast_floor(y);
+        let fx = (((x - x0 as f32) * 256.0) as u32).min(256);
+        let fy = (((y - y0 as f32) * 256.0) as u32).min(256);
+        let i = (y0.clamp(-1, lv.y_max) + 1) as usize * lv.stride + (x0.clamp(-1, lv.x_max) + 1) as usize;
+        let t = &lv.texels;
+        let (Some(top), Some(bottom)) = (t.get(i..i + 2), t.get(i + lv.stride..i + lv.stride + 2)) else {
+            return 0;
+        };
+        let a = lerp_packed(top[0], top[1], fx);
+        let b = lerp_packed(bottom[0], bottom[1], fx);
+        lerp_packed(a, b, fy)
+    }
+
+    /// [`Texture::sample_bilinear_packed`] over a batch of up to
+    /// [`SAMPLE_BATCH`] coordinates, unpacked: `out[c][i]` is channel c
+    /// (R, G, B) of the sample at `u[i]`, `v[i]`, `lod[i]`. Each run of
+    /// samples from one mip level (a batch on a surface is mostly one run:
+    /// the level changes slowly) goes through separate loops over arrays
+    /// for the addresses, the loads and the blends, so that all but the
+    /// loads vectorize; the values are the same.
+    #[inline(always)]
+    pub fn sample_bilinear_batch(&self, u: &[f32], v: &[f32], lod: &[f32], out: [&mut [f32]; 3]) {
+        let [out_r, out_g, out_b] = out;
+        let n = u
+            .len()
+            .min(v.len())
+            .min(lod.len())
+            .min(out_r.len())
+            .min(out_g.len())
+            .min(out_b.len())
+            .min(SAMPLE_BATCH);
+        let top = self.padded.len().saturating_sub(1) as f32;
+        let mut level = [0.0f32; SAMPLE_BATCH];
+        let level = &mut level[..n];
+        for (l, &d) in level.iter_mut().zip(&lod[..n]) {
+            // (d + 0.5) as usize for d > 0.5, capped, in float arithmetic
+            // (integer min/max and saturating conversions do not vectorize
+            // on the baseline target).
+            let whole = floor_small(d + 0.5).min(top);
+            *l = if d > 0.5 { whole } else { 0.0 };
+        }
+        let mut start = 0;
+        while start < n {
+            let l = level[start];
+            let end = level[start..].iter().position(|&x| x != l).map_or(n, |k| start + k);
+            let run = start..end;
+            match self.padded.get(int_of(l).max(0) as usize) {
+                Some(lv) if lv.texels.len() < (1 << 22) => sample_run(
+                    lv,
+                    &u[run.clone()],
+                    &v[run.clone()],
+                    [&mut out_r[run.clone()], &mut out_g[run.clone()], &mut out_b[run]],
+                ),
+                _ => {
+                    for i in run {
+                        let [r, g, b] = unpack(self.sample_bilinear_packed(u[i], v[i], lod[i]));
+                        (out_r[i], out_g[i], out_b[i]) = (r, g, b);
+                    }
+                }
+            }
+            start = end;
+        }
+    }
+
     /// Texel indices (i, i + 1) along an axis of `n` texels, wrapped or
     /// clamped. The common in-range case avoids an integer division.
     #[inline]
@@ -221,6 +360,63 @@ impl Texture {
                 (a as usize, b as usize)
             }
         }
+    }
+}
+
+/// Bilinear samples of one padded level with fewer than 2^22 texels (so
+/// that every index is an exact f32): `sample_bilinear_packed`'s texels and
+/// weights, computed in float arithmetic that vectorizes.
+#[inline(always)]
+fn sample_run(lv: &PaddedLevel, u: &[f32], v: &[f32], out: [&mut [f32]; 3]) {
+    let [out_r, out_g, out_b] = out;
+    let n = u
+        .len()
+        .min(v.len())
+        .min(out_r.len())
+        .min(out_g.len())
+        .min(out_b.len())
+        .min(SAMPLE_BATCH);
+    let (u, v) = (&u[..n], &v[..n]);
+    let mut index = [0u32; SAMPLE_BATCH];
+    let mut wx = [0u32; SAMPLE_BATCH];
+    let mut wy = [0u32; SAMPLE_BATCH];
+    let (index, wx, wy) = (&mut index[..n], &mut wx[..n], &mut wy[..n]);
+    let stride = lv.stride as f32;
+    let (x_max, y_max) = (lv.x_max as f32, lv.y_max as f32);
+    for i in 0..n {
+        let x = u[i] * lv.width - 0.5;
+        let y = v[i] * lv.height - 0.5;
+        let x0 = floor_small(x);
+        let y0 = floor_small(y);
+        wx[i] = int_of(floor_small((x - x0) * 256.0).clamp(0.0, 256.0)) as u32;
+        wy[i] = int_of(floor_small((y - y0) * 256.0).clamp(0.0, 256.0)) as u32;
+        let xi = x0.max(-1.0).min(x_max) + 1.0;
+        let yi = y0.max(-1.0).min(y_max) + 1.0;
+        index[i] = int_of(yi * stride + xi) as u32;
+    }
+    let mut t00 = [0u32; SAMPLE_BATCH];
+    let mut t01 = [0u32; SAMPLE_BATCH];
+    let mut t10 = [0u32; SAMPLE_BATCH];
+    let mut t11 = [0u32; SAMPLE_BATCH];
+    let (t00, t01, t10, t11) = (&mut t00[..n], &mut t01[..n], &mut t10[..n], &mut t11[..n]);
+    let t = &lv.texels;
+    let s = lv.stride;
+    for i in 0..n {
+        let k = index[i] as usize;
+        if let (Some(top), Some(bottom)) = (t.get(k..k + 2), t.get(k + s..k + s + 2)) {
+            t00[i] = top[0];
+            t01[i] = top[1];
+            t10[i] = bottom[0];
+            t11[i] = bottom[1];
+        }
+    }
+    for i in 0..n {
+        let top = lerp_packed(t00[i], t01[i], wx[i]);
+        let bottom = lerp_packed(t10[i], t11[i], wx[i]);
+        let p = lerp_packed(top, bottom, wy[i]);
+        out_r[i] = (p & 0xff) as i32 as f32;
+        out_g[i] = ((p >> 8) & 0xff) as i32 as f32;
+        out_b[i] = ((p >> 16) & 0xff) as i32 as f32;
     }
 }
 
@@ -237,9 +433,35 @@ pub fn fast_floor(x: f32) -> i32 {
     }
 }
 
+/// 1.5 * 2^23: adding it to an f32 of magnitude below 2^22 rounds it to
+/// an integer (to nearest), which then sits in the low mantissa bits.
+const ROUNDING: f32 = 12_582_912.0;
+
+/// floor(x) for |x| < 2^22 (clamped to +-4e6 first, NaN to -4e6) in plain
+/// float arithmetic, so that a loop of it vectorizes (a saturating `as`
+/// conversion does not, cheaply, on the baseline x86-64 target).
+#[inline(always)]
+#[allow(clippy::manual_clamp)] // max/min turn NaN into -4e6; clamp keeps NaN
+pub fn floor_small(x: f32) -> f32 {
+    let x = x.max(-4e6).min(4e6);
+    let r = (x + ROUNDING) - ROUNDING;
+    if r > x {
+        r - 1.0
+    } else {
+        r
+    }
+}
+
+/// The integer an integral `x` with |x| < 2^22 holds (what
+/// [`floor_small`] returns), by the same rounding bias.
+#[inline(always)]
+pub fn int_of(x: f32) -> i32 {
+    (x + ROUNDING).to_bits() as i32 - ROUNDING.to_bits() as i32
+}
+
 /// A cheap log2 (piecewise-linear in the mantissa, error < 0.09): enough to
 /// pick a mip level. Returns a large negative number for x <= 0.
-#[inline]
+#[inline(always)]
 pub fn fast_log2(x: f32) -> f32 {
     if x.is_nan() || x <= 0.0 {
         return -128.0;
@@ -270,7 +492,82 @@ mod tests {
         for x in [-2.5f32, -1.0, -0.2, 0.0, 0.3, 7.9] {
             assert_eq!(fast_floor(x), x.floor() as i32);
         }
+        for x in [
+            -4096.5f32,
+            -2.5,
+            -1.0,
+            -0.2,
+            -0.0,
+            0.0,
+            0.3,
+            0.5,
+            1.0,
+            1.5,
+            2.5,
+            3.0,
+            7.9,
+            255.99,
+            1e6 + 0.5,
+        ] {
+            assert_eq!(floor_small(x), x.floor(), "{x}");
+            assert_eq!(int_of(floor_small(x)), x.floor() as i32, "{x}");
+        }
+        assert_eq!(floor_small(f32::NAN), -4e6);
+        assert_eq!(floor_small(f32::INFINITY), 4e6);
         let empty = Texture::new(RgbImage::new(0, 0), Wrap::Repeat);
         assert_eq!(empty.sample(0.3, 0.3, 4.0, Filter::Bilinear), [128.0, 128.0, 128.0]);
+        assert_eq!(
+            unpack(empty.sample_bilinear_packed(0.3, 0.3, 4.0)),
+            [128.0, 128.0, 128.0]
+        );
+    }
+
+    #[test]
+    fn the_padded_sampler_matches_the_general_one() {
+        for (img, wrap) in [
+            (super::super::texgen::generate_marker_texture(7), Wrap::Clamp),
+            (super::super::texgen::generate_floor_texture(), Wrap::Repeat),
+            (target_texture(), Wrap::Clamp),
+        ] {
+            let t = Texture::new(img, wrap);
+            let mut state = 12345u32;
+            let mut next = || {
+                state = hash32(state);
+                state as f32 / u32::MAX as f32
+            };
+            for _ in 0..20_000 {
+                let (mut u, mut v) = (next() * 1.4 - 0.2, next() * 1.4 - 0.2);
+                if wrap == Wrap::Repeat {
+                    u = u - u.floor();
+                    v = v - v.floor();
+                }
+                let lod = next() * 12.0 - 2.0;
+                let a = t.sample(u, v, lod, Filter::Bilinear);
+                let b = unpack(t.sample_bilinear_packed(u, v, lod));
+                assert_eq!(a, b, "u {u} v {v} lod {lod}");
+            }
+            // Batches: one level throughout, and mixed levels.
+            for lod_spread in [0.0f32, 3.0] {
+                let mut us = [0.0f32; SAMPLE_BATCH];
+                let mut vs = [0.0f32; SAMPLE_BATCH];
+                let mut lods = [0.0f32; SAMPLE_BATCH];
+                let base = next() * 6.0;
+                for i in 0..SAMPLE_BATCH {
+                    us[i] = next();
+                    vs[i] = next();
+                    lods[i] = base + next() * lod_spread;
+                }
+                for n in [1, 7, SAMPLE_BATCH] {
+                    let mut r = [0.0f32; SAMPLE_BATCH];
+                    let mut g = [0.0f32; SAMPLE_BATCH];
+                    let mut b = [0.0f32; SAMPLE_BATCH];
+                    t.sample_bilinear_batch(&us[..n], &vs[..n], &lods[..n], [&mut r, &mut g, &mut b]);
+                    for i in 0..n {
+                        let want = unpack(t.sample_bilinear_packed(us[i], vs[i], lods[i]));
+                        assert_eq!([r[i], g[i], b[i]], want, "lod {}", lods[i]);
+                    }
+                }
+            }
+        }
     }
 }
