@@ -305,7 +305,7 @@ impl Texture {
     /// for the addresses, the loads and the blends, so that all but the
     /// loads vectorize; the values are the same.
     #[inline(always)]
-    pub fn sample_bilinear_batch(&self, u: &[f32], v: &[f32], lod: &[f32], out: [&mut [f32]; 3]) {
+    pub fn sample_bilinear_batch<F: Floor>(&self, u: &[f32], v: &[f32], lod: &[f32], out: [&mut [f32]; 3]) {
         let [out_r, out_g, out_b] = out;
         let n = u
             .len()
@@ -322,7 +322,7 @@ impl Texture {
             // (d + 0.5) as usize for d > 0.5, capped, in float arithmetic
             // (integer min/max and saturating conversions do not vectorize
             // on the baseline target).
-            let whole = floor_small(d + 0.5).min(top);
+            let whole = F::floor(d + 0.5).min(top);
             *l = if d > 0.5 { whole } else { 0.0 };
         }
         let mut start = 0;
@@ -331,7 +331,7 @@ impl Texture {
             let end = level[start..].iter().position(|&x| x != l).map_or(n, |k| start + k);
             let run = start..end;
             match self.padded.get(int_of(l).max(0) as usize) {
-                Some(lv) if lv.texels.len() < (1 << 22) => sample_run(
+                Some(lv) if lv.texels.len() < (1 << 22) => sample_run::<F>(
                     lv,
                     &u[run.clone()],
                     &v[run.clone()],
@@ -367,7 +367,7 @@ impl Texture {
 /// that every index is an exact f32): `sample_bilinear_packed`'s texels and
 /// weights, computed in float arithmetic that vectorizes.
 #[inline(always)]
-fn sample_run(lv: &PaddedLevel, u: &[f32], v: &[f32], out: [&mut [f32]; 3]) {
+fn sample_run<F: Floor>(lv: &PaddedLevel, u: &[f32], v: &[f32], out: [&mut [f32]; 3]) {
     let [out_r, out_g, out_b] = out;
     let n = u
         .len()
@@ -386,10 +386,10 @@ fn sample_run(lv: &PaddedLevel, u: &[f32], v: &[f32], out: [&mut [f32]; 3]) {
     for i in 0..n {
         let x = u[i] * lv.width - 0.5;
         let y = v[i] * lv.height - 0.5;
-        let x0 = floor_small(x);
-        let y0 = floor_small(y);
-        wx[i] = int_of(floor_small((x - x0) * 256.0).clamp(0.0, 256.0)) as u32;
-        wy[i] = int_of(floor_small((y - y0) * 256.0).clamp(0.0, 256.0)) as u32;
+        let x0 = F::floor(x);
+        let y0 = F::floor(y);
+        wx[i] = int_of(F::floor((x - x0) * 256.0).clamp(0.0, 256.0)) as u32;
+        wy[i] = int_of(F::floor((y - y0) * 256.0).clamp(0.0, 256.0)) as u32;
         let xi = x0.max(-1.0).min(x_max) + 1.0;
         let yi = y0.max(-1.0).min(y_max) + 1.0;
         index[i] = int_of(yi * stride + xi) as u32;
@@ -449,6 +449,38 @@ pub fn floor_small(x: f32) -> f32 {
         r - 1.0
     } else {
         r
+    }
+}
+
+/// A floor for vectorized loops: floor(x) of x clamped to +-4e6 (NaN to
+/// -4e6), computed the way the instruction set at hand does it fastest, the
+/// same value either way.
+pub trait Floor: Copy {
+    fn floor(x: f32) -> f32;
+}
+
+/// [`floor_small`]: plain float arithmetic (SSE2 has no rounding
+/// instruction; `f32::floor` would call libm per element).
+#[derive(Debug, Clone, Copy)]
+pub struct PortableFloor;
+
+impl Floor for PortableFloor {
+    #[inline(always)]
+    fn floor(x: f32) -> f32 {
+        floor_small(x)
+    }
+}
+
+/// `f32::floor` on the clamped value: one rounding instruction where the
+/// code is compiled with SSE4.1 (AVX2 implies it).
+#[derive(Debug, Clone, Copy)]
+pub struct NativeFloor;
+
+impl Floor for NativeFloor {
+    #[inline(always)]
+    #[allow(clippy::manual_clamp)] // max/min turn NaN into -4e6; clamp keeps NaN
+    fn floor(x: f32) -> f32 {
+        x.max(-4e6).min(4e6).floor()
     }
 }
 
@@ -512,6 +544,25 @@ mod tests {
             assert_eq!(floor_small(x), x.floor(), "{x}");
             assert_eq!(int_of(floor_small(x)), x.floor() as i32, "{x}");
         }
+        for x in [
+            -4096.5f32,
+            -2.5,
+            -0.2,
+            0.0,
+            0.5,
+            3.0,
+            1e6 + 0.5,
+            5e6,
+            -1e9,
+            f32::NAN,
+            f32::INFINITY,
+        ] {
+            assert_eq!(
+                NativeFloor::floor(x).to_bits(),
+                PortableFloor::floor(x).to_bits(),
+                "{x}"
+            );
+        }
         assert_eq!(floor_small(f32::NAN), -4e6);
         assert_eq!(floor_small(f32::INFINITY), 4e6);
         let empty = Texture::new(RgbImage::new(0, 0), Wrap::Repeat);
@@ -561,7 +612,12 @@ mod tests {
                     let mut r = [0.0f32; SAMPLE_BATCH];
                     let mut g = [0.0f32; SAMPLE_BATCH];
                     let mut b = [0.0f32; SAMPLE_BATCH];
-                    t.sample_bilinear_batch(&us[..n], &vs[..n], &lods[..n], [&mut r, &mut g, &mut b]);
+                    t.sample_bilinear_batch::<PortableFloor>(&us[..n], &vs[..n], &lods[..n], [&mut r, &mut g, &mut b]);
+                    let mut r2 = [0.0f32; SAMPLE_BATCH];
+                    let mut g2 = [0.0f32; SAMPLE_BATCH];
+                    let mut b2 = [0.0f32; SAMPLE_BATCH];
+                    t.sample_bilinear_batch::<NativeFloor>(&us[..n], &vs[..n], &lods[..n], [&mut r2, &mut g2, &mut b2]);
+                    assert_eq!((r, g, b), (r2, g2, b2));
                     for i in 0..n {
                         let want = unpack(t.sample_bilinear_packed(us[i], vs[i], lods[i]));
                         assert_eq!([r[i], g[i], b[i]], want, "lod {}", lods[i]);

@@ -39,7 +39,7 @@
 use nalgebra::{Isometry3, Point3, Vector3};
 
 use super::{RenderConfig, MAX_DECALS};
-use crate::plant::texture::{fast_log2, floor_small, int_of, Filter, Texture, SAMPLE_BATCH};
+use crate::plant::texture::{fast_log2, int_of, Filter, Floor, NativeFloor, PortableFloor, Texture, SAMPLE_BATCH};
 use crate::plant::world::World;
 
 /// Pixels shaded per batch.
@@ -707,7 +707,7 @@ impl<'a> Scene<'a> {
             unsafe { self.shade_rows_avx2(first_row, lines) };
             return;
         }
-        self.shade_rows_portable(first_row, lines);
+        self.shade_rows_with::<PortableFloor>(first_row, lines);
     }
 
     /// [`Scene::shade_rows`] compiled for AVX2.
@@ -717,12 +717,13 @@ impl<'a> Scene<'a> {
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     unsafe fn shade_rows_avx2(&self, first_row: usize, lines: &mut [u8]) {
-        self.shade_rows_portable(first_row, lines);
+        self.shade_rows_with::<NativeFloor>(first_row, lines);
     }
 
-    /// [`Scene::shade_rows`] for the target's baseline instruction set.
+    /// [`Scene::shade_rows`] with floors taken by `F` (the rounding
+    /// instruction where the code is compiled for AVX2).
     #[inline(always)]
-    fn shade_rows_portable(&self, first_row: usize, lines: &mut [u8]) {
+    fn shade_rows_with<F: Floor>(&self, first_row: usize, lines: &mut [u8]) {
         let width = self.cam.width;
         if width == 0 {
             return;
@@ -764,7 +765,7 @@ impl<'a> Scene<'a> {
                     };
                     for (x0, x1, opaque) in parts {
                         if x0 <= x1 {
-                            self.paint_span(
+                            self.paint_span::<F>(
                                 &self.layers[j],
                                 &ray,
                                 v,
@@ -785,7 +786,7 @@ impl<'a> Scene<'a> {
     /// (`opaque`) or blends them by their coverage.
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
-    fn paint_span(
+    fn paint_span<F: Floor>(
         &self,
         layer: &Layer<'_>,
         ray: &RowRay,
@@ -799,24 +800,28 @@ impl<'a> Scene<'a> {
         let mut start = x0;
         while start <= x1 {
             let count = (x1 + 1 - start).min(CHUNK);
-            self.shade_chunk(layer, ray, v, start, count, scratch);
+            self.shade_chunk::<F>(layer, ray, v, start, count, scratch);
             let Some(px) = line.get_mut(start * 3..(start + count) * 3) else {
                 return;
             };
             let [r, g, b] = &scratch.rgb;
             let (r, g, b) = (&r[..count], &g[..count], &b[..count]);
+            if count == 0 {
+                return;
+            }
             if opaque {
-                for (i, p) in px.chunks_exact_mut(3).enumerate() {
-                    p[0] = quantize_fast(r[i]);
-                    p[1] = quantize_fast(g[i]);
-                    p[2] = quantize_fast(b[i]);
+                let px = &mut px[..3 * count];
+                for i in 0..count {
+                    px[3 * i] = quantize_fast::<F>(r[i]);
+                    px[3 * i + 1] = quantize_fast::<F>(g[i]);
+                    px[3 * i + 2] = quantize_fast::<F>(b[i]);
                 }
             } else {
                 for (i, p) in px.chunks_exact_mut(3).enumerate() {
                     let cov = layer.coverage((start + i) as f64, v);
                     for (dst, src) in p.iter_mut().zip([r[i], g[i], b[i]]) {
                         let old = *dst as f32;
-                        *dst = quantize_fast(old + cov * (src.clamp(0.0, 255.0) - old));
+                        *dst = quantize_fast::<F>(old + cov * (src.clamp(0.0, 255.0) - old));
                     }
                 }
             }
@@ -827,7 +832,15 @@ impl<'a> Scene<'a> {
     /// Colours of `count` (at most `CHUNK`) pixels of the row from column
     /// `start` into `scratch.rgb[..count]`.
     #[inline(always)]
-    fn shade_chunk(&self, layer: &Layer<'_>, ray: &RowRay, v: f64, start: usize, count: usize, scratch: &mut Scratch) {
+    fn shade_chunk<F: Floor>(
+        &self,
+        layer: &Layer<'_>,
+        ray: &RowRay,
+        v: f64,
+        start: usize,
+        count: usize,
+        scratch: &mut Scratch,
+    ) {
         let n = count.min(CHUNK);
         let Scratch {
             u,
@@ -908,8 +921,8 @@ impl<'a> Scene<'a> {
                 if map.tiled {
                     // frac(), vectorizable: the same values.
                     for i in 0..n {
-                        tu[i] -= floor_small(tu[i]);
-                        tv[i] -= floor_small(tv[i]);
+                        tu[i] -= F::floor(tu[i]);
+                        tv[i] -= F::floor(tv[i]);
                     }
                 }
                 if self.config.mipmaps {
@@ -926,14 +939,14 @@ impl<'a> Scene<'a> {
                         for i in 0..n {
                             let (dx, dz) = (s[i] - sx, t[i] - sz);
                             let e = (dx * dx + dz * dz) * inv2s2;
-                            add[i] = if e < 12.0 { intensity * exp_neg(e) } else { 0.0 };
+                            add[i] = if e < 12.0 { intensity * exp_neg::<F>(e) } else { 0.0 };
                         }
                     }
                     _ => add.fill(0.0),
                 }
                 let filter = self.config.filter;
                 if filter == Filter::Bilinear {
-                    texture.sample_bilinear_batch(tu, tv, lod, [&mut *cr, &mut *cg, &mut *cb]);
+                    texture.sample_bilinear_batch::<F>(tu, tv, lod, [&mut *cr, &mut *cg, &mut *cb]);
                 } else {
                     for i in 0..n {
                         [cr[i], cg[i], cb[i]] = texture.sample(tu[i], tv[i], lod[i], filter);
@@ -1146,8 +1159,8 @@ impl Pieces {
 /// `super::quantize` (the same values) in float arithmetic that vectorizes.
 #[inline(always)]
 #[allow(clippy::manual_clamp)] // max/min turn NaN into 0, as `as u8` does; clamp keeps NaN
-fn quantize_fast(v: f32) -> u8 {
-    int_of(floor_small((v + 0.5).max(0.0).min(255.0))) as u8
+fn quantize_fast<F: Floor>(v: f32) -> u8 {
+    int_of(F::floor((v + 0.5).max(0.0).min(255.0))) as u8
 }
 
 /// 0, 1, 2, ... as f32: pixel offsets within a batch.
@@ -1165,9 +1178,9 @@ const IOTA: [f32; CHUNK] = {
 /// 2^y with y = -e log2(ℯ) split into an integer and a remainder in
 /// [-0.5, 0.5], the remainder by its Taylor series.
 #[inline(always)]
-fn exp_neg(e: f32) -> f32 {
+fn exp_neg<F: Floor>(e: f32) -> f32 {
     let y = (-e * std::f32::consts::LOG2_E).max(-100.0);
-    let nf = floor_small(y + 0.5);
+    let nf = F::floor(y + 0.5);
     let n = int_of(nf);
     let f = y - nf;
     let l = std::f32::consts::LN_2;
@@ -1185,7 +1198,8 @@ mod tests {
     fn exp_neg_matches_libm() {
         for i in 0..=1200 {
             let e = i as f32 * 0.01;
-            let (a, b) = (exp_neg(e), (-e).exp());
+            let (a, b) = (exp_neg::<PortableFloor>(e), (-e).exp());
+            assert_eq!(a.to_bits(), exp_neg::<NativeFloor>(e).to_bits());
             assert!((a - b).abs() <= 4e-6 * b + 1e-9, "{e}: {a} vs {b}");
         }
     }
@@ -1231,10 +1245,12 @@ mod tests {
     fn fast_quantize_is_quantize() {
         for i in -2000..=600_000 {
             let v = i as f32 * 0.000_5 - 0.3;
-            assert_eq!(quantize_fast(v), super::super::quantize(v), "{v}");
+            assert_eq!(quantize_fast::<PortableFloor>(v), super::super::quantize(v), "{v}");
+            assert_eq!(quantize_fast::<NativeFloor>(v), super::super::quantize(v), "{v}");
         }
         for v in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, 1e9, -1e9, 254.5, 255.5] {
-            assert_eq!(quantize_fast(v), super::super::quantize(v), "{v}");
+            assert_eq!(quantize_fast::<PortableFloor>(v), super::super::quantize(v), "{v}");
+            assert_eq!(quantize_fast::<NativeFloor>(v), super::super::quantize(v), "{v}");
         }
     }
 
@@ -1276,6 +1292,36 @@ mod tests {
             let want = inside as f64 / (n * n) as f64;
             let got = coverage(&edges, 0.0, 0.0);
             assert!((got - want).abs() < 0.01, "{a1} {d1} {a2} {d2}: {got} vs {want}");
+        }
+    }
+
+    #[test]
+    fn every_instruction_set_path_draws_the_same_image() {
+        use crate::ibvs::camera::CameraMount;
+        use crate::plant::world::WorldKind;
+        use nalgebra::{Translation3, UnitQuaternion};
+        let cfg = RenderConfig::default();
+        let (w, h) = (cfg.camera.width as usize, cfg.camera.height as usize);
+        for kind in WorldKind::ALL {
+            let world = World::new(kind);
+            for (x, y, z, yaw) in [
+                (-1.0, -2.5, 1.5, std::f64::consts::FRAC_PI_2),
+                (0.0, -0.8, 1.0, std::f64::consts::FRAC_PI_2),
+                (0.6, -2.2, 0.5, 1.27),
+            ] {
+                let w_t_c = Isometry3::from_parts(
+                    Translation3::new(x, y, z),
+                    UnitQuaternion::from_euler_angles(0.05, -0.1, yaw),
+                ) * CameraMount::default().body_from_camera();
+                let Some(scene) = Scene::new(&world, &cfg, &w_t_c, 4.0) else {
+                    panic!("{kind}: not rasterized");
+                };
+                let mut a = vec![0u8; w * h * 3];
+                let mut b = vec![0u8; w * h * 3];
+                scene.shade_rows(0, &mut a);
+                scene.shade_rows_with::<PortableFloor>(0, &mut b);
+                assert!(a == b, "{kind}: the paths differ");
+            }
         }
     }
 
