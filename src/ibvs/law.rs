@@ -106,6 +106,28 @@ fn selector() -> SMatrix<f64, 6, 4> {
     j
 }
 
+/// `cV_b J`: the camera twist of a body twist (vx, vy, vz, wz), for a
+/// camera mounted at `mount`.
+pub fn camera_twist_of_body(mount: &CameraMount) -> SMatrix<f64, 6, 4> {
+    adjoint(&mount.body_from_camera().inverse()) * selector()
+}
+
+/// `||s_d - s||` over the rows of the corners with a non-zero weight,
+/// scaled to four corners as [`LawConfig::compute_weighted`] reports it.
+pub fn weighted_error_norm(current: &Corners, desired: &Corners, weights: &[f64; 4]) -> f64 {
+    let mut error = error_vector(current, desired);
+    for (i, w) in weights.iter().enumerate() {
+        error[2 * i] *= w;
+        error[2 * i + 1] *= w;
+    }
+    let sum: f64 = weights.iter().sum();
+    if sum > 0.0 {
+        error.norm() * (4.0 / sum).sqrt()
+    } else {
+        f64::NAN
+    }
+}
+
 /// Rotates normalized points (and their depths) seen by a camera into those a
 /// camera with rotation `v_r_c` relative to it, at the same centre, sees.
 fn rotate_view(points: &Corners, depths: &[f64; 4], v_r_c: &Rotation3<f64>) -> Result<(Corners, [f64; 4]), IbvsError> {

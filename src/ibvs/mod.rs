@@ -32,6 +32,7 @@ pub mod interaction;
 pub mod law;
 pub mod linalg;
 pub mod output;
+pub mod predict;
 pub(crate) mod serde_na;
 pub mod target;
 
@@ -42,4 +43,5 @@ pub use gain::Gain;
 pub use interaction::InteractionKind;
 pub use law::{LawConfig, Reduction, ServoInput, ServoOutput};
 pub use output::{BebopScaling, OutputConvention, Saturation};
+pub use predict::{CommandHistory, PredictionConfig};
 pub use target::{Pose4, TargetGeometry};
