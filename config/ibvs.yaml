@@ -24,12 +24,29 @@ second_look: true
 verify_target: true
 min_target_score: 0.5
 
-# Gain: constant (the paper's lambda = 0.1) or adaptive (ViSP's).
+# Gain: constant (the paper's lambda = 0.1), adaptive (ViSP's) or predictive.
 gain: constant
 lambda: 0.1
 gain_at_zero: 2.0
 gain_at_infinity: 0.5
 gain_slope: 30.0
+# predictive (issue 12's law, see the README's *Fast servo*): the constant
+# predictive_lambda on the features predicted to the time the command acts,
+# from the commands in flight through the autopilot's velocity lag
+# (velocity_time_constant and yaw_rate_time_constant, each led by its time
+# constant with lag_compensation),
+# and filtered (each measurement weighted filter_weight against the
+# prediction; 1: no filter). predict turns that on for the other gains.
+# predict_delay: the capture-to-action delay the image stamps do not show
+# (a Bebop 2's WiFi stream: about 0.15); the node adds now minus the stamp
+# and its own time.
+predictive_lambda: 4.0
+predict: false
+predict_delay: 0.03333333333333333
+velocity_time_constant: 0.2
+yaw_rate_time_constant: 0.07
+lag_compensation: true
+filter_weight: 0.5
 
 # Interaction matrix at the current, desired or mean features; 4-DOF
 # reduction by least squares or the paper's virtual camera (needs use_odom).

@@ -171,6 +171,7 @@ fn on_odom(shell: &ServoShell, msg: &Odometry) {
             roll,
             pitch,
             velocity: Some([v.x, v.y]),
+            frame_age: None,
         },
         Instant::now(),
     );

@@ -120,7 +120,12 @@ impl ServoShell {
     /// meanwhile, and a command computed from a stale view must not follow.
     pub fn on_frame(&self, frame: Result<Frame<'_>, String>, image_age: f64, outputs: &dyn Outputs) -> ServoStep {
         let started = Instant::now();
-        let measured = self.measured(started);
+        let measured = Measured {
+            // The prediction adds the image's age (stamp vs now) to its
+            // configured delay, when the stamp is plausible.
+            frame_age: (image_age.is_finite() && (0.0..=1.0).contains(&image_age)).then_some(image_age),
+            ..self.measured(started)
+        };
         let stamp = frame.as_ref().map_or(f64::NAN, |f| f.stamp);
         let mut step = match (&mut *lock(&self.servo), frame) {
             (Err((status, why)), _) => self.hover(stamp, *status, why.clone()),
@@ -308,6 +313,7 @@ mod tests {
             roll: 0.1,
             pitch: -0.05,
             velocity: Some([0.2, 0.0]),
+            frame_age: None,
         };
         let now = Instant::now();
         shell.on_odom(m, now);

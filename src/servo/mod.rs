@@ -24,8 +24,9 @@ use thiserror::Error;
 
 use crate::ibvs::depth::{corner_depths, DepthMode};
 use crate::ibvs::features::normalize_corners;
-use crate::ibvs::law::{corner_weights, LawConfig, ServoInput, ServoOutput};
+use crate::ibvs::law::{camera_twist_of_body, corner_weights, weighted_error_norm, LawConfig, ServoInput, ServoOutput};
 use crate::ibvs::output::{to_command, BebopScaling, OutputConvention, Saturation};
+use crate::ibvs::predict::{propagate, CommandHistory, PredictionConfig};
 use crate::ibvs::{Corners, PinholeCamera, Pose4, TargetGeometry};
 use crate::perception::align::AlignConfig;
 use crate::perception::classical::{ClassicalConfig, ClassicalDetector};
@@ -109,6 +110,11 @@ pub struct ServoConfig {
     /// Every detection on a frame is verified against the print (see
     /// [`crate::perception::verify`]); `None` turns the check off.
     pub verify: Option<VerifyConfig>,
+    /// Delay compensation and the feature filter (see
+    /// [`crate::ibvs::predict`]): the law acts on the features predicted to
+    /// the time its command acts; `None`: the paper's law on the measured
+    /// features.
+    pub prediction: Option<PredictionConfig>,
 }
 
 impl ServoConfig {
@@ -141,6 +147,7 @@ impl ServoConfig {
             align: Some(AlignConfig::default()),
             second_look: true,
             verify: Some(VerifyConfig::default()),
+            prediction: None,
         }
     }
 }
@@ -198,6 +205,12 @@ pub struct ServoStep {
     /// output convention: all zero unless the status is servoing.
     pub command: [f64; 4],
     pub latency: StageLatency,
+    /// With prediction: `||s_d - s||` of the filtered features at the
+    /// frame's capture (weighted like `error_norm`); NaN otherwise.
+    pub estimated_error_norm: f64,
+    /// With prediction: how far ahead of the capture the command acts (the
+    /// delay the servo compensated), s; NaN otherwise.
+    pub horizon: f64,
     /// The stamp went backwards from the previous image (a bag on loop, a
     /// restarted driver): the servo carries on from this image.
     pub stamp_went_back: bool,
@@ -221,6 +234,8 @@ impl ServoStep {
             body_twist: [0.0; 4],
             command: [0.0; 4],
             latency: StageLatency::default(),
+            estimated_error_norm: f64::NAN,
+            horizon: f64::NAN,
             stamp_went_back: false,
         }
     }
@@ -250,6 +265,10 @@ pub struct Measured {
     pub pitch: f64,
     /// Horizontal velocity in the heading frame (vx, vy), m/s.
     pub velocity: Option<[f64; 2]>,
+    /// Seconds from the frame's stamp to its arrival at the servo, where
+    /// the caller knows it (ibvs_node: now minus the header stamp); the
+    /// prediction adds it to its configured delay.
+    pub frame_age: Option<f64>,
 }
 
 /// The desired view, computed once per intrinsics.
@@ -294,6 +313,93 @@ pub struct ServoCore {
     last_stamp: Option<f64>,
     tracker: Option<CornerTracker>,
     template: Option<PrintTemplate>,
+    predictor: Option<Predictor>,
+}
+
+/// A gap between frames after which the filter starts again, s.
+const MAX_FILTER_GAP_S: f64 = 0.5;
+
+/// The longest piece of the prediction's integration, s.
+const PREDICTION_STEP_S: f64 = 0.01;
+
+/// The prediction's state: the commands in flight and the filtered
+/// features (normalized, undistorted) and depths at the last frame.
+#[derive(Debug, Clone)]
+struct Predictor {
+    config: PredictionConfig,
+    history: CommandHistory,
+    estimate: Option<(f64, Corners, [f64; 4])>,
+}
+
+impl Predictor {
+    fn new(config: PredictionConfig) -> Self {
+        Self {
+            config,
+            history: CommandHistory::new(config.time_constants(), config.command_hold),
+            estimate: None,
+        }
+    }
+
+    fn reset(&mut self) {
+        self.history.reset();
+        self.estimate = None;
+    }
+
+    /// Filters the measured features (the previous estimate moved by the
+    /// commands in flight, blended with the measurement; a corner the law
+    /// leaves out keeps the prediction), then predicts them to the time
+    /// the command acts (`stamp + horizon`, plus the lag's lead). Returns
+    /// the filtered features and depths at `stamp` and the predicted ones.
+    #[allow(clippy::type_complexity)]
+    fn filter_and_predict(
+        &mut self,
+        stamp: f64,
+        horizon: f64,
+        measured: (&Corners, &[f64; 4]),
+        weights: &[f64; 4],
+        c_v_b4: &nalgebra::SMatrix<f64, 6, 4>,
+        velocity: Option<[f64; 2]>,
+    ) -> ((Corners, [f64; 4]), (Corners, [f64; 4])) {
+        let cfg = self.config;
+        let (mut s, mut z) = (*measured.0, *measured.1);
+        if let Some((t_prev, s_prev, z_prev)) = self.estimate {
+            let gap = stamp - t_prev;
+            if gap > 0.0 && gap <= MAX_FILTER_GAP_S {
+                let (pieces, _) = self.history.pieces(t_prev, stamp, PREDICTION_STEP_S);
+                if let Ok((sp, zp)) = propagate(&s_prev, &z_prev, c_v_b4, &pieces) {
+                    let innovation = (0..4)
+                        .filter(|i| weights[*i] > 0.0)
+                        .map(|i| (s[i].x - sp[i].x).abs().max((s[i].y - sp[i].y).abs()))
+                        .fold(0.0, f64::max);
+                    if innovation <= cfg.max_innovation {
+                        let a = cfg.measurement_weight;
+                        for i in 0..4 {
+                            let w = if weights[i] > 0.0 { a } else { 0.0 };
+                            s[i] = Point2::new(sp[i].x + w * (s[i].x - sp[i].x), sp[i].y + w * (s[i].y - sp[i].y));
+                            z[i] = zp[i] + w * (z[i] - zp[i]);
+                        }
+                    }
+                }
+            }
+        }
+        self.estimate = Some((stamp, s, z));
+        self.history.forget_before(stamp);
+        if let Some(v) = velocity {
+            self.history.correct_horizontal_velocity(v);
+        }
+        let (mut pieces, v_act) = self.history.pieces(stamp, stamp + horizon, PREDICTION_STEP_S);
+        // The lead: each component's velocity held for its time constant
+        // (the same displacement as the component's lead).
+        let lead = cfg.lead();
+        let longest = lead.max();
+        if longest > 0.0 {
+            let n = (longest / PREDICTION_STEP_S).ceil().max(1.0);
+            let v_lead = v_act.component_mul(&lead) / longest;
+            pieces.extend(std::iter::repeat((longest / n, v_lead)).take(n as usize));
+        }
+        let predicted = propagate(&s, &z, c_v_b4, &pieces).unwrap_or((s, z));
+        ((s, z), predicted)
+    }
 }
 
 /// The corner completion for `camera` and the configured target's shape.
@@ -371,6 +477,7 @@ impl ServoCore {
         config
             .law
             .validate()
+            .and_then(|_| config.prediction.map_or(Ok(()), |p| p.validate()))
             .and_then(|_| config.saturation.validate())
             .and_then(|_| config.camera.validate())
             .map_err(|e| ServoError::Param(e.to_string()))?;
@@ -391,6 +498,7 @@ impl ServoCore {
             last_stamp: None,
             tracker: config.track.map(CornerTracker::new),
             template,
+            predictor: config.prediction.map(Predictor::new),
             config,
         })
     }
@@ -455,14 +563,20 @@ impl ServoCore {
         let start = Instant::now();
         let stamp_went_back = self.last_stamp.is_some_and(|last| frame.stamp < last);
         self.last_stamp = Some(frame.stamp);
+        if stamp_went_back || !frame.stamp.is_finite() {
+            if let Some(p) = &mut self.predictor {
+                p.reset();
+            }
+        }
         let mut latency = StageLatency::default();
         let detection = self.detect(frame, &mut latency);
         let checked =
             CornerTracker::check(self.tracker.as_mut(), frame.stamp, detection).and_then(|det| self.verify(frame, det));
+        let horizon = self.horizon(measured, start);
         let mut step = match checked {
             Ok(det) => {
                 let t = Instant::now();
-                let step = self.control(frame.stamp, &det, measured);
+                let step = self.control(frame.stamp, &det, measured, horizon);
                 latency.control = t.elapsed().as_secs_f64();
                 step
             }
@@ -477,7 +591,42 @@ impl ServoCore {
         step.stamp_went_back = stamp_went_back;
         step.latency = latency;
         step.latency.total = start.elapsed().as_secs_f64();
+        if let Some(p) = &mut self.predictor {
+            // Every answer acts, hover included (the zero twist).
+            let b = step.body_twist;
+            p.history
+                .push(frame.stamp + horizon, Vector4::new(b[0], b[1], b[2], b[3]));
+            step.horizon = horizon;
+        }
         step
+    }
+
+    /// The time from the frame's capture to its command acting, as the
+    /// servo knows it: the configured delay, the frame's age on arrival
+    /// (when the caller knows it) and the servo's own time so far (when
+    /// the detector's time is real). 0 without prediction.
+    fn horizon(&self, measured: &Measured, start: Instant) -> f64 {
+        let Some(p) = &self.predictor else {
+            return 0.0;
+        };
+        let age = measured
+            .frame_age
+            .filter(|a| a.is_finite() && (0.0..=1.0).contains(a))
+            .unwrap_or(0.0);
+        let own = if self.detector.costs_real_time() {
+            start.elapsed().as_secs_f64()
+        } else {
+            0.0
+        };
+        p.config.delay + age + own
+    }
+
+    /// Forgets the commands in flight and the filtered features (the drone
+    /// was taken to hover by something else: the node's watchdog, a reset).
+    pub fn reset_prediction(&mut self) {
+        if let Some(p) = &mut self.predictor {
+            p.reset();
+        }
     }
 
     /// What the servo would fly on in `frame` seen on its own: the
@@ -629,11 +778,11 @@ impl ServoCore {
 
     /// Corners to command: depth, law, saturation, output convention, and
     /// a finite check of everything that reaches the drone.
-    fn control(&self, stamp: f64, det: &Detection, measured: &Measured) -> ServoStep {
+    fn control(&mut self, stamp: f64, det: &Detection, measured: &Measured, horizon: f64) -> ServoStep {
         let mut step = self.hover(stamp, ServoStatus::Ok, "");
         step.current_corners = flatten(&det.corners);
         step.confidence = det.confidence;
-        let law = self.law_output(det, measured, &mut step.depths);
+        let law = self.law_output(stamp, det, measured, horizon, &mut step);
         let out = match law {
             Ok(out) if out.body_twist.iter().all(|v| v.is_finite()) => out,
             Ok(_) => return self.law_error(step, "non-finite twist".into()),
@@ -651,23 +800,57 @@ impl ServoCore {
         }
         step.body_twist = [twist[0], twist[1], twist[2], twist[3]];
         step.command = command;
-        step.error.copy_from_slice(out.error.as_slice());
-        step.error_norm = out.error_norm;
+        if self.predictor.is_none() {
+            step.error.copy_from_slice(out.error.as_slice());
+            step.error_norm = out.error_norm;
+        }
         step.condition_number = out.condition_number;
         step.lambda = out.lambda;
-        if out.error_norm < self.config.convergence_threshold {
+        if step.error_norm < self.config.convergence_threshold {
             step.status = ServoStatus::Converged;
             step.status_text = "converged".into();
         }
         step
     }
 
-    fn law_output(&self, det: &Detection, measured: &Measured, depths: &mut [f64; 4]) -> Result<ServoOutput, String> {
+    /// The law on the frame's corners (with prediction: on the filtered
+    /// corners predicted to the time the command acts). With prediction,
+    /// `step`'s error and its norm are the measured ones (the frame's
+    /// `s_d - s`, as without), its estimate the filtered one.
+    fn law_output(
+        &mut self,
+        stamp: f64,
+        det: &Detection,
+        measured: &Measured,
+        horizon: f64,
+        step: &mut ServoStep,
+    ) -> Result<ServoOutput, String> {
         let ideal = self.lens.undistort(&det.corners).map_err(|e| e.to_string())?;
-        let current = normalize_corners(&self.lens.camera, &ideal);
-        let current_depths = corner_depths(&current, &self.config.depth).map_err(|e| e.to_string())?;
-        *depths = current_depths;
+        let mut current = normalize_corners(&self.lens.camera, &ideal);
+        let mut current_depths = corner_depths(&current, &self.config.depth).map_err(|e| e.to_string())?;
+        step.depths = current_depths;
         let weights = corner_weights(&det.confidence, self.config.min_corner_confidence);
+        if let Some(p) = &mut self.predictor {
+            let desired = &self.desired.normalized;
+            let e = crate::ibvs::features::error_vector(&current, desired);
+            for (i, w) in weights.iter().enumerate() {
+                step.error[2 * i] = e[2 * i] * w;
+                step.error[2 * i + 1] = e[2 * i + 1] * w;
+            }
+            step.error_norm = weighted_error_norm(&current, desired, &weights);
+            let c_v_b4 = camera_twist_of_body(&self.config.law.camera_mount);
+            let ((filtered, _), (predicted, predicted_depths)) = p.filter_and_predict(
+                stamp,
+                horizon,
+                (&current, &current_depths),
+                &weights,
+                &c_v_b4,
+                measured.velocity,
+            );
+            step.estimated_error_norm = weighted_error_norm(&filtered, desired, &weights);
+            current = predicted;
+            current_depths = predicted_depths;
+        }
         self.config
             .law
             .compute_weighted(

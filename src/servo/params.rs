@@ -17,6 +17,7 @@ use crate::ibvs::interaction::InteractionKind;
 use crate::ibvs::law::{LawConfig, Reduction};
 use crate::ibvs::linalg::DEFAULT_PINV_THRESHOLD;
 use crate::ibvs::output::{BebopScaling, OutputConvention, Saturation};
+use crate::ibvs::predict::PredictionConfig;
 use crate::ibvs::{Pose4, TargetGeometry};
 use crate::perception::track::TrackerConfig;
 use crate::perception::verify::VerifyConfig;
@@ -31,7 +32,14 @@ pub enum GainKind {
     Constant,
     /// ViSP's adaptive gain (`~gain_at_zero`, `~gain_at_infinity`, `~gain_slope`).
     Adaptive,
+    /// Constant `~predictive_lambda` with the delay compensation, the lead
+    /// of the velocity lag and the feature filter (`~predict_delay`,
+    /// `~velocity_time_constant`, `~yaw_rate_time_constant`, `~lag_compensation`, `~filter_weight`).
+    Predictive,
 }
+
+/// The default gain of `~gain: predictive` (see README, *Fast servo*).
+pub const PREDICTIVE_LAMBDA: f64 = 4.0;
 
 /// `~depth`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -72,6 +80,22 @@ pub struct ServoParams {
     pub gain_at_zero: f64,
     pub gain_at_infinity: f64,
     pub gain_slope: f64,
+    /// The constant gain of `predictive`.
+    pub predictive_lambda: f64,
+    /// Delay compensation and the feature filter with any gain (always on
+    /// with `predictive`).
+    pub predict: bool,
+    /// Capture-to-action delay that the image stamps do not show, s (the
+    /// node adds the image's age, now minus its stamp, and its own time).
+    pub predict_delay: f64,
+    /// The autopilot's velocity time constant, s.
+    pub velocity_time_constant: f64,
+    /// The autopilot's yaw-rate time constant, s.
+    pub yaw_rate_time_constant: f64,
+    /// Lead the velocity lag by one time constant.
+    pub lag_compensation: bool,
+    /// Weight of a new measurement in the feature and depth filter, (0, 1].
+    pub filter_weight: f64,
     /// `current` (the paper's), `desired` or `mean`.
     pub interaction: InteractionKind,
     /// `least_squares` or `virtual_camera` (needs `~use_odom`).
@@ -163,6 +187,7 @@ impl Default for ServoParams {
         let mount = CameraMount::default();
         let saturation = Saturation::default();
         let bebop = BebopScaling::default();
+        let prediction = PredictionConfig::default();
         Self {
             model: String::new(),
             detector: DetectorKind::Cnn,
@@ -173,6 +198,13 @@ impl Default for ServoParams {
             gain_at_zero: 2.0,
             gain_at_infinity: 0.5,
             gain_slope: 30.0,
+            predictive_lambda: PREDICTIVE_LAMBDA,
+            predict: false,
+            predict_delay: prediction.delay,
+            velocity_time_constant: prediction.velocity_time_constant,
+            yaw_rate_time_constant: prediction.yaw_rate_time_constant,
+            lag_compensation: prediction.lag_compensation,
+            filter_weight: prediction.measurement_weight,
             interaction: InteractionKind::Current,
             reduction: Reduction::LeastSquares,
             depth: DepthKind::TargetSize,
@@ -317,6 +349,7 @@ impl ServoParams {
             template: self.template_path(),
             align: self.align_target.then(crate::perception::align::AlignConfig::default),
             second_look: self.second_look,
+            prediction: self.prediction()?,
         };
         self.timing()?;
         Ok(config)
@@ -369,6 +402,9 @@ impl ServoParams {
                 at_infinity: positive("gain_at_infinity", self.gain_at_infinity)?,
                 slope_at_zero: positive("gain_slope", self.gain_slope)?,
             },
+            GainKind::Predictive => Gain::Constant {
+                lambda: positive("predictive_lambda", self.predictive_lambda)?,
+            },
         };
         let law = LawConfig {
             gain,
@@ -382,6 +418,20 @@ impl ServoParams {
         };
         law.validate().map_err(|e| ServoError::Param(format!("~gain: {e}")))?;
         Ok(law)
+    }
+
+    fn prediction(&self) -> Result<Option<PredictionConfig>, ServoError> {
+        if !(self.predict || self.gain == GainKind::Predictive) {
+            return Ok(None);
+        }
+        Ok(Some(PredictionConfig {
+            delay: in_range("predict_delay", self.predict_delay, 0.0..=2.0)?,
+            velocity_time_constant: in_range("velocity_time_constant", self.velocity_time_constant, 0.0..=5.0)?,
+            yaw_rate_time_constant: in_range("yaw_rate_time_constant", self.yaw_rate_time_constant, 0.0..=5.0)?,
+            lag_compensation: self.lag_compensation,
+            measurement_weight: in_range("filter_weight", self.filter_weight, 0.01..=1.0)?,
+            ..PredictionConfig::default()
+        }))
     }
 
     fn desired(&self) -> Result<DesiredView, ServoError> {
