@@ -103,6 +103,8 @@ pub fn records_from_bag(args: &ReportArgs) -> Result<(Vec<SimRecord>, usize, Vec
             condition_number: s.condition_number,
             lambda: s.lambda,
             status,
+            true_error_norm: f64::NAN,
+            estimated_error_norm: f64::NAN,
             corner_error_px: f64::NAN,
         });
     }

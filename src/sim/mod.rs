@@ -12,9 +12,12 @@ use std::io::Write;
 use std::path::Path;
 
 use nalgebra::{Isometry3, Point2, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use thiserror::Error;
 
+use crate::ibvs::features::{error_vector, normalize_corners};
 use crate::ibvs::{Corners, IbvsError, OutputConvention, PinholeCamera, Pose4};
 use crate::image::RgbImage;
 use crate::perception::preprocess::RawImage;
@@ -59,8 +62,23 @@ pub struct SimConfig {
     /// Simulated seconds.
     pub duration: f64,
     pub frame_rate: f64,
-    /// Time from a frame's capture to its command reaching the drone, s.
+    /// Time from a frame's capture to its command reaching the drone, s:
+    /// the fixed part of the video stream's delay (a Bebop 2 over WiFi:
+    /// about 0.1-0.2 s).
     pub perception_delay: f64,
+    /// Each frame's delay varies by up to this much either way (uniform),
+    /// s. Frames keep their order: one that would overtake the previous
+    /// one arrives with it.
+    pub delay_jitter: f64,
+    /// Share of the frames lost on the way (never seen by the servo; the
+    /// drone keeps the last command until the autopilot's watchdog).
+    pub drop_rate: f64,
+    /// Seed of the jitter and the drops (deterministic per seed).
+    pub channel_seed: u64,
+    /// Use this fixed servo time per frame instead of the measured one
+    /// when `measured_delay` is set, s (deterministic runs of a detector
+    /// whose time is real).
+    pub fixed_processing: Option<f64>,
     /// Add the servo's measured wall-clock time per frame to the delay
     /// (for detectors whose cost is real: CNN, classical).
     pub measured_delay: bool,
@@ -92,6 +110,10 @@ impl Default for SimConfig {
             duration: 90.0,
             frame_rate: 30.0,
             perception_delay: 1.0 / 30.0,
+            delay_jitter: 0.0,
+            drop_rate: 0.0,
+            channel_seed: 0,
+            fixed_processing: None,
             measured_delay: false,
             physics_dt: 1.0 / 200.0,
             servo: ServoConfig::paper(),
@@ -130,6 +152,12 @@ pub struct SimRecord {
     pub condition_number: f64,
     pub lambda: f64,
     pub status: FrameStatus,
+    /// `||s_d - s||` of the true corners where the drone really is (NaN
+    /// when a corner is behind the camera): where the drone is, whatever
+    /// the detector saw.
+    pub true_error_norm: f64,
+    /// The servo's filtered `||e||` (NaN without prediction).
+    pub estimated_error_norm: f64,
     /// Mean distance of the detected corners from the true ones, over the
     /// corners inside the image, px (NaN when lost or without a truth).
     /// Only the simulator knows it: it tells a detector's error in flight
@@ -145,6 +173,9 @@ pub struct SimSummary {
     pub gain: String,
     pub converged: bool,
     pub convergence_time_s: Option<f64>,
+    /// First time after which the true corners' `||e||` (where the drone
+    /// really is) stays below the threshold; `None` after a crash.
+    pub true_convergence_time_s: Option<f64>,
     pub final_error_norm: f64,
     pub initial_error_norm: f64,
     pub final_position_error_m: f64,
@@ -155,7 +186,16 @@ pub struct SimSummary {
     pub simulated_s: f64,
     pub frames: usize,
     pub frames_lost: usize,
+    /// Frames the channel dropped (never seen by the servo).
+    pub frames_dropped: usize,
     pub max_speed_m_s: f64,
+    /// Largest commanded horizontal speed, vertical speed and yaw rate
+    /// (the saturated body twist).
+    pub max_command: [f64; 3],
+    /// Every command within the servo's saturation limits.
+    pub commands_within_limits: bool,
+    /// Mean capture-to-action delay of the frames that reached the drone, s.
+    pub mean_delay_s: f64,
     pub wall_clock_s: f64,
     pub real_time_factor: f64,
     /// Mean measured detector time per frame, ms (0 unless measured).
@@ -269,6 +309,18 @@ fn median(values: &[f64]) -> f64 {
     }
 }
 
+/// First time after which the true corners' ||e|| stays below the
+/// threshold until the end (lost frames do not count: the drone is where
+/// it is).
+pub fn true_convergence_time(records: &[SimRecord], threshold: f64) -> Option<f64> {
+    let last_bad = records.iter().rposition(|r| !(r.true_error_norm < threshold));
+    match last_bad {
+        None => records.first().map(|r| r.time),
+        Some(i) if i + 1 < records.len() => Some(records[i + 1].time),
+        Some(_) => None,
+    }
+}
+
 /// First time after which ||e|| stays below the threshold until the end.
 pub fn convergence_time(records: &[SimRecord], threshold: f64) -> Option<f64> {
     let last_bad = records
@@ -303,6 +355,23 @@ fn validate(config: &SimConfig) -> Result<(), SimError> {
     if !(config.frame_rate.is_finite() && config.duration.is_finite() && config.perception_delay.is_finite()) {
         return Err(SimError::Config("frame rate, duration and delay must be finite".into()));
     }
+    if !(config.delay_jitter.is_finite() && config.delay_jitter >= 0.0) {
+        return Err(SimError::Config(format!(
+            "delay jitter {} must be finite and >= 0",
+            config.delay_jitter
+        )));
+    }
+    if !(0.0..1.0).contains(&config.drop_rate) {
+        return Err(SimError::Config(format!(
+            "drop rate {} must be in [0, 1)",
+            config.drop_rate
+        )));
+    }
+    if let Some(p) = config.fixed_processing {
+        if !(p.is_finite() && p >= 0.0) {
+            return Err(SimError::Config(format!("fixed processing time {p} must be >= 0")));
+        }
+    }
     Ok(())
 }
 
@@ -317,11 +386,26 @@ struct FrameLoop {
     pending: VecDeque<(f64, BodyCommand)>,
     records: Vec<SimRecord>,
     servo_time_sum: f64,
+    /// The jitter and drops.
+    channel: ChaCha8Rng,
+    /// When the last command acts (commands act in order).
+    last_act: f64,
+    dropped: usize,
+    delay_sum: f64,
+    /// The desired features, normalized (for the true error).
+    desired: Corners,
 }
 
 impl FrameLoop {
     fn frame(&mut self, config: &SimConfig, plant: &Plant) -> Result<(), SimError> {
         let now = plant.time();
+        // Both draws every frame, so the sequence depends on the seed only.
+        let dropped = self.channel.gen::<f64>() < config.drop_rate;
+        let jitter = config.delay_jitter * (2.0 * self.channel.gen::<f64>() - 1.0);
+        if dropped {
+            self.dropped += 1;
+            return Ok(());
+        }
         let camera = *self.servo.camera();
         let w_t_c = plant.camera_pose_world();
         let gt = ground_truth(&self.world, &camera, &w_t_c, now);
@@ -342,22 +426,37 @@ impl FrameLoop {
             roll,
             pitch,
             velocity: Some([heading.x, heading.y]),
+            // The servo knows only its configured delay, not the channel's.
+            frame_age: None,
         };
         let step = self.servo.step(&frame, &measured);
-        let delay = if config.measured_delay { step.latency.total } else { 0.0 };
+        let delay = if config.measured_delay {
+            config.fixed_processing.unwrap_or(step.latency.total)
+        } else {
+            0.0
+        };
         self.servo_time_sum += delay;
         let c = step.command;
-        self.pending.push_back((
-            now + config.perception_delay + delay,
-            BodyCommand::new(c[0], c[1], c[2], c[3]),
-        ));
-        self.records.push(record(now, state, &step, &gt));
+        let acts = (now + (config.perception_delay + jitter).max(0.0) + delay).max(self.last_act);
+        self.last_act = acts;
+        self.delay_sum += acts - now;
+        self.pending.push_back((acts, BodyCommand::new(c[0], c[1], c[2], c[3])));
+        let truth = true_error_norm(&camera, &gt, &self.desired);
+        self.records.push(record(now, state, &step, &gt, truth));
         Ok(())
     }
 }
 
 /// One row of the log from the servo's step.
-fn record(now: f64, state: &QuadState, step: &ServoStep, gt: &GroundTruth) -> SimRecord {
+/// `||s_d - s||` of the true corners (NaN if one is behind the camera).
+fn true_error_norm(camera: &PinholeCamera, gt: &GroundTruth, desired: &Corners) -> f64 {
+    if !gt.corners.iter().all(|c| c.x.is_finite() && c.y.is_finite()) {
+        return f64::NAN;
+    }
+    error_vector(&normalize_corners(camera, &gt.corners), desired).norm()
+}
+
+fn record(now: f64, state: &QuadState, step: &ServoStep, gt: &GroundTruth, true_error_norm: f64) -> SimRecord {
     let v = state.body_velocity();
     let detected = step.detected_corners();
     SimRecord {
@@ -379,6 +478,8 @@ fn record(now: f64, state: &QuadState, step: &ServoStep, gt: &GroundTruth) -> Si
             ServoStatus::LawError => FrameStatus::LawError,
             _ => FrameStatus::Lost,
         },
+        true_error_norm,
+        estimated_error_norm: step.estimated_error_norm,
         corner_error_px: detected.map_or(f64::NAN, |c| mean_corner_error(&c, gt)),
     }
 }
@@ -396,7 +497,13 @@ pub fn run(config: &SimConfig, detector: BoxedDetector) -> Result<SimResult, Sim
     let mut plant = Plant::new(config.quad, config.onboard, world.clone(), hovering_at(&config.start))
         .with_camera_mount(config.servo.law.camera_mount);
     let camera = config.servo.camera;
+    let desired = normalize_corners(&camera, servo.desired_pixels());
     let mut frames = FrameLoop {
+        channel: ChaCha8Rng::seed_from_u64(config.channel_seed),
+        last_act: f64::NEG_INFINITY,
+        dropped: 0,
+        delay_sum: 0.0,
+        desired,
         needs_image: servo.detector_needs_image() || config.always_render,
         world,
         servo,
@@ -448,10 +555,9 @@ pub fn run(config: &SimConfig, detector: BoxedDetector) -> Result<SimResult, Sim
     let summary = summarize(
         config,
         &plant,
-        &frames.records,
+        &frames,
         detector_name,
         max_speed,
-        frames.servo_time_sum,
         wall_clock.elapsed().as_secs_f64(),
     );
     Ok(SimResult {
@@ -464,12 +570,23 @@ pub fn run(config: &SimConfig, detector: BoxedDetector) -> Result<SimResult, Sim
 fn summarize(
     config: &SimConfig,
     plant: &Plant,
-    records: &[SimRecord],
+    frames: &FrameLoop,
     detector: String,
     max_speed: f64,
-    servo_time_sum: f64,
     elapsed: f64,
 ) -> SimSummary {
+    let records = &frames.records;
+    let servo_time_sum = frames.servo_time_sum;
+    let sat = config.servo.saturation;
+    let max_command = records.iter().fold([0.0f64; 3], |m, r| {
+        let c = r.command;
+        [m[0].max(c[0].hypot(c[1])), m[1].max(c[2].abs()), m[2].max(c[3].abs())]
+    });
+    let limits = [sat.max_horizontal_speed, sat.max_vertical_speed, sat.max_yaw_rate];
+    let commands_within_limits = max_command
+        .iter()
+        .zip(limits.iter())
+        .all(|(c, l)| *c <= l * (1.0 + 1e-9));
     let threshold = config.servo.convergence_threshold;
     let goal = Vector3::from(config.goal.position);
     let state = plant.state();
@@ -477,10 +594,13 @@ fn summarize(
         it.find(|r| r.status == FrameStatus::Ok)
             .map_or(f64::NAN, |r| r.error_norm)
     };
-    let convergence_time_s = if plant.crashed() {
-        None
+    let (convergence_time_s, true_convergence_time_s) = if plant.crashed() {
+        (None, None)
     } else {
-        convergence_time(records, threshold)
+        (
+            convergence_time(records, threshold),
+            true_convergence_time(records, threshold),
+        )
     };
     let window = last_window(records, 10.0);
     let errors: Vec<f64> = records
@@ -491,9 +611,13 @@ fn summarize(
     SimSummary {
         world: config.world.to_string(),
         detector,
-        gain: format!("{:?}", config.servo.law.gain),
+        gain: match config.servo.prediction {
+            Some(_) => format!("{:?} with prediction", config.servo.law.gain),
+            None => format!("{:?}", config.servo.law.gain),
+        },
         converged: convergence_time_s.is_some() && !plant.crashed(),
         convergence_time_s,
+        true_convergence_time_s,
         final_error_norm: first_ok(Box::new(records.iter().rev())),
         initial_error_norm: first_ok(Box::new(records.iter())),
         final_position_error_m: (state.position - goal).norm(),
@@ -503,7 +627,15 @@ fn summarize(
         simulated_s: plant.time(),
         frames: records.len(),
         frames_lost: records.iter().filter(|r| r.status != FrameStatus::Ok).count(),
+        frames_dropped: frames.dropped,
         max_speed_m_s: max_speed,
+        max_command,
+        commands_within_limits,
+        mean_delay_s: if records.is_empty() {
+            0.0
+        } else {
+            frames.delay_sum / records.len() as f64
+        },
         wall_clock_s: elapsed,
         real_time_factor: if elapsed > 0.0 {
             plant.time() / elapsed
@@ -534,7 +666,7 @@ pub fn write_csv(records: &[SimRecord], path: &Path) -> Result<(), SimError> {
     let mut f = std::io::BufWriter::new(std::fs::File::create(path)?);
     writeln!(
         f,
-        "t,x,y,z,roll,pitch,yaw,cmd_vx,cmd_vy,cmd_vz,cmd_wz,vx,vy,vz,wz,u1,v1,u2,v2,u3,v3,u4,v4,error_norm,cond,lambda,status,corner_error_px"
+        "t,x,y,z,roll,pitch,yaw,cmd_vx,cmd_vy,cmd_vz,cmd_wz,vx,vy,vz,wz,u1,v1,u2,v2,u3,v3,u4,v4,error_norm,cond,lambda,status,corner_error_px,true_error_norm,estimated_error_norm"
     )?;
     for r in records {
         let mut row: Vec<String> = vec![format!("{:.4}", r.time)];
@@ -546,6 +678,8 @@ pub fn write_csv(records: &[SimRecord], path: &Path) -> Result<(), SimError> {
         row.push(format!("{:.5}", r.lambda));
         row.push(format!("{:?}", r.status));
         row.push(format!("{:.3}", r.corner_error_px));
+        row.push(format!("{:.6e}", r.true_error_norm));
+        row.push(format!("{:.6e}", r.estimated_error_norm));
         writeln!(f, "{}", row.join(","))?;
     }
     f.flush()?;
