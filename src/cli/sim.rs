@@ -8,7 +8,7 @@ use clap::{Args, ValueEnum};
 use serde_json::json;
 
 use crate::ibvs::Pose4;
-use crate::ibvs::{DepthMode, Gain, InteractionKind, OutputConvention, Reduction};
+use crate::ibvs::{DepthMode, Gain, InteractionKind, OutputConvention, PredictionConfig, Reduction};
 use crate::perception::classical::ClassicalDetector;
 use crate::perception::cnn::{default_model_path, CnnConfig, CnnDetector};
 use crate::perception::complete::CompletionConfig;
@@ -17,13 +17,18 @@ use crate::perception::truth::TruthDetector;
 use crate::plant::world::WorldKind;
 use crate::servo::BoxedDetector;
 use crate::sim::plots::write_plots;
-use crate::sim::sweep::{sweep, StartDistribution};
+use crate::sim::sweep::{default_jobs, sweep_worlds, StartDistribution, SweepSummary};
 use crate::sim::{run, write_csv, SimConfig, SimError};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum GainKind {
+    /// The paper's constant --lambda.
     Constant,
+    /// ViSP's adaptive gain.
     Adaptive,
+    /// Constant --predictive-lambda with the delay compensation, the lag's
+    /// lead and the feature filter (issue 12's law).
+    Predictive,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -67,10 +72,36 @@ pub struct SimArgs {
     /// Adaptive gain slope at zero error.
     #[arg(long, default_value_t = 30.0)]
     pub gain_slope: f64,
+    /// The gain of --gain predictive.
+    #[arg(long, default_value_t = crate::servo::params::PREDICTIVE_LAMBDA)]
+    pub predictive_lambda: f64,
+    /// Delay compensation and the feature filter with any gain (on with
+    /// --gain predictive).
+    #[arg(long)]
+    pub predict: bool,
+    /// The delay the servo compensates, ms (default: --delay-ms, the
+    /// channel's fixed part; the jitter is unknown to the servo). The
+    /// servo adds its own measured time.
+    #[arg(long)]
+    pub predict_delay_ms: Option<f64>,
+    /// The autopilot's velocity time constant the prediction assumes, s.
+    #[arg(long, default_value_t = 0.2)]
+    pub velocity_time_constant: f64,
+    /// The autopilot's yaw-rate time constant the prediction assumes, s.
+    #[arg(long, default_value_t = 0.07)]
+    pub yaw_rate_time_constant: f64,
+    /// Prediction without the lead of the velocity lag.
+    #[arg(long)]
+    pub no_lag_compensation: bool,
+    /// Weight of each new measurement in the feature filter (1: none).
+    #[arg(long, default_value_t = 0.5)]
+    pub filter_weight: f64,
     #[arg(long, default_value = "current")]
     pub interaction: InteractionKind,
-    #[arg(long, default_value = "least_squares")]
-    pub reduction: Reduction,
+    /// 4-DOF reduction (default: least_squares; virtual_camera with
+    /// --gain predictive, which needs the measured tilt).
+    #[arg(long)]
+    pub reduction: Option<Reduction>,
     #[arg(long, value_enum, default_value_t = DepthKind::TargetSize)]
     pub depth: DepthKind,
     /// cmd_vel convention the plant receives: velocity or bebop.
@@ -80,6 +111,21 @@ pub struct SimArgs {
     /// the cnn and classical detectors the measured detection time is added.
     #[arg(long, default_value_t = 33.3)]
     pub delay_ms: f64,
+    /// Each frame's delay varies uniformly by up to this much either way,
+    /// ms (frames keep their order).
+    #[arg(long, default_value_t = 0.0)]
+    pub delay_jitter_ms: f64,
+    /// Share of the frames lost on the way (0..1), seeded by --seed.
+    #[arg(long, default_value_t = 0.0)]
+    pub drop_rate: f64,
+    /// With --detector cnn or classical: this fixed servo time per frame
+    /// in the delay instead of the measured one, ms (runs that do not
+    /// depend on the machine's load).
+    #[arg(long)]
+    pub processing_ms: Option<f64>,
+    /// Threads of a sweep (default: one per core).
+    #[arg(long)]
+    pub jobs: Option<usize>,
     /// ONNX model for --detector cnn (default: models/corners.onnx).
     #[arg(long)]
     pub model: Option<PathBuf>,
@@ -155,9 +201,44 @@ impl SimArgs {
                 at_infinity: self.gain_at_infinity,
                 slope_at_zero: self.gain_slope,
             },
+            GainKind::Predictive => Gain::Constant {
+                lambda: self.predictive_lambda,
+            },
         };
+        let ms = |name: &str, v: f64| -> Result<f64, SimError> {
+            if v.is_finite() && v >= 0.0 {
+                Ok(v / 1000.0)
+            } else {
+                Err(SimError::Config(format!("--{name} {v} must be >= 0")))
+            }
+        };
+        if self.predict || self.gain == GainKind::Predictive {
+            let prediction = PredictionConfig {
+                delay: ms("predict-delay-ms", self.predict_delay_ms.unwrap_or(self.delay_ms))?,
+                velocity_time_constant: self.velocity_time_constant,
+                yaw_rate_time_constant: self.yaw_rate_time_constant,
+                lag_compensation: !self.no_lag_compensation,
+                measurement_weight: self.filter_weight,
+                ..PredictionConfig::default()
+            };
+            prediction.validate()?;
+            config.servo.prediction = Some(prediction);
+        }
+        config.delay_jitter = ms("delay-jitter-ms", self.delay_jitter_ms)?;
+        if !(0.0..1.0).contains(&self.drop_rate) {
+            return Err(SimError::Config(format!(
+                "--drop-rate {} must be in [0, 1)",
+                self.drop_rate
+            )));
+        }
+        config.drop_rate = self.drop_rate;
+        config.channel_seed = self.seed;
+        config.fixed_processing = self.processing_ms.map(|p| ms("processing-ms", p)).transpose()?;
         config.servo.law.interaction = self.interaction;
-        config.servo.law.reduction = self.reduction;
+        config.servo.law.reduction = self.reduction.unwrap_or(match self.gain {
+            GainKind::Predictive => Reduction::VirtualCamera,
+            _ => Reduction::LeastSquares,
+        });
         let goal_depth = config.goal.position[1].abs() - config.servo.law.camera_mount.translation[0];
         config.servo.depth = match self.depth {
             DepthKind::TargetSize => DepthMode::TargetSize {
@@ -182,6 +263,7 @@ impl SimArgs {
         config.duration = self.duration.unwrap_or(match self.gain {
             GainKind::Constant => 90.0,
             GainKind::Adaptive => 30.0,
+            GainKind::Predictive => 20.0,
         });
         if let Some(s) = &self.start {
             config.start = parse_start(s)?;
@@ -245,6 +327,14 @@ fn run_single(args: &SimArgs, stdout: &mut dyn Write) -> Result<(), SimError> {
             Some(t) => writeln!(stdout, "converged: yes, ||e|| < 0.01 from t = {t:.2} s")?,
             None => writeln!(stdout, "converged: no")?,
         }
+        if let Some(t) = s.true_convergence_time_s {
+            writeln!(stdout, "true corners' ||e|| < 0.01 from t = {t:.2} s")?;
+        }
+        writeln!(
+            stdout,
+            "largest command: {:.3} m/s horizontal, {:.3} m/s vertical, {:.3} rad/s yaw (within limits: {})",
+            s.max_command[0], s.max_command[1], s.max_command[2], s.commands_within_limits
+        )?;
         writeln!(
             stdout,
             "final ||e|| {:.5}   initial ||e|| {:.4}",
@@ -268,30 +358,81 @@ fn run_single(args: &SimArgs, stdout: &mut dyn Write) -> Result<(), SimError> {
     Ok(())
 }
 
+fn opt_s(t: Option<f64>) -> String {
+    t.map_or("-".to_string(), |t| format!("{t:.1}"))
+}
+
+/// The per-world table of a sweep (Markdown).
+pub fn sweep_table(rows: &[SweepSummary]) -> String {
+    let mut out = String::from(
+        "| world | success | median / p95 convergence, s | true corners: median / p95, s | closest to the wall, m | final position error, median / max, m | crashes | commands within limits |\n|---|---|---|---|---|---|---|---|\n",
+    );
+    for r in rows {
+        out.push_str(&format!(
+            "| {} | {}/{} ({:.0} %) | {} / {} | {} / {} | {:.3} | {:.4} / {:.4} | {} | {} |\n",
+            r.world,
+            r.successes,
+            r.runs,
+            100.0 * r.success_rate,
+            opt_s(r.median_convergence_time_s),
+            opt_s(r.p95_convergence_time_s),
+            opt_s(r.median_true_convergence_time_s),
+            opt_s(r.p95_true_convergence_time_s),
+            r.min_wall_distance_m,
+            r.median_final_position_error_m,
+            r.max_final_position_error_m,
+            r.crashes,
+            if r.commands_within_limits { "yes" } else { "no" },
+        ));
+    }
+    out
+}
+
 fn run_sweep(args: &SimArgs, runs: usize, stdout: &mut dyn Write) -> Result<(), SimError> {
     let worlds: Vec<WorldKind> = match args.world {
         Some(w) => vec![w],
         None => WorldKind::ALL.to_vec(),
     };
-    let mut total_runs = 0;
-    let mut total_ok = 0;
-    let mut failures = Vec::new();
-    let mut per_world = Vec::new();
-    for world in worlds {
-        let config = args.config(world)?;
-        let make = |seed: u64| args.detector(seed);
-        let (summary, _) = sweep(&config, &StartDistribution::default(), runs, args.seed, &make)?;
-        total_runs += summary.runs;
-        total_ok += summary.successes;
-        failures.extend(
-            summary
-                .failed_seeds
+    let started = std::time::Instant::now();
+    let bases: Vec<SimConfig> = worlds.iter().map(|w| args.config(*w)).collect::<Result<_, _>>()?;
+    let make = |seed: u64| args.detector(seed);
+    let jobs = args.jobs.unwrap_or_else(default_jobs).max(1);
+    let results = sweep_worlds(&bases, &StartDistribution::default(), runs, args.seed, jobs, &make)?;
+    let per_world: Vec<SweepSummary> = results.into_iter().map(|(s, _)| s).collect();
+    let total_runs: usize = per_world.iter().map(|s| s.runs).sum();
+    let total_ok: usize = per_world.iter().map(|s| s.successes).sum();
+    let failures: Vec<_> = per_world
+        .iter()
+        .flat_map(|s| {
+            s.failed_seeds
                 .iter()
-                .map(|s| json!({"world": world.to_string(), "seed": s})),
-        );
-        if args.json {
-            writeln!(stdout, "{}", serde_json::to_string(&summary).unwrap_or_default())?;
-        } else {
+                .map(|seed| json!({"world": s.world, "seed": seed}))
+                .collect::<Vec<_>>()
+        })
+        .collect();
+    let rate = if total_runs == 0 {
+        0.0
+    } else {
+        total_ok as f64 / total_runs as f64
+    };
+    let wall = started.elapsed().as_secs_f64();
+    if args.json {
+        for summary in &per_world {
+            writeln!(stdout, "{}", serde_json::to_string(summary).unwrap_or_default())?;
+        }
+        let line = json!({
+            "success_rate": rate,
+            "runs": total_runs,
+            "successes": total_ok,
+            "failures": failures,
+            "failed_seeds": per_world.iter().flat_map(|w| w.failed_seeds.clone()).collect::<Vec<_>>(),
+            "seed": args.seed,
+            "jobs": jobs,
+            "wall_clock_s": wall,
+        });
+        writeln!(stdout, "{line}")?;
+    } else {
+        for summary in &per_world {
             writeln!(
                 stdout,
                 "{:<13} {}/{} succeeded ({:.1}%), crashes {}, median convergence {}, failed seeds {:?}",
@@ -306,27 +447,10 @@ fn run_sweep(args: &SimArgs, runs: usize, stdout: &mut dyn Write) -> Result<(), 
                 summary.failed_seeds
             )?;
         }
-        per_world.push(summary);
-    }
-    let rate = if total_runs == 0 {
-        0.0
-    } else {
-        total_ok as f64 / total_runs as f64
-    };
-    if args.json {
-        let line = json!({
-            "success_rate": rate,
-            "runs": total_runs,
-            "successes": total_ok,
-            "failures": failures,
-            "failed_seeds": per_world.iter().flat_map(|w| w.failed_seeds.clone()).collect::<Vec<_>>(),
-            "seed": args.seed,
-        });
-        writeln!(stdout, "{line}")?;
-    } else {
+        write!(stdout, "{}", sweep_table(&per_world))?;
         writeln!(
             stdout,
-            "overall: {total_ok}/{total_runs} succeeded ({:.1}%)",
+            "overall: {total_ok}/{total_runs} succeeded ({:.1}%) in {wall:.1} s on {jobs} threads",
             100.0 * rate
         )?;
     }
