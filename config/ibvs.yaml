@@ -41,12 +41,21 @@ gain_slope: 30.0
 # (a Bebop 2's WiFi stream: about 0.15); the node adds now minus the stamp
 # and its own time.
 predictive_lambda: 4.0
+# predictive_damping: the 4-DOF inverse is damped least squares (a lateral
+# offset with a compensating yaw, which the image barely sees, is not
+# amplified out of a pixel of noise); 0: the pseudo-inverse.
+predictive_damping: 0.05
 predict: false
 predict_delay: 0.03333333333333333
 velocity_time_constant: 0.2
 yaw_rate_time_constant: 0.07
 lag_compensation: true
 filter_weight: 0.5
+# With use_odom: the autopilot's horizontal velocity offset (the drone
+# flying slower or faster than commanded) is estimated from the measured
+# velocity, weighted velocity_offset_gain per frame, and cancelled in the
+# velocity convention (0: off; in the simulator it did not converge faster).
+velocity_offset_gain: 0.0
 
 # Interaction matrix at the current, desired or mean features; 4-DOF
 # reduction by least squares or the paper's virtual camera (needs use_odom).

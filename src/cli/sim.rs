@@ -75,6 +75,10 @@ pub struct SimArgs {
     /// The gain of --gain predictive.
     #[arg(long, default_value_t = crate::servo::params::PREDICTIVE_LAMBDA)]
     pub predictive_lambda: f64,
+    /// Damping of the 4-DOF inverse (default: 0, with --gain predictive
+    /// 0.05).
+    #[arg(long)]
+    pub damping: Option<f64>,
     /// Delay compensation and the feature filter with any gain (on with
     /// --gain predictive).
     #[arg(long)]
@@ -96,6 +100,9 @@ pub struct SimArgs {
     /// Weight of each new measurement in the feature filter (1: none).
     #[arg(long, default_value_t = 0.5)]
     pub filter_weight: f64,
+    /// Weight per frame of the autopilot's velocity offset estimate (0: off).
+    #[arg(long, default_value_t = 0.0)]
+    pub velocity_offset_gain: f64,
     #[arg(long, default_value = "current")]
     pub interaction: InteractionKind,
     /// 4-DOF reduction (default: least_squares; virtual_camera with
@@ -126,6 +133,11 @@ pub struct SimArgs {
     /// Threads of a sweep (default: one per core).
     #[arg(long)]
     pub jobs: Option<usize>,
+    /// End a run once ||e|| has stayed below the threshold this long, s
+    /// (a sweep's runs then cost what they need; "for good" means for
+    /// this long).
+    #[arg(long)]
+    pub stop_after_converged: Option<f64>,
     /// ONNX model for --detector cnn (default: models/corners.onnx).
     #[arg(long)]
     pub model: Option<PathBuf>,
@@ -219,6 +231,7 @@ impl SimArgs {
                 yaw_rate_time_constant: self.yaw_rate_time_constant,
                 lag_compensation: !self.no_lag_compensation,
                 measurement_weight: self.filter_weight,
+                offset_gain: self.velocity_offset_gain,
                 ..PredictionConfig::default()
             };
             prediction.validate()?;
@@ -235,6 +248,10 @@ impl SimArgs {
         config.channel_seed = self.seed;
         config.fixed_processing = self.processing_ms.map(|p| ms("processing-ms", p)).transpose()?;
         config.servo.law.interaction = self.interaction;
+        config.servo.law.damping = self.damping.unwrap_or(match self.gain {
+            GainKind::Predictive => crate::servo::params::PREDICTIVE_DAMPING,
+            _ => 0.0,
+        });
         config.servo.law.reduction = self.reduction.unwrap_or(match self.gain {
             GainKind::Predictive => Reduction::VirtualCamera,
             _ => Reduction::LeastSquares,
@@ -267,6 +284,12 @@ impl SimArgs {
         });
         if let Some(s) = &self.start {
             config.start = parse_start(s)?;
+        }
+        if let Some(hold) = self.stop_after_converged {
+            if !(hold.is_finite() && hold > 0.0) {
+                return Err(SimError::Config(format!("--stop-after-converged {hold} must be > 0")));
+            }
+            config.stop_after_converged_s = Some(hold);
         }
         config.servo.law.validate()?;
         Ok(config)

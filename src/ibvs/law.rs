@@ -11,7 +11,7 @@ use super::features::{error_vector, validate_corners, Corners, FeatureVector};
 use super::frames::adjoint;
 use super::gain::Gain;
 use super::interaction::{interaction_of_kind, InteractionKind};
-use super::linalg::{pseudo_inverse, DEFAULT_PINV_THRESHOLD};
+use super::linalg::{damped_inverse, pseudo_inverse, DEFAULT_PINV_THRESHOLD};
 use super::IbvsError;
 
 /// How the 6-DOF camera motion is reduced to the 4 DOF a quadrotor can
@@ -53,6 +53,10 @@ pub struct LawConfig {
     pub pinv_threshold: f64,
     /// bT_c, the camera's pose on the body.
     pub camera_mount: CameraMount,
+    /// Damping of the 4-DOF inverse ([`damped_inverse`]); 0: the paper's
+    /// pseudo-inverse.
+    #[serde(default)]
+    pub damping: f64,
 }
 
 impl Default for LawConfig {
@@ -65,6 +69,7 @@ impl Default for LawConfig {
             reduction: Reduction::LeastSquares,
             pinv_threshold: DEFAULT_PINV_THRESHOLD,
             camera_mount: CameraMount::default(),
+            damping: 0.0,
         }
     }
 }
@@ -128,6 +133,27 @@ pub fn weighted_error_norm(current: &Corners, desired: &Corners, weights: &[f64;
     }
 }
 
+/// The features (and depths) the virtual camera sees: the real camera's
+/// view derotated by the body's roll and pitch, as
+/// [`Reduction::VirtualCamera`] does inside the law. The law on these with
+/// zero roll and pitch is the virtual-camera law on the originals (the
+/// centre's small shift aside).
+pub fn level_view(
+    mount: &CameraMount,
+    corners: &Corners,
+    depths: &[f64; 4],
+    roll: f64,
+    pitch: f64,
+) -> Result<(Corners, [f64; 4]), IbvsError> {
+    if !(roll.is_finite() && pitch.is_finite()) {
+        return Err(IbvsError::NonFinite("roll/pitch"));
+    }
+    let b_t_c = mount.body_from_camera();
+    let h_r_b = UnitQuaternion::from_euler_angles(roll, pitch, 0.0);
+    let v_r_c = b_t_c.rotation.inverse() * h_r_b * b_t_c.rotation;
+    rotate_view(corners, depths, &v_r_c.to_rotation_matrix())
+}
+
 /// Rotates normalized points (and their depths) seen by a camera into those a
 /// camera with rotation `v_r_c` relative to it, at the same centre, sees.
 fn rotate_view(points: &Corners, depths: &[f64; 4], v_r_c: &Rotation3<f64>) -> Result<(Corners, [f64; 4]), IbvsError> {
@@ -164,6 +190,12 @@ impl LawConfig {
             .all(|v| v.is_finite());
         if !mount_ok {
             return Err(IbvsError::NonFinite("camera mount"));
+        }
+        if !(self.damping.is_finite() && (0.0..10.0).contains(&self.damping)) {
+            return Err(IbvsError::InvalidParameter(format!(
+                "damping {} must be in [0, 10)",
+                self.damping
+            )));
         }
         Ok(())
     }
@@ -247,9 +279,12 @@ impl LawConfig {
         let c_v_frame = adjoint(&frame_t_cam.inverse());
         let l4 = l * c_v_frame * selector();
         let l4_dyn = DMatrix::from_column_slice(8, 4, l4.as_slice());
-        let l4_pinv = pseudo_inverse(&l4_dyn, self.pinv_threshold)?;
+        let mut l4_pinv = pseudo_inverse(&l4_dyn, self.pinv_threshold)?;
         if l4_pinv.rank < 4 {
             return Err(IbvsError::Singular(l4_pinv.condition_number()));
+        }
+        if self.damping > 0.0 {
+            l4_pinv = damped_inverse(&l4_dyn, self.damping)?;
         }
         let q = &l4_pinv.matrix * &e_dyn * lambda;
         let body_twist = Vector4::new(q[0], q[1], q[2], q[3]);

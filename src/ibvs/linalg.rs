@@ -78,6 +78,44 @@ pub fn pseudo_inverse(m: &DMatrix<f64>, relative_threshold: f64) -> Result<Pseud
     })
 }
 
+/// The damped least-squares inverse `V diag(s / (s^2 + damping^2)) U^T`
+/// (Levenberg-Marquardt): the directions with a singular value well
+/// above `damping` are inverted as by the pseudo-inverse, those below are
+/// attenuated instead of amplified (a poorly observable motion such as a
+/// lateral offset with a compensating yaw, which a pixel of corner noise
+/// would otherwise turn into tenths of a m/s). `damping = 0` is the
+/// pseudo-inverse without a threshold.
+pub fn damped_inverse(m: &DMatrix<f64>, damping: f64) -> Result<PseudoInverse, IbvsError> {
+    if !m.iter().all(|v| v.is_finite()) {
+        return Err(IbvsError::NonFinite("matrix to invert"));
+    }
+    if !(damping.is_finite() && damping >= 0.0) {
+        return Err(IbvsError::InvalidParameter(format!(
+            "damping {damping} must be finite and >= 0"
+        )));
+    }
+    let svd = m.clone().svd(true, true);
+    let (u, v_t) = match (svd.u, svd.v_t) {
+        (Some(u), Some(v_t)) => (u, v_t),
+        _ => return Err(IbvsError::NonFinite("SVD")),
+    };
+    let mut sigma_inv = DMatrix::<f64>::zeros(v_t.nrows(), u.ncols());
+    let mut rank = 0;
+    for (i, &s) in svd.singular_values.iter().enumerate() {
+        if s > 0.0 {
+            sigma_inv[(i, i)] = s / (s * s + damping * damping);
+            rank += 1;
+        }
+    }
+    let mut singular_values: Vec<f64> = svd.singular_values.iter().cloned().collect();
+    singular_values.sort_by(|a, b| b.partial_cmp(a).unwrap_or(std::cmp::Ordering::Equal));
+    Ok(PseudoInverse {
+        matrix: v_t.transpose() * sigma_inv * u.transpose(),
+        rank,
+        singular_values,
+    })
+}
+
 /// Condition number sigma_max / sigma_min of a matrix (infinite when singular).
 pub fn condition_number(m: &DMatrix<f64>) -> f64 {
     if !m.iter().all(|v| v.is_finite()) {
@@ -94,6 +132,19 @@ mod tests {
 
     fn matrix_strategy(rows: usize, cols: usize) -> impl Strategy<Value = DMatrix<f64>> {
         proptest::collection::vec(-3.0..3.0f64, rows * cols).prop_map(move |v| DMatrix::from_row_slice(rows, cols, &v))
+    }
+
+    #[test]
+    fn damping_attenuates_only_the_small_singular_values() {
+        let m = DMatrix::from_row_slice(3, 2, &[3.0, 0.0, 0.0, 0.05, 0.0, 0.0]);
+        let plain = pseudo_inverse(&m, DEFAULT_PINV_THRESHOLD).unwrap().matrix;
+        let undamped = damped_inverse(&m, 0.0).unwrap().matrix;
+        assert!((plain - &undamped).norm() < 1e-12);
+        let d = damped_inverse(&m, 0.2).unwrap().matrix;
+        assert!((d[(0, 0)] - 3.0 / (9.0 + 0.04)).abs() < 1e-12);
+        assert!((d[(1, 1)] - 0.05 / (0.0025 + 0.04)).abs() < 1e-12);
+        assert!(d[(1, 1)] < 0.1 * undamped[(1, 1)]);
+        assert!(damped_inverse(&m, -1.0).is_err());
     }
 
     proptest! {

@@ -53,9 +53,26 @@ pub struct PredictionConfig {
     /// A command stops acting this long after it arrives unless another
     /// follows (bebop_autonomy's cmd_vel watchdog: 0.2 s), s.
     pub command_hold: f64,
-    /// A measurement further than this from the prediction (largest
-    /// coordinate, normalized units) restarts the filter from it.
+    /// A measurement further than this plus the predicted motion since the
+    /// last frame from the prediction (largest coordinate, normalized
+    /// units) is an outlier too; after
+    /// `max_outlier_frames` outliers in a row the filter restarts from the
+    /// measurement.
     pub max_innovation: f64,
+    /// A frame whose corners are further than this (normalized units)
+    /// from the predicted corners moved by the best similarity
+    /// ([`similarity_misfit`]) is an outlier: the filter keeps its
+    /// prediction instead (the network misplacing corners next to an
+    /// occluder, verified all the same).
+    pub outlier_gate: f64,
+    /// ... for at most this many frames in a row; then the measurement is
+    /// taken as it is.
+    pub max_outlier_frames: u32,
+    /// With a measured horizontal velocity: the weight per frame of the
+    /// estimate of the autopilot's velocity offset (the drone flying
+    /// slower or faster than commanded, as an integrator that wound up
+    /// while braking makes it), which the command then cancels; 0: off.
+    pub offset_gain: f64,
 }
 
 impl Default for PredictionConfig {
@@ -64,7 +81,8 @@ impl Default for PredictionConfig {
     /// response is faster at first, and 0.2 s converged fastest from the
     /// paper's start: README, *Fast servo*) and the 0.07 s yaw-rate lag,
     /// compensated, measurements weighted 0.5, the driver's 0.2 s
-    /// watchdog, and a restart beyond 0.05 (23 px at f = 462 px).
+    /// watchdog, outliers beyond 3 px of shape or 8 px of jump (at
+    /// f = 462 px: the servo hovers on them) for up to 60 frames (2 s).
     fn default() -> Self {
         Self {
             delay: 1.0 / 30.0,
@@ -73,7 +91,10 @@ impl Default for PredictionConfig {
             lag_compensation: true,
             measurement_weight: 0.5,
             command_hold: 0.2,
-            max_innovation: 0.05,
+            max_innovation: 8.0 / 462.137,
+            outlier_gate: 3.0 / 462.137,
+            max_outlier_frames: 60,
+            offset_gain: 0.0,
         }
     }
 }
@@ -92,7 +113,11 @@ impl PredictionConfig {
             && self.command_hold.is_finite()
             && self.command_hold > 0.0
             && self.max_innovation.is_finite()
-            && self.max_innovation > 0.0;
+            && self.max_innovation > 0.0
+            && self.outlier_gate.is_finite()
+            && self.outlier_gate > 0.0
+            && self.offset_gain.is_finite()
+            && (0.0..=1.0).contains(&self.offset_gain);
         if ok {
             Ok(())
         } else {
@@ -271,6 +296,13 @@ impl CommandHistory {
         }
     }
 
+    /// The velocity known at the anchor.
+    pub fn anchor_velocity(&self) -> Option<(f64, Vector4<f64>)> {
+        self.anchor_time
+            .is_finite()
+            .then_some((self.anchor_time, self.anchor_velocity))
+    }
+
     /// Moves the anchor to `t`, dropping the commands that are no longer
     /// needed to know the velocity at `t` and after. Times before the
     /// anchor can no longer be asked for.
@@ -290,6 +322,44 @@ impl CommandHistory {
         self.anchor_velocity = v;
         self.anchor_time = t;
     }
+}
+
+/// How far `measured` is from the best similarity image of `predicted`
+/// (least squares over the corners `used`): the largest distance of a used
+/// corner, normalized units. A drone's unmodelled motion moves the four
+/// corners almost alike (translation, scale, roll); a misplaced corner
+/// does not. 0 with fewer than three corners.
+pub fn similarity_misfit(predicted: &Corners, measured: &Corners, used: &[usize]) -> f64 {
+    if used.len() < 3 {
+        return 0.0;
+    }
+    let n = used.len() as f64;
+    let mean = |c: &Corners| {
+        let (x, y) = used.iter().fold((0.0, 0.0), |(x, y), &i| (x + c[i].x, y + c[i].y));
+        (x / n, y / n)
+    };
+    let (px, py) = mean(predicted);
+    let (mx, my) = mean(measured);
+    // w = c z in complex numbers, z and w centred.
+    let (mut re, mut im, mut norm) = (0.0, 0.0, 0.0);
+    for &i in used {
+        let (zx, zy) = (predicted[i].x - px, predicted[i].y - py);
+        let (wx, wy) = (measured[i].x - mx, measured[i].y - my);
+        re += wx * zx + wy * zy;
+        im += wy * zx - wx * zy;
+        norm += zx * zx + zy * zy;
+    }
+    if norm <= 0.0 {
+        return f64::INFINITY;
+    }
+    let (cr, ci) = (re / norm, im / norm);
+    used.iter()
+        .map(|&i| {
+            let (zx, zy) = (predicted[i].x - px, predicted[i].y - py);
+            let (wx, wy) = (measured[i].x - mx, measured[i].y - my);
+            (wx - (cr * zx - ci * zy)).hypot(wy - (cr * zy + ci * zx))
+        })
+        .fold(0.0, f64::max)
 }
 
 /// Moves the features and their depths along the body twists `pieces`
@@ -550,6 +620,27 @@ mod tests {
         // watchdog): the prediction decays to zero.
         let end = h.last_act().unwrap() + hold + 2.0;
         assert!(h.velocity_at(end).norm() < 0.01);
+    }
+
+    #[test]
+    fn a_similarity_fits_exactly_and_a_moved_corner_does_not() {
+        let p: Corners = [
+            Point2::new(-0.2, -0.1),
+            Point2::new(0.2, -0.12),
+            Point2::new(0.21, 0.1),
+            Point2::new(-0.19, 0.11),
+        ];
+        let (c, s, t) = (0.1f64.cos() * 1.3, 0.1f64.sin() * 1.3, (0.05, -0.02));
+        let q = p.map(|v| Point2::new(c * v.x - s * v.y + t.0, s * v.x + c * v.y + t.1));
+        let all = [0, 1, 2, 3];
+        assert!(similarity_misfit(&p, &q, &all) < 1e-12);
+        let mut bad = q;
+        bad[1].x -= 0.03;
+        let misfit = similarity_misfit(&p, &bad, &all);
+        assert!(misfit > 0.01 && misfit < 0.03, "{misfit}");
+        // Left out, the moved corner does not count.
+        assert!(similarity_misfit(&p, &bad, &[0, 2, 3]) < 1e-12);
+        assert_eq!(similarity_misfit(&p, &bad, &[0, 2]), 0.0);
     }
 
     #[test]

@@ -329,7 +329,19 @@ struct Predictor {
     config: PredictionConfig,
     history: CommandHistory,
     estimate: Option<(f64, Corners, [f64; 4])>,
+    /// The autopilot's horizontal velocity offset (what the drone flies
+    /// on top of the command), estimated from the measured velocity.
+    offset: [f64; 2],
+    /// When the anchor's velocity was last a measured one.
+    measured_at: Option<f64>,
+    /// Frames in a row whose shape the filter did not believe.
+    outlier_frames: u32,
+    /// Why the last frame was not believed (the servo hovers on it).
+    rejected: Option<String>,
 }
+
+/// For messages: normalized units in pixels of the paper's camera.
+const PX_PER_NORMALIZED: f64 = 462.137;
 
 impl Predictor {
     fn new(config: PredictionConfig) -> Self {
@@ -337,12 +349,58 @@ impl Predictor {
             config,
             history: CommandHistory::new(config.time_constants(), config.command_hold),
             estimate: None,
+            offset: [0.0; 2],
+            measured_at: None,
+            outlier_frames: 0,
+            rejected: None,
         }
     }
 
     fn reset(&mut self) {
         self.history.reset();
         self.estimate = None;
+        self.offset = [0.0; 2];
+        self.measured_at = None;
+        self.outlier_frames = 0;
+    }
+
+    /// Updates the offset from the measured velocity against the model's
+    /// (which started from the previous measurement) and re-anchors the
+    /// model on the measurement. A first-order lag misses an input offset
+    /// `w` by `w (1 - exp(-dt / tau))` over `dt`.
+    fn measure_velocity(&mut self, stamp: f64, velocity: Option<[f64; 2]>) {
+        let Some(v) = velocity.filter(|v| v.iter().all(|x| x.is_finite())) else {
+            self.measured_at = None;
+            return;
+        };
+        let tau = self.config.velocity_time_constant;
+        if let (Some(since), Some((at, model)), true) = (
+            self.measured_at,
+            self.history.anchor_velocity(),
+            self.config.offset_gain > 0.0 && tau > 0.0,
+        ) {
+            let dt = stamp - since;
+            let seen = 1.0 - (-dt / tau).exp();
+            if at == stamp && dt > 0.0 && dt <= MAX_FILTER_GAP_S && seen > 1e-6 {
+                for i in 0..2 {
+                    let w = (v[i] - model[i]) / seen;
+                    self.offset[i] += self.config.offset_gain * (w - self.offset[i]);
+                }
+            }
+        }
+        self.history.correct_horizontal_velocity(v);
+        self.measured_at = Some(stamp);
+    }
+
+    /// The command to send for the twist `q` the law wants the drone to
+    /// fly: less the offset the autopilot adds.
+    fn offset_command(&self, q: &Vector4<f64>) -> Vector4<f64> {
+        Vector4::new(q[0] - self.offset[0], q[1] - self.offset[1], q[2], q[3])
+    }
+
+    /// What the drone flies for the command `c` sent.
+    fn effective(&self, c: &[f64; 4]) -> Vector4<f64> {
+        Vector4::new(c[0] + self.offset[0], c[1] + self.offset[1], c[2], c[3])
     }
 
     /// Filters the measured features (the previous estimate moved by the
@@ -361,20 +419,49 @@ impl Predictor {
         velocity: Option<[f64; 2]>,
     ) -> ((Corners, [f64; 4]), (Corners, [f64; 4])) {
         let cfg = self.config;
+        self.rejected = None;
         let (mut s, mut z) = (*measured.0, *measured.1);
         if let Some((t_prev, s_prev, z_prev)) = self.estimate {
             let gap = stamp - t_prev;
             if gap > 0.0 && gap <= MAX_FILTER_GAP_S {
                 let (pieces, _) = self.history.pieces(t_prev, stamp, PREDICTION_STEP_S);
                 if let Ok((sp, zp)) = propagate(&s_prev, &z_prev, c_v_b4, &pieces) {
-                    let innovation = (0..4)
-                        .filter(|i| weights[*i] > 0.0)
-                        .map(|i| (s[i].x - sp[i].x).abs().max((s[i].y - sp[i].y).abs()))
+                    // A frame whose quadrilateral does not have the
+                    // predicted shape (beyond a similarity: the drone's
+                    // unmodelled motion moves all corners alike) is an
+                    // occluder's edge or a misplaced corner, verified all
+                    // the same: the filter keeps its prediction, for a
+                    // while.
+                    let used: Vec<usize> = (0..4).filter(|i| weights[*i] > 0.0).collect();
+                    let misfit = crate::ibvs::predict::similarity_misfit(&sp, &s, &used);
+                    // So is a jump of the whole quadrilateral that the
+                    // commands cannot explain.
+                    let innovation = used
+                        .iter()
+                        .map(|&i| (s[i].x - sp[i].x).abs().max((s[i].y - sp[i].y).abs()))
                         .fold(0.0, f64::max);
-                    if innovation <= cfg.max_innovation {
+                    // (The model's error grows with the motion it predicts.)
+                    let motion = used
+                        .iter()
+                        .map(|&i| (sp[i].x - s_prev[i].x).abs().max((sp[i].y - s_prev[i].y).abs()))
+                        .fold(0.0, f64::max);
+                    let suspicious = misfit > cfg.outlier_gate || innovation > cfg.max_innovation + motion;
+                    let outlier = suspicious && self.outlier_frames < cfg.max_outlier_frames;
+                    self.outlier_frames = if outlier { self.outlier_frames + 1 } else { 0 };
+                    if outlier {
+                        self.rejected = Some(format!(
+                            "the detection contradicts the prediction from the commands in flight (shape {:.1} px off a similarity, jump {:.1} px; {} such frames in a row, at most {}): hover",
+                            misfit * PX_PER_NORMALIZED,
+                            innovation * PX_PER_NORMALIZED,
+                            self.outlier_frames,
+                            cfg.max_outlier_frames
+                        ));
+                    }
+                    // Suspicious for too long: the measurement as it is.
+                    if !suspicious || outlier {
                         let a = cfg.measurement_weight;
                         for i in 0..4 {
-                            let w = if weights[i] > 0.0 { a } else { 0.0 };
+                            let w = if weights[i] > 0.0 && !outlier { a } else { 0.0 };
                             s[i] = Point2::new(sp[i].x + w * (s[i].x - sp[i].x), sp[i].y + w * (s[i].y - sp[i].y));
                             z[i] = zp[i] + w * (z[i] - zp[i]);
                         }
@@ -384,9 +471,7 @@ impl Predictor {
         }
         self.estimate = Some((stamp, s, z));
         self.history.forget_before(stamp);
-        if let Some(v) = velocity {
-            self.history.correct_horizontal_velocity(v);
-        }
+        self.measure_velocity(stamp, velocity);
         let (mut pieces, v_act) = self.history.pieces(stamp, stamp + horizon, PREDICTION_STEP_S);
         // The lead: each component's velocity held for its time constant
         // (the same displacement as the component's lead).
@@ -592,10 +677,10 @@ impl ServoCore {
         step.latency = latency;
         step.latency.total = start.elapsed().as_secs_f64();
         if let Some(p) = &mut self.predictor {
-            // Every answer acts, hover included (the zero twist).
-            let b = step.body_twist;
-            p.history
-                .push(frame.stamp + horizon, Vector4::new(b[0], b[1], b[2], b[3]));
+            // Every answer acts, hover included (the zero twist), with
+            // the autopilot's offset on top.
+            let effective = p.effective(&step.body_twist);
+            p.history.push(frame.stamp + horizon, effective);
             step.horizon = horizon;
         }
         step
@@ -783,12 +868,22 @@ impl ServoCore {
         step.current_corners = flatten(&det.corners);
         step.confidence = det.confidence;
         let law = self.law_output(stamp, det, measured, horizon, &mut step);
+        // A verified detection the prediction does not believe: hover.
+        if let Some(why) = self.predictor.as_mut().and_then(|p| p.rejected.take()) {
+            step.status = ServoStatus::TargetLost;
+            step.status_text = why;
+            return step;
+        }
         let out = match law {
             Ok(out) if out.body_twist.iter().all(|v| v.is_finite()) => out,
             Ok(_) => return self.law_error(step, "non-finite twist".into()),
             Err(e) => return self.law_error(step, e),
         };
-        let twist: Vector4<f64> = self.config.saturation.apply(&out.body_twist);
+        let mut twist: Vector4<f64> = self.config.saturation.apply(&out.body_twist);
+        if let (Some(p), OutputConvention::Velocity) = (&self.predictor, self.config.convention) {
+            // The bebop convention's own velocity feedback does this there.
+            twist = self.config.saturation.apply(&p.offset_command(&twist));
+        }
         let command = to_command(
             &twist,
             self.config.convention,
@@ -830,6 +925,7 @@ impl ServoCore {
         let mut current_depths = corner_depths(&current, &self.config.depth).map_err(|e| e.to_string())?;
         step.depths = current_depths;
         let weights = corner_weights(&det.confidence, self.config.min_corner_confidence);
+        let (mut roll, mut pitch) = (measured.roll, measured.pitch);
         if let Some(p) = &mut self.predictor {
             let desired = &self.desired.normalized;
             let e = crate::ibvs::features::error_vector(&current, desired);
@@ -839,6 +935,17 @@ impl ServoCore {
             }
             step.error_norm = weighted_error_norm(&current, desired, &weights);
             let c_v_b4 = camera_twist_of_body(&self.config.law.camera_mount);
+            // With the virtual camera the filter and the prediction work
+            // on the level view (the tilt, which the commands' model does
+            // not know, moves the real view by tens of pixels while the
+            // drone brakes), and the law then runs on it without tilt. The
+            // estimate's error is then the level view's.
+            if self.config.law.reduction == crate::ibvs::Reduction::VirtualCamera {
+                let mount = &self.config.law.camera_mount;
+                (current, current_depths) = crate::ibvs::law::level_view(mount, &current, &current_depths, roll, pitch)
+                    .map_err(|e| e.to_string())?;
+                (roll, pitch) = (0.0, 0.0);
+            }
             let ((filtered, _), (predicted, predicted_depths)) = p.filter_and_predict(
                 stamp,
                 horizon,
@@ -859,8 +966,8 @@ impl ServoCore {
                     desired: self.desired.normalized,
                     current_depths,
                     desired_depths: self.desired.depths,
-                    roll: measured.roll,
-                    pitch: measured.pitch,
+                    roll,
+                    pitch,
                 },
                 &weights,
             )

@@ -41,6 +41,11 @@ pub enum GainKind {
 /// The default gain of `~gain: predictive` (see README, *Fast servo*).
 pub const PREDICTIVE_LAMBDA: f64 = 4.0;
 
+/// The default damping of `~gain: predictive`'s 4-DOF inverse: at the
+/// goal the smallest singular value (a lateral offset with a compensating
+/// yaw) is about 0.05, the others 0.7-3.7.
+pub const PREDICTIVE_DAMPING: f64 = 0.05;
+
 /// `~depth`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -82,6 +87,9 @@ pub struct ServoParams {
     pub gain_slope: f64,
     /// The constant gain of `predictive`.
     pub predictive_lambda: f64,
+    /// The damping of the 4-DOF inverse with `predictive` (damped least
+    /// squares; 0: the pseudo-inverse).
+    pub predictive_damping: f64,
     /// Delay compensation and the feature filter with any gain (always on
     /// with `predictive`).
     pub predict: bool,
@@ -96,6 +104,9 @@ pub struct ServoParams {
     pub lag_compensation: bool,
     /// Weight of a new measurement in the feature and depth filter, (0, 1].
     pub filter_weight: f64,
+    /// With odometry: weight per frame of the estimate of the autopilot's
+    /// horizontal velocity offset, which the command cancels (0: off).
+    pub velocity_offset_gain: f64,
     /// `current` (the paper's), `desired` or `mean`.
     pub interaction: InteractionKind,
     /// `least_squares` or `virtual_camera` (needs `~use_odom`).
@@ -199,12 +210,14 @@ impl Default for ServoParams {
             gain_at_infinity: 0.5,
             gain_slope: 30.0,
             predictive_lambda: PREDICTIVE_LAMBDA,
+            predictive_damping: PREDICTIVE_DAMPING,
             predict: false,
             predict_delay: prediction.delay,
             velocity_time_constant: prediction.velocity_time_constant,
             yaw_rate_time_constant: prediction.yaw_rate_time_constant,
             lag_compensation: prediction.lag_compensation,
             filter_weight: prediction.measurement_weight,
+            velocity_offset_gain: prediction.offset_gain,
             interaction: InteractionKind::Current,
             reduction: Reduction::LeastSquares,
             depth: DepthKind::TargetSize,
@@ -411,6 +424,10 @@ impl ServoParams {
             interaction: self.interaction,
             reduction: self.reduction,
             pinv_threshold: DEFAULT_PINV_THRESHOLD,
+            damping: match self.gain {
+                GainKind::Predictive => in_range("predictive_damping", self.predictive_damping, 0.0..=5.0)?,
+                _ => 0.0,
+            },
             camera_mount: CameraMount {
                 translation: array::<3>("camera_xyz", &self.camera_xyz)?,
                 rpy: array::<3>("camera_rpy", &self.camera_rpy)?,
@@ -430,6 +447,7 @@ impl ServoParams {
             yaw_rate_time_constant: in_range("yaw_rate_time_constant", self.yaw_rate_time_constant, 0.0..=5.0)?,
             lag_compensation: self.lag_compensation,
             measurement_weight: in_range("filter_weight", self.filter_weight, 0.01..=1.0)?,
+            offset_gain: in_range("velocity_offset_gain", self.velocity_offset_gain, 0.0..=1.0)?,
             ..PredictionConfig::default()
         }))
     }
