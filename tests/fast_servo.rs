@@ -5,7 +5,7 @@
 use deep_ibvs::ibvs::{Gain, LawConfig, PredictionConfig, Reduction};
 use deep_ibvs::perception::truth::TruthDetector;
 use deep_ibvs::plant::world::WorldKind;
-use deep_ibvs::servo::params::PREDICTIVE_LAMBDA;
+use deep_ibvs::servo::params::{PREDICTIVE_DAMPING, PREDICTIVE_LAMBDA};
 use deep_ibvs::servo::{BoxedDetector, ServoConfig};
 use deep_ibvs::sim::sweep::{sweep_worlds, StartDistribution};
 use deep_ibvs::sim::{run, SimConfig, SimError};
@@ -21,6 +21,7 @@ fn predictive(delay: f64) -> SimConfig {
                     lambda: PREDICTIVE_LAMBDA,
                 },
                 reduction: Reduction::VirtualCamera,
+                damping: PREDICTIVE_DAMPING,
                 ..LawConfig::default()
             },
             prediction: Some(PredictionConfig {

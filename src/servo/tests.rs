@@ -441,3 +441,84 @@ mod untrusted {
         }
     }
 }
+
+/// The paper's servo with the predictive law, verification off (the
+/// truth corners come without pixels) and the frame-to-frame check off
+/// (it would leave a jumping corner out for 15 frames first).
+fn predictive_core() -> ServoCore {
+    let params = ServoParams {
+        gain: params::GainKind::Predictive,
+        reduction: crate::ibvs::Reduction::VirtualCamera,
+        verify_target: false,
+        track_corners: false,
+        ..ServoParams::default()
+    };
+    let config = params.to_config().unwrap();
+    assert!(config.prediction.is_some());
+    assert_eq!(config.law.gain, crate::ibvs::Gain::Constant { lambda: 4.0 });
+    ServoCore::with_detector(config, Box::new(TruthDetector::default())).unwrap()
+}
+
+#[test]
+fn the_predictive_servo_hovers_on_a_corner_that_jumps_and_flies_on_again() {
+    let mut servo = predictive_core();
+    let truth = goal_truth();
+    let mut jumped = truth.clone();
+    jumped.corners[1].x -= 15.0;
+    for k in 0..40 {
+        let gt = if (20..25).contains(&k) { &jumped } else { &truth };
+        let step = servo.step(&Frame::truth(k as f64 / 30.0, gt), &Measured::default());
+        if (20..25).contains(&k) {
+            // The jump is measured, but not believed: hover, and why.
+            assert_eq!(step.status, ServoStatus::TargetLost, "frame {k}: {}", step.status_text);
+            assert!(
+                step.status_text.contains("contradicts the prediction"),
+                "{}",
+                step.status_text
+            );
+            assert_eq!(step.command, [0.0; 4]);
+            assert!(step.error_norm > 0.02);
+        } else {
+            assert_eq!(step.status, ServoStatus::Converged, "frame {k}: {}", step.status_text);
+            assert!(step.command.iter().all(|v| v.abs() < 1e-6), "{:?}", step.command);
+            assert!((step.horizon - 1.0 / 30.0).abs() < 1e-9);
+        }
+    }
+}
+
+#[test]
+fn the_predictive_servo_takes_a_lasting_change_after_two_seconds() {
+    // A view that really changed (the target moved by 15 px in one
+    // corner and stays so) is taken after the 60 frames of doubt.
+    let mut servo = predictive_core();
+    let truth = goal_truth();
+    let mut moved = truth.clone();
+    moved.corners[1].x -= 15.0;
+    let mut statuses = Vec::new();
+    for k in 0..100 {
+        let gt = if k < 10 { &truth } else { &moved };
+        statuses.push(
+            servo
+                .step(&Frame::truth(k as f64 / 30.0, gt), &Measured::default())
+                .status,
+        );
+    }
+    let lost = statuses.iter().filter(|s| **s == ServoStatus::TargetLost).count();
+    assert_eq!(lost, 60, "{statuses:?}");
+    assert!(statuses[71..].iter().all(|s| s.is_servoing()), "{statuses:?}");
+}
+
+#[test]
+fn the_papers_servo_has_no_prediction_and_reports_nan_for_it() {
+    let mut servo = ServoCore::with_detector(
+        ServoConfig {
+            verify: None,
+            ..ServoConfig::paper()
+        },
+        Box::new(TruthDetector::default()),
+    )
+    .unwrap();
+    let step = servo.step(&Frame::truth(0.0, &goal_truth()), &Measured::default());
+    assert!(step.horizon.is_nan() && step.estimated_error_norm.is_nan());
+    assert_eq!(step.status, ServoStatus::Converged);
+}
