@@ -55,9 +55,7 @@ pub struct PredictionConfig {
     pub command_hold: f64,
     /// A measurement further than this plus the predicted motion since the
     /// last frame from the prediction (largest coordinate, normalized
-    /// units) is an outlier too; after
-    /// `max_outlier_frames` outliers in a row the filter restarts from the
-    /// measurement.
+    /// units) is an outlier too.
     pub max_innovation: f64,
     /// A frame whose corners are further than this (normalized units)
     /// from the predicted corners moved by the best similarity
@@ -65,9 +63,11 @@ pub struct PredictionConfig {
     /// prediction instead (the network misplacing corners next to an
     /// occluder, verified all the same).
     pub outlier_gate: f64,
-    /// ... for at most this many frames in a row; then the measurement is
-    /// taken as it is.
-    pub max_outlier_frames: u32,
+    /// Outliers that agree with each other (within the same gates) this
+    /// many frames in a row are a view that really changed: the filter
+    /// restarts from the measurement. Outliers that flicker (an occluder's
+    /// edge) never restart it.
+    pub agree_frames: u32,
     /// With a measured horizontal velocity: the weight per frame of the
     /// estimate of the autopilot's velocity offset (the drone flying
     /// slower or faster than commanded, as an integrator that wound up
@@ -82,7 +82,8 @@ impl Default for PredictionConfig {
     /// paper's start: README, *Fast servo*) and the 0.07 s yaw-rate lag,
     /// compensated, measurements weighted 0.5, the driver's 0.2 s
     /// watchdog, outliers beyond 3 px of shape or 8 px of jump (at
-    /// f = 462 px: the servo hovers on them) for up to 60 frames (2 s).
+    /// f = 462 px: the servo hovers on them) until 10 of them in a row
+    /// agree with each other.
     fn default() -> Self {
         Self {
             delay: 1.0 / 30.0,
@@ -93,7 +94,7 @@ impl Default for PredictionConfig {
             command_hold: 0.2,
             max_innovation: 8.0 / 462.137,
             outlier_gate: 3.0 / 462.137,
-            max_outlier_frames: 60,
+            agree_frames: 10,
             offset_gain: 0.0,
         }
     }

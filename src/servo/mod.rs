@@ -334,8 +334,11 @@ struct Predictor {
     offset: [f64; 2],
     /// When the anchor's velocity was last a measured one.
     measured_at: Option<f64>,
-    /// Frames in a row whose shape the filter did not believe.
+    /// Frames in a row whose shape the filter did not believe, the last
+    /// of them, and how many in a row agreed with the one before.
     outlier_frames: u32,
+    doubted: Option<Corners>,
+    agreeing: u32,
     /// Why the last frame was not believed (the servo hovers on it).
     rejected: Option<String>,
 }
@@ -352,6 +355,8 @@ impl Predictor {
             offset: [0.0; 2],
             measured_at: None,
             outlier_frames: 0,
+            doubted: None,
+            agreeing: 0,
             rejected: None,
         }
     }
@@ -362,6 +367,8 @@ impl Predictor {
         self.offset = [0.0; 2];
         self.measured_at = None;
         self.outlier_frames = 0;
+        self.doubted = None;
+        self.agreeing = 0;
     }
 
     /// Updates the offset from the measured velocity against the model's
@@ -446,18 +453,35 @@ impl Predictor {
                         .map(|&i| (sp[i].x - s_prev[i].x).abs().max((sp[i].y - s_prev[i].y).abs()))
                         .fold(0.0, f64::max);
                     let suspicious = misfit > cfg.outlier_gate || innovation > cfg.max_innovation + motion;
-                    let outlier = suspicious && self.outlier_frames < cfg.max_outlier_frames;
+                    // Outliers that agree with each other for a while are a
+                    // view that changed: taken. Flickering ones never are.
+                    let agrees = self.doubted.is_some_and(|prev| {
+                        let jump = used
+                            .iter()
+                            .map(|&i| (s[i].x - prev[i].x).abs().max((s[i].y - prev[i].y).abs()))
+                            .fold(0.0, f64::max);
+                        crate::ibvs::predict::similarity_misfit(&prev, &s, &used) <= cfg.outlier_gate
+                            && jump <= cfg.max_innovation + motion
+                    });
+                    self.agreeing = if suspicious && agrees { self.agreeing + 1 } else { 0 };
+                    self.doubted = suspicious.then_some(s);
+                    let outlier = suspicious && self.agreeing < cfg.agree_frames;
                     self.outlier_frames = if outlier { self.outlier_frames + 1 } else { 0 };
+                    if !outlier {
+                        self.doubted = None;
+                        self.agreeing = 0;
+                    }
                     if outlier {
                         self.rejected = Some(format!(
-                            "the detection contradicts the prediction from the commands in flight (shape {:.1} px off a similarity, jump {:.1} px; {} such frames in a row, at most {}): hover",
+                            "the detection contradicts the prediction from the commands in flight (shape {:.1} px off a similarity, jump {:.1} px; {} such frames in a row, {} of them agreeing, {} needed): hover",
                             misfit * PX_PER_NORMALIZED,
                             innovation * PX_PER_NORMALIZED,
                             self.outlier_frames,
-                            cfg.max_outlier_frames
+                            self.agreeing,
+                            cfg.agree_frames
                         ));
                     }
-                    // Suspicious for too long: the measurement as it is.
+                    // A changed view: the measurement as it is.
                     if !suspicious || outlier {
                         let a = cfg.measurement_weight;
                         for i in 0..4 {

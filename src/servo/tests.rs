@@ -487,9 +487,9 @@ fn the_predictive_servo_hovers_on_a_corner_that_jumps_and_flies_on_again() {
 }
 
 #[test]
-fn the_predictive_servo_takes_a_lasting_change_after_two_seconds() {
-    // A view that really changed (the target moved by 15 px in one
-    // corner and stays so) is taken after the 60 frames of doubt.
+fn the_predictive_servo_takes_a_lasting_change_but_not_a_flickering_one() {
+    // A view that really changed (15 px in one corner, and it stays so)
+    // is taken once 10 frames in a row agree on it.
     let mut servo = predictive_core();
     let truth = goal_truth();
     let mut moved = truth.clone();
@@ -504,8 +504,24 @@ fn the_predictive_servo_takes_a_lasting_change_after_two_seconds() {
         );
     }
     let lost = statuses.iter().filter(|s| **s == ServoStatus::TargetLost).count();
-    assert_eq!(lost, 60, "{statuses:?}");
-    assert!(statuses[71..].iter().all(|s| s.is_servoing()), "{statuses:?}");
+    assert_eq!(lost, 10, "{statuses:?}");
+    assert!(statuses[21..].iter().all(|s| s.is_servoing()), "{statuses:?}");
+    // A corner that flickers between two wrong places is never taken.
+    let mut servo = predictive_core();
+    let mut other = truth.clone();
+    other.corners[1].x -= 8.0;
+    other.corners[2].y += 9.0;
+    for k in 0..100 {
+        let gt = match k {
+            0..=9 => &truth,
+            _ if k % 2 == 0 => &moved,
+            _ => &other,
+        };
+        let step = servo.step(&Frame::truth(k as f64 / 30.0, gt), &Measured::default());
+        if k >= 10 {
+            assert_eq!(step.status, ServoStatus::TargetLost, "frame {k}: {}", step.status_text);
+        }
+    }
 }
 
 #[test]
