@@ -463,7 +463,7 @@ fn predictive_core() -> ServoCore {
 fn the_predictive_servo_hovers_on_a_corner_that_jumps_and_flies_on_again() {
     let mut servo = predictive_core();
     let truth = goal_truth();
-    let mut jumped = truth.clone();
+    let mut jumped = truth;
     jumped.corners[1].x -= 15.0;
     for k in 0..40 {
         let gt = if (20..25).contains(&k) { &jumped } else { &truth };
@@ -492,7 +492,7 @@ fn the_predictive_servo_takes_a_lasting_change_but_not_a_flickering_one() {
     // is taken once 10 frames in a row agree on it.
     let mut servo = predictive_core();
     let truth = goal_truth();
-    let mut moved = truth.clone();
+    let mut moved = truth;
     moved.corners[1].x -= 15.0;
     let mut statuses = Vec::new();
     for k in 0..100 {
@@ -508,7 +508,7 @@ fn the_predictive_servo_takes_a_lasting_change_but_not_a_flickering_one() {
     assert!(statuses[21..].iter().all(|s| s.is_servoing()), "{statuses:?}");
     // A corner that flickers between two wrong places is never taken.
     let mut servo = predictive_core();
-    let mut other = truth.clone();
+    let mut other = truth;
     other.corners[1].x -= 8.0;
     other.corners[2].y += 9.0;
     for k in 0..100 {

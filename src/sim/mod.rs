@@ -313,7 +313,10 @@ fn median(values: &[f64]) -> f64 {
 /// threshold until the end (lost frames do not count: the drone is where
 /// it is).
 pub fn true_convergence_time(records: &[SimRecord], threshold: f64) -> Option<f64> {
-    let last_bad = records.iter().rposition(|r| !(r.true_error_norm < threshold));
+    // NaN (a corner behind the camera) counts as not converged.
+    let last_bad = records
+        .iter()
+        .rposition(|r| r.true_error_norm.is_nan() || r.true_error_norm >= threshold);
     match last_bad {
         None => records.first().map(|r| r.time),
         Some(i) if i + 1 < records.len() => Some(records[i + 1].time),
