@@ -438,9 +438,10 @@ impl CnnDetector {
         let view = gray_view_of(&self.gray)?;
         let result = aligner.align(&GrayPyramid::new(view, 4), prior);
         self.times.align_ms = t.elapsed().as_secs_f64() * 1000.0;
-        let tracked = result
-            .ok()
-            .filter(|a| check(&aligned_detection(a), raw.width, raw.height, &self.config.sanity).is_ok());
+        let tracked = result.ok().filter(|a| {
+            check(&aligned_detection(a), raw.width, raw.height, &self.config.sanity).is_ok()
+                && keeps_its_shape(prior, &a.corners)
+        });
         self.times.tracked = tracked.is_some();
         Ok(tracked)
     }
@@ -573,6 +574,24 @@ impl CnnDetector {
     }
 }
 
+/// The largest change of shape, beyond a similarity (a move, a turn, a
+/// scale), that a tracked print may show between two frames: this many
+/// pixels, or this share of its width if more. Between frames of a flight
+/// the print's shape changes by under a pixel (the recorded bags at 10 Hz,
+/// tilting: 0.9 px at most); a homography that ran off to a distorted
+/// quadrilateral (one seen: a corner 25 px out, 16.5 px beyond a
+/// similarity) can still match a blurred frame well enough to pass.
+const TRACK_MAX_MISFIT_PX: f64 = 3.0;
+const TRACK_MAX_MISFIT_SHARE: f64 = 0.03;
+
+/// Whether the print tracked from `prior` to `tracked` moved as a rigid
+/// print does (see [`TRACK_MAX_MISFIT_PX`]); else the network looks.
+fn keeps_its_shape(prior: &Corners, tracked: &Corners) -> bool {
+    let width = ((prior[1] - prior[0]).norm() + (prior[2] - prior[3]).norm()) / 2.0;
+    let misfit = crate::ibvs::predict::similarity_misfit(prior, tracked, &[0, 1, 2, 3]);
+    misfit.is_finite() && misfit <= TRACK_MAX_MISFIT_PX.max(TRACK_MAX_MISFIT_SHARE * width)
+}
+
 /// A gray Mat as the alignment's view of it.
 fn gray_view_of(gray: &opencv::core::Mat) -> Result<GrayView<'_>, CnnError> {
     use opencv::prelude::*;
@@ -627,5 +646,30 @@ impl CornerDetector for CnnDetector {
         if let Some(completion) = self.config.completion.as_mut() {
             completion.camera = *camera;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_tracked_print_must_move_as_a_rigid_print_does() {
+        let prior = [(406.2, 268.7), (506.3, 267.3), (506.3, 333.1), (406.9, 334.6)].map(|(x, y)| Point2::new(x, y));
+        // Moved, turned a little and nearer: the same shape.
+        let (c, s) = (0.05f64.cos() * 1.1, 0.05f64.sin() * 1.1);
+        let moved = prior.map(|p| Point2::new(c * p.x - s * p.y + 30.0, s * p.x + c * p.y - 12.0));
+        assert!(keeps_its_shape(&prior, &moved));
+        // Perspective between two frames: a pixel of change.
+        let mut tilted = prior;
+        tilted[1].y -= 1.0;
+        tilted[2].y += 1.0;
+        assert!(keeps_its_shape(&prior, &tilted));
+        // One corner run off (the recorded bag's frame 14): not tracked.
+        let mut distorted = prior;
+        distorted[1] = Point2::new(528.6, 247.2);
+        assert!(!keeps_its_shape(&prior, &distorted));
+        let nan = prior.map(|_| Point2::new(f64::NAN, 0.0));
+        assert!(!keeps_its_shape(&prior, &nan));
     }
 }
