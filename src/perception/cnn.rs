@@ -588,6 +588,9 @@ const TRACK_MAX_MISFIT_SHARE: f64 = 0.03;
 /// print does (see [`TRACK_MAX_MISFIT_PX`]); else the network looks.
 fn keeps_its_shape(prior: &Corners, tracked: &Corners) -> bool {
     let width = ((prior[1] - prior[0]).norm() + (prior[2] - prior[3]).norm()) / 2.0;
+    if !tracked.iter().chain(prior).all(|p| p.x.is_finite() && p.y.is_finite()) {
+        return false;
+    }
     let misfit = crate::ibvs::predict::similarity_misfit(prior, tracked, &[0, 1, 2, 3]);
     misfit.is_finite() && misfit <= TRACK_MAX_MISFIT_PX.max(TRACK_MAX_MISFIT_SHARE * width)
 }

@@ -702,7 +702,7 @@ mod tests {
             let img = at(WorldKind::Occlusion, i as f64);
             img.data
                 .chunks_exact(3)
-                .filter(|p| p[0] > p[2] + 12 && p[0] < 110 && p[1] < 90)
+                .filter(|p| p[0] as i32 > p[2] as i32 + 12 && p[0] < 110 && p[1] < 90)
                 .count()
                 > 1500
         });
