@@ -102,7 +102,7 @@ pub struct ServoOutput {
 }
 
 /// The 6x4 selector of the commandable body DOF (vx, vy, vz, wz).
-fn selector() -> SMatrix<f64, 6, 4> {
+pub(crate) fn selector() -> SMatrix<f64, 6, 4> {
     let mut j = SMatrix::<f64, 6, 4>::zeros();
     j[(0, 0)] = 1.0;
     j[(1, 1)] = 1.0;

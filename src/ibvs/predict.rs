@@ -417,14 +417,7 @@ mod tests {
     use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
     use proptest::prelude::*;
 
-    fn selector() -> SMatrix<f64, 6, 4> {
-        let mut j = SMatrix::<f64, 6, 4>::zeros();
-        j[(0, 0)] = 1.0;
-        j[(1, 1)] = 1.0;
-        j[(2, 2)] = 1.0;
-        j[(5, 3)] = 1.0;
-        j
-    }
+    use crate::ibvs::law::selector;
 
     fn c_v_b4() -> SMatrix<f64, 6, 4> {
         adjoint(&CameraMount::default().body_from_camera().inverse()) * selector()

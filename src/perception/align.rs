@@ -739,8 +739,8 @@ impl PrintAligner {
         // print raises on anything smooth: the servo's verification reads
         // the blur the same way).
         let k = self.nearest_level(across / (1usize << level) as f64);
-        let template = self.variant(k, self.sharpness_variant(frame, &h, k, level));
-        let (score, inlier_share) = self.final_score(frame, &h, template, level);
+        let (variant, samples) = self.sharpness_variant(frame, &h, k, level);
+        let (score, inlier_share) = self.final_score(&samples, self.variant(k, variant));
         if score.is_nan() || score < cfg.min_zncc || inlier_share.is_nan() || inlier_share < cfg.min_inlier_share {
             return Err(AlignError::PoorMatch {
                 score,
@@ -798,8 +798,16 @@ impl PrintAligner {
 
     /// The variant of the print at template level `k` whose
     /// [`crate::perception::verify::sharpness`] is nearest the frame's
-    /// where `h` puts the print (pyramid level `level`).
-    fn sharpness_variant(&self, frame: &GrayPyramid<'_>, h: &Matrix3<f64>, k: usize, level: usize) -> usize {
+    /// where `h` puts the print (pyramid level `level`), and the frame's
+    /// brightness at each of the level's pixels (NaN outside the frame;
+    /// every variant of a level shares that grid).
+    fn sharpness_variant(
+        &self,
+        frame: &GrayPyramid<'_>,
+        h: &Matrix3<f64>,
+        k: usize,
+        level: usize,
+    ) -> (usize, Vec<f64>) {
         let template = &self.levels[k];
         let s = (1usize << level) as f64;
         let off = to_level(0.0, level);
@@ -820,7 +828,7 @@ impl PrintAligner {
                 nearest = (j, distance);
             }
         }
-        nearest.0
+        (nearest.0, values)
     }
 
     /// Gauss-Newton on one pyramid level, updating `h`; the iterations
@@ -1011,29 +1019,21 @@ impl PrintAligner {
     /// cells the print has no texture in; and the share of the print's
     /// pixels in the cells scored. A global ZNCC cannot tell a plain
     /// occluder over a third of the print from a mismatch.
-    fn final_score(
-        &self,
-        frame: &GrayPyramid<'_>,
-        h: &Matrix3<f64>,
-        template: &TemplateLevel,
-        level: usize,
-    ) -> (f64, f64) {
+    ///
+    /// `samples` is the frame at each of the template's pixels (NaN
+    /// outside it), as [`PrintAligner::sharpness_variant`] sampled it.
+    fn final_score(&self, samples: &[f64], template: &TemplateLevel) -> (f64, f64) {
         const CELLS: (usize, usize) = (4, 3);
-        let s = (1usize << level) as f64;
-        let off = to_level(0.0, level);
         let (lo, hi) = (self.config.dark_clip as f64, self.config.bright_clip as f64);
         let tw = template.width;
         let th = template.all_q.len() / tw;
         let mut cells: Vec<Vec<(f64, f64)>> = vec![Vec::new(); CELLS.0 * CELLS.1];
-        for (k, (q, t)) in template.all_q.iter().zip(&template.all_t).enumerate() {
+        for (k, (t, &v)) in template.all_t.iter().zip(samples).enumerate() {
             let (i, j) = (k % tw, k / tw);
             let cell = (j * CELLS.1 / th.max(1)).min(CELLS.1 - 1) * CELLS.0 + (i * CELLS.0 / tw).min(CELLS.0 - 1);
-            if let Some((x, y)) = project(h, *q) {
-                if let Some(v) = frame.sample(level, x / s + off, y / s + off) {
-                    if v > lo && v < hi {
-                        cells[cell].push((*t, v));
-                    }
-                }
+            // NaN (outside the frame) fails both comparisons.
+            if v > lo && v < hi {
+                cells[cell].push((*t, v));
             }
         }
         let total = template.all_q.len() as f64;
