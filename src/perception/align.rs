@@ -321,10 +321,14 @@ fn project(h: &Matrix3<f64>, q: [f64; 2]) -> Option<(f64, f64)> {
     (p.z.abs() > 1e-9).then(|| (p.x / p.z, p.y / p.z))
 }
 
-/// An 8-bit gray frame and its 2x2 box-filtered levels.
+/// An 8-bit gray frame, or a window of it, and its 2x2 box-filtered
+/// levels.
 #[derive(Debug)]
 pub struct GrayPyramid<'a> {
     base: GrayView<'a>,
+    /// Where `base` sits in the frame, level-0 pixels (multiples of
+    /// 2^levels, so that every level's pixels are the frame's own).
+    origin: (usize, usize),
     /// Level 1, 2, ...: (width, height, brightness).
     coarse: Vec<(usize, usize, Vec<f32>)>,
 }
@@ -333,6 +337,21 @@ impl<'a> GrayPyramid<'a> {
     /// Builds `levels` levels above the frame (fewer if the frame gets too
     /// small).
     pub fn new(base: GrayView<'a>, levels: usize) -> Self {
+        Self::build(base, (0, 0), levels)
+    }
+
+    /// The pyramid of a window of the frame whose top-left pixel is the
+    /// frame's `origin`: tracking needs only the part of the frame around
+    /// the last print, a tenth to a half of the frame. Positions stay the
+    /// frame's; the frame outside the window reads as unseen. An origin
+    /// that is not a multiple of 2^levels leaves the window's levels off
+    /// the frame's grid: `None`.
+    pub fn window(base: GrayView<'a>, origin: (usize, usize), levels: usize) -> Option<Self> {
+        let grid = 1usize << levels.min(16);
+        (origin.0 % grid == 0 && origin.1 % grid == 0).then(|| Self::build(base, origin, levels))
+    }
+
+    fn build(base: GrayView<'a>, origin: (usize, usize), levels: usize) -> Self {
         let mut coarse: Vec<(usize, usize, Vec<f32>)> = Vec::new();
         for _ in 0..levels {
             let (w, h) = coarse.last().map_or((base.width, base.height), |(w, h, _)| (*w, *h));
@@ -367,50 +386,62 @@ impl<'a> GrayPyramid<'a> {
             }
             coarse.push((nw, nh, out));
         }
-        Self { base, coarse }
+        Self { base, origin, coarse }
     }
 
     /// How many levels there are, the frame included.
     pub fn levels(&self) -> usize {
         1 + self.coarse.len()
     }
+}
 
-    /// Bilinear brightness at a level's pixel position; `None` outside.
-    fn sample(&self, level: usize, x: f64, y: f64) -> Option<f64> {
-        let (w, h) = match level {
-            0 => (self.base.width, self.base.height),
-            l => (self.coarse[l - 1].0, self.coarse[l - 1].1),
-        };
-        if !(x >= 0.0 && y >= 0.0 && x <= (w - 1) as f64 && y <= (h - 1) as f64) {
-            return None;
-        }
-        let (x0, y0) = (x as usize, y as usize);
-        let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
-        let (fx, fy) = (x - x0 as f64, y - y0 as f64);
-        let (a, b, c, d) = match level {
-            0 => {
-                let p = self.base.data;
-                (
-                    p[y0 * w + x0] as f64,
-                    p[y0 * w + x1] as f64,
-                    p[y1 * w + x0] as f64,
-                    p[y1 * w + x1] as f64,
-                )
-            }
+impl GrayPyramid<'_> {
+    /// The level's brightness where `hl` (print coordinates to the level's
+    /// pixels) puts each of `qs`, NaN outside the frame: one pass, the
+    /// level chosen once (the alignment's largest cost is sampling).
+    fn sample_warped(&self, level: usize, hl: &Matrix3<f64>, qs: &[[f64; 2]]) -> Vec<f64> {
+        let origin = ((self.origin.0 >> level) as f64, (self.origin.1 >> level) as f64);
+        match level {
+            0 => warped(self.base.data, self.base.width, self.base.height, origin, hl, qs),
             l => {
-                let p = &self.coarse[l - 1].2;
-                (
-                    p[y0 * w + x0] as f64,
-                    p[y0 * w + x1] as f64,
-                    p[y1 * w + x0] as f64,
-                    p[y1 * w + x1] as f64,
-                )
+                let (w, h, data) = &self.coarse[l - 1];
+                warped(data, *w, *h, origin, hl, qs)
             }
-        };
-        let top = a + (b - a) * fx;
-        let bottom = c + (d - c) * fx;
-        Some(top + (bottom - top) * fy)
+        }
     }
+}
+
+/// Bilinear samples of a `w` x `h` image whose top-left pixel is the
+/// level's `origin`, at `m` applied to each of `qs`; NaN outside.
+fn warped<T: Copy + Into<f64>>(
+    data: &[T],
+    w: usize,
+    h: usize,
+    origin: (f64, f64),
+    m: &Matrix3<f64>,
+    qs: &[[f64; 2]],
+) -> Vec<f64> {
+    let (wmax, hmax) = (w.saturating_sub(1) as f64, h.saturating_sub(1) as f64);
+    let at = |x: usize, y: usize| -> f64 { data.get(y * w + x).map_or(f64::NAN, |v| (*v).into()) };
+    qs.iter()
+        .map(|q| {
+            let z = m[(2, 0)] * q[0] + m[(2, 1)] * q[1] + m[(2, 2)];
+            if z.abs() <= 1e-9 {
+                return f64::NAN;
+            }
+            let x = (m[(0, 0)] * q[0] + m[(0, 1)] * q[1] + m[(0, 2)]) / z - origin.0;
+            let y = (m[(1, 0)] * q[0] + m[(1, 1)] * q[1] + m[(1, 2)]) / z - origin.1;
+            if !(x >= 0.0 && y >= 0.0 && x <= wmax && y <= hmax) {
+                return f64::NAN;
+            }
+            let (x0, y0) = (x as usize, y as usize);
+            let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+            let (fx, fy) = (x - x0 as f64, y - y0 as f64);
+            let top = at(x0, y0) + (at(x1, y0) - at(x0, y0)) * fx;
+            let bottom = at(x0, y1) + (at(x1, y1) - at(x0, y1)) * fx;
+            top + (bottom - top) * fy
+        })
+        .collect()
 }
 
 /// Level-0 pixel position of a level-`l` position: a 2x2 box puts level
@@ -424,6 +455,11 @@ fn to_level(x0: f64, level: usize) -> f64 {
 /// wide there: a smaller template with an occluder over a third of it runs
 /// away (the occlusion world's start view, 58 px across, did).
 const COARSE_MIN_WIDTH: f64 = 40.0;
+
+/// A coarse level has converged when no corner moves more than this, in
+/// its pixels: the finest level takes a start a tenth of a pixel off in
+/// two or three iterations.
+const COARSE_TOLERANCE_PX: f64 = 0.1;
 
 /// Cells of the print (across, down) whose light is fitted on its own.
 const PHOTO_CELLS: (usize, usize) = (4, 3);
@@ -697,7 +733,10 @@ impl PrintAligner {
             fine += 1;
         }
         let mut schedule = vec![fine];
-        if fine + 1 < frame.levels() && across / (2usize << fine) as f64 >= COARSE_MIN_WIDTH {
+        if std::env::var("NOCOARSE").is_err()
+            && fine + 1 < frame.levels()
+            && across / (2usize << fine) as f64 >= COARSE_MIN_WIDTH
+        {
             schedule.insert(0, fine + 1);
         }
         let mut iterations = 0;
@@ -718,7 +757,14 @@ impl PrintAligner {
             };
             for _pass in 0..3 {
                 let template = self.variant(k, variant);
-                iterations += self.align_level(frame, level, template, &scale, &mut h, start, max_shift)?;
+                // A level before the finest need only bring the print
+                // within the finest level's reach.
+                let tolerance = if n + 1 < schedule.len() {
+                    COARSE_TOLERANCE_PX.max(cfg.tolerance_px)
+                } else {
+                    cfg.tolerance_px
+                };
+                iterations += self.align_level(frame, level, template, &scale, &mut h, start, max_shift, tolerance)?;
                 let next = self.blur_variant(frame, level, k, &(scale * h));
                 if next == variant {
                     break;
@@ -774,15 +820,7 @@ impl PrintAligner {
         if self.blurred[k].is_empty() {
             return 0;
         }
-        let values: Vec<f64> = self.levels[k]
-            .q
-            .iter()
-            .map(|q| {
-                project(hl, *q)
-                    .and_then(|(x, y)| frame.sample(level, x, y))
-                    .unwrap_or(f64::NAN)
-            })
-            .collect();
+        let values = frame.sample_warped(level, hl, &self.levels[k].q);
         let scores: Vec<f64> = self.blur_probes[k]
             .iter()
             .map(|p| zncc_where_seen(p, &values))
@@ -809,17 +847,9 @@ impl PrintAligner {
         level: usize,
     ) -> (usize, Vec<f64>) {
         let template = &self.levels[k];
-        let s = (1usize << level) as f64;
-        let off = to_level(0.0, level);
-        let values: Vec<f64> = template
-            .all_q
-            .iter()
-            .map(|q| {
-                project(h, *q)
-                    .and_then(|(x, y)| frame.sample(level, x / s + off, y / s + off))
-                    .unwrap_or(f64::NAN)
-            })
-            .collect();
+        let (inv_s, off) = (1.0 / (1usize << level) as f64, to_level(0.0, level));
+        let scale = Matrix3::new(inv_s, 0.0, off, 0.0, inv_s, off, 0.0, 0.0, 1.0);
+        let values = frame.sample_warped(level, &(scale * h), &template.all_q);
         let seen = crate::perception::verify::sharpness(&values, template.width);
         let mut nearest = (0, f64::INFINITY);
         for (j, v) in self.sharpness[k].iter().enumerate() {
@@ -843,6 +873,7 @@ impl PrintAligner {
         h: &mut Matrix3<f64>,
         start: &Corners,
         max_shift: f64,
+        tolerance_px: f64,
     ) -> Result<usize, AlignError> {
         let cfg = &self.config;
         let mut iterations = 0;
@@ -881,7 +912,7 @@ impl PrintAligner {
                 return Err(AlignError::Diverged(moved));
             }
             let change = (0..4).map(|i| (after[i] - before[i]).norm()).fold(0.0, f64::max);
-            if change / ((1usize << level) as f64) < cfg.tolerance_px {
+            if change / ((1usize << level) as f64) < tolerance_px {
                 break;
             }
         }
@@ -905,14 +936,11 @@ impl PrintAligner {
         let cfg = &self.config;
         let n = template.q.len();
         let (lo, hi) = (cfg.dark_clip as f64, cfg.bright_clip as f64);
-        let mut values = vec![f64::NAN; n];
-        for (k, q) in template.q.iter().enumerate() {
-            if let Some((x, y)) = project(hl, *q) {
-                if let Some(v) = frame.sample(level, x, y) {
-                    if v > lo && v < hi {
-                        values[k] = v;
-                    }
-                }
+        let mut values = frame.sample_warped(level, hl, &template.q);
+        for v in &mut values {
+            // NaN (unseen) fails both comparisons and stays NaN.
+            if !(*v > lo && *v < hi) {
+                *v = f64::NAN;
             }
         }
         let seen = values.iter().filter(|v| v.is_finite()).count();
@@ -1128,6 +1156,47 @@ mod tests {
             data: &g,
         };
         aligner().align(&GrayPyramid::new(view, 4), start)
+    }
+
+    #[test]
+    fn a_window_of_the_frame_aligns_the_print_exactly_as_the_whole_frame() {
+        let truth = quad(300.0, 230.0, 110.0, 5.0);
+        let mut img = wall([150, 140, 120]);
+        warp_onto(&mut img, &print(), &truth, 4, 1.0);
+        let start = perturbed(&truth, 3.0, 7);
+        let whole = align_on(&img, &start).unwrap();
+        // The print's box and 48 px around it, from a corner on the grid.
+        let (x0, y0, x1, y1) = (144usize, 112usize, 464usize, 352usize);
+        let g = gray(&img);
+        let cut: Vec<u8> = (y0..y1).flat_map(|y| g[y * 640 + x0..y * 640 + x1].to_vec()).collect();
+        let view = GrayView {
+            width: x1 - x0,
+            height: y1 - y0,
+            data: &cut,
+        };
+        let windowed = aligner()
+            .align(&GrayPyramid::window(view, (x0, y0), 4).unwrap(), &start)
+            .unwrap();
+        assert!(max_error(&whole.corners, &windowed.corners) < 1e-9);
+        assert_eq!(whole.score, windowed.score);
+        // Off the grid the coarse levels would not be the frame's pixels.
+        let view = GrayView {
+            width: x1 - x0,
+            height: y1 - y0,
+            data: &cut,
+        };
+        assert!(GrayPyramid::window(view, (x0 + 4, y0), 4).is_none());
+        // A window that cuts two thirds of the print off reads them as
+        // unseen: too little of the print is left to accept.
+        let half: Vec<u8> = (y0..y1).flat_map(|y| g[y * 640 + x0..y * 640 + 256].to_vec()).collect();
+        let view = GrayView {
+            width: 256 - x0,
+            height: y1 - y0,
+            data: &half,
+        };
+        assert!(aligner()
+            .align(&GrayPyramid::window(view, (x0, y0), 4).unwrap(), &start)
+            .is_err());
     }
 
     #[test]

@@ -382,7 +382,7 @@ impl CnnDetector {
         let Some(aligner) = &self.aligner else { return Ok(None) };
         let t = Instant::now();
         let view = self.gray_view()?;
-        let pyramid = GrayPyramid::new(view, 4);
+        let pyramid = GrayPyramid::new(view, PYRAMID_LEVELS);
         let mut result = aligner.align(&pyramid, &det.corners);
         // One corner far off (hidden, washed out, drawn to clutter) can put
         // the start outside the alignment's reach: start again from each
@@ -432,11 +432,20 @@ impl CnnDetector {
     fn track(&mut self, raw: &RawImage<'_>, prior: &Corners) -> Result<Option<super::align::Alignment>, DetectError> {
         let Some(aligner) = &self.aligner else { return Ok(None) };
         let t = Instant::now();
-        Preprocessor::to_gray(raw, &mut self.gray).map_err(CnnError::Preprocess)?;
+        let window = tracking_window(prior, raw.width, raw.height);
+        match window {
+            Some(w) => Preprocessor::to_gray_window(raw, w, &mut self.gray),
+            None => Preprocessor::to_gray(raw, &mut self.gray),
+        }
+        .map_err(CnnError::Preprocess)?;
         self.times.preprocess.convert_ms = t.elapsed().as_secs_f64() * 1000.0;
         let t = Instant::now();
         let view = gray_view_of(&self.gray)?;
-        let result = aligner.align(&GrayPyramid::new(view, 4), prior);
+        let origin = window.map_or((0, 0), |(x, y, _, _)| (x as usize, y as usize));
+        let pyramid = GrayPyramid::window(view, origin, PYRAMID_LEVELS).ok_or(CnnError::Preprocess(
+            PreprocessError::OpenCv(format!("tracking window at {origin:?} is off the pyramid's grid")),
+        ))?;
+        let result = aligner.align(&pyramid, prior);
         self.times.align_ms = t.elapsed().as_secs_f64() * 1000.0;
         let tracked = result.ok().filter(|a| {
             check(&aligned_detection(a), raw.width, raw.height, &self.config.sanity).is_ok()
@@ -495,7 +504,7 @@ impl CnnDetector {
         if let (Some(aligner), CornerSource::EdgesAfterAlignFailed(_)) = (&self.aligner, det.source) {
             let t = Instant::now();
             let view = self.gray_view()?;
-            let result = aligner.align(&GrayPyramid::new(view, 4), &det.corners);
+            let result = aligner.align(&GrayPyramid::new(view, PYRAMID_LEVELS), &det.corners);
             self.times.align_ms += t.elapsed().as_secs_f64() * 1000.0;
             if let Ok(a) = result {
                 let aligned = aligned_detection(&a);
@@ -553,7 +562,7 @@ impl CnnDetector {
         // One pyramid of the whole frame for every window's start.
         let mut best: Option<super::align::Alignment> = None;
         if let (Some(aligner), false) = (&self.aligner, starts.is_empty()) {
-            let pyramid = GrayPyramid::new(self.gray_view()?, 4);
+            let pyramid = GrayPyramid::new(self.gray_view()?, PYRAMID_LEVELS);
             for start in &starts {
                 if let Ok(a) = aligner.align(&pyramid, start) {
                     if check(&aligned_detection(&a), raw.width, raw.height, &self.config.sanity).is_ok()
@@ -606,6 +615,43 @@ fn gray_view_of(gray: &opencv::core::Mat) -> Result<GrayView<'_>, CnnError> {
     })
 }
 
+/// Levels of the frame's pyramid above the frame (the alignment uses the
+/// coarsest for a print over 1.5 frames wide).
+const PYRAMID_LEVELS: usize = 4;
+
+/// A tracked print may move this share of its width, or
+/// [`TRACK_MARGIN_PX`] if more, between two frames: at 0.5 m/s and
+/// 0.5 rad/s a print moves under 10 px per 33 ms frame. One that moves
+/// further leaves the window, fails to align and is detected afresh.
+const TRACK_MARGIN_SHARE: f64 = 0.25;
+const TRACK_MARGIN_PX: f64 = 32.0;
+
+/// The window `(x, y, width, height)` of a `width` x `height` frame that
+/// tracking from `prior` reads: the prior's bounding box and the margin,
+/// its origin on the pyramid's grid. `None` (read the whole frame) for a
+/// prior that is not finite.
+fn tracking_window(prior: &Corners, width: u32, height: u32) -> Option<(u32, u32, u32, u32)> {
+    if !prior.iter().all(|p| p.x.is_finite() && p.y.is_finite()) {
+        return None;
+    }
+    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+    for p in prior {
+        lo = [lo[0].min(p.x), lo[1].min(p.y)];
+        hi = [hi[0].max(p.x), hi[1].max(p.y)];
+    }
+    let across = ((prior[1] - prior[0]).norm() + (prior[2] - prior[3]).norm()) / 2.0;
+    let margin = (TRACK_MARGIN_SHARE * across).max(TRACK_MARGIN_PX);
+    let grid = (1u32 << PYRAMID_LEVELS) as f64;
+    let clamp = |v: f64, max: u32| v.clamp(0.0, max as f64) as u32;
+    let x0 = clamp(((lo[0] - margin) / grid).floor() * grid, width);
+    let y0 = clamp(((lo[1] - margin) / grid).floor() * grid, height);
+    let x1 = clamp((hi[0] + margin + 1.0).ceil(), width);
+    let y1 = clamp((hi[1] + margin + 1.0).ceil(), height);
+    // A print off the frame leaves nothing to read: the whole frame
+    // fails to align as well, and says so.
+    (x1 > x0 + 8 && y1 > y0 + 8).then_some((x0, y0, x1 - x0, y1 - y0))
+}
+
 /// The detection of an alignment. Every corner comes from the whole
 /// print's homography, not from what the network saw at that corner: a
 /// hidden corner is as sure as the others (the law then keeps all four,
@@ -655,6 +701,36 @@ impl CornerDetector for CnnDetector {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn tracking_reads_the_last_print_and_its_margin_on_the_pyramids_grid() {
+        let prior = [
+            Point2::new(200.3, 150.2),
+            Point2::new(400.1, 152.0),
+            Point2::new(398.0, 290.5),
+            Point2::new(201.0, 288.0),
+        ];
+        let (x, y, w, h) = tracking_window(&prior, 640, 480).unwrap();
+        let grid = 1u32 << PYRAMID_LEVELS;
+        assert_eq!((x % grid, y % grid), (0, 0));
+        // 200 px across: a margin of 50 px on every side.
+        assert!(x as f64 <= 200.3 - 50.0 && y as f64 <= 150.2 - 50.0, "{x} {y}");
+        assert!(
+            (x + w) as f64 >= 400.1 + 50.0 && (y + h) as f64 >= 290.5 + 50.0,
+            "{w} {h}"
+        );
+        assert!(
+            w < 640 / 2 + 40 && h < 480 / 2 + 80,
+            "{w} x {h}: most of the frame is not read"
+        );
+        // At the frame's edge the window stops there.
+        let edge = prior.map(|p| Point2::new(p.x + 250.0, p.y));
+        let (x, _, w, _) = tracking_window(&edge, 640, 480).unwrap();
+        assert_eq!(x + w, 640);
+        // Nothing to read from: the whole frame.
+        assert!(tracking_window(&prior.map(|p| Point2::new(p.x, f64::NAN)), 640, 480).is_none());
+        assert!(tracking_window(&prior.map(|p| Point2::new(p.x + 2000.0, p.y)), 640, 480).is_none());
+    }
 
     #[test]
     fn a_tracked_print_must_move_as_a_rigid_print_does() {

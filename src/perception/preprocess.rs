@@ -239,15 +239,44 @@ impl Preprocessor {
     /// Converts a raw frame straight to an owned 8-bit gray Mat (the
     /// luma of [`Preprocessor::to_rgb`]'s result, without the RGB copy).
     pub fn to_gray(raw: &RawImage<'_>, dst: &mut Mat) -> Result<(), PreprocessError> {
-        let src = Self::borrow(raw)?;
-        match raw.encoding {
-            Encoding::Rgb8 => imgproc::cvt_color(&src, dst, imgproc::COLOR_RGB2GRAY, 0)?,
-            Encoding::Bgr8 => imgproc::cvt_color(&src, dst, imgproc::COLOR_BGR2GRAY, 0)?,
-            Encoding::Rgba8 => imgproc::cvt_color(&src, dst, imgproc::COLOR_RGBA2GRAY, 0)?,
-            Encoding::Bgra8 => imgproc::cvt_color(&src, dst, imgproc::COLOR_BGRA2GRAY, 0)?,
-            Encoding::Mono8 => src.copy_to(dst)?,
+        Self::gray_of(&Self::borrow(raw)?, raw.encoding, dst)
+    }
+
+    fn gray_of<M>(src: &M, encoding: Encoding, dst: &mut Mat) -> Result<(), PreprocessError>
+    where
+        M: MatTraitConst + opencv::core::ToInputArray,
+    {
+        let code = match encoding {
+            Encoding::Rgb8 => imgproc::COLOR_RGB2GRAY,
+            Encoding::Bgr8 => imgproc::COLOR_BGR2GRAY,
+            Encoding::Rgba8 => imgproc::COLOR_RGBA2GRAY,
+            Encoding::Bgra8 => imgproc::COLOR_BGRA2GRAY,
+            Encoding::Mono8 => return Ok(src.copy_to(dst)?),
+        };
+        Ok(imgproc::cvt_color(src, dst, code, 0)?)
+    }
+
+    /// Converts the window `(x, y, width, height)` of a raw frame to an
+    /// owned 8-bit gray Mat of the window's size, as
+    /// [`Preprocessor::to_gray`] converts the whole frame: tracking reads
+    /// only the part of the frame around the last print.
+    pub fn to_gray_window(
+        raw: &RawImage<'_>,
+        window: (u32, u32, u32, u32),
+        dst: &mut Mat,
+    ) -> Result<(), PreprocessError> {
+        let (x, y, w, h) = window;
+        let inside =
+            x.checked_add(w).is_some_and(|r| r <= raw.width) && y.checked_add(h).is_some_and(|b| b <= raw.height);
+        if !inside || w == 0 || h == 0 {
+            return Err(PreprocessError::OpenCv(format!(
+                "window {w}x{h} at ({x}, {y}) is not inside the {}x{} frame",
+                raw.width, raw.height
+            )));
         }
-        Ok(())
+        let src = Self::borrow(raw)?;
+        let rect = opencv::core::Rect::new(x as i32, y as i32, w as i32, h as i32);
+        Self::gray_of(&Mat::roi(&src, rect)?, raw.encoding, dst)
     }
 
     /// The raw frame as a Mat over its own bytes, after validation.
@@ -506,5 +535,28 @@ mod tests {
         let eq = range(pre.run(&RawImage::rgb8(w, h, &dim), &spec).unwrap());
         let raw = range(pre.run(&RawImage::rgb8(w, h, &dim), &flat).unwrap());
         assert!(eq > 2.0 * raw, "equalized range {eq} vs {raw}");
+    }
+
+    #[test]
+    fn a_window_converts_as_the_same_part_of_the_whole_frame() {
+        use opencv::prelude::*;
+        let (w, h) = (64u32, 48u32);
+        let rgb = gradient(w, h, 3);
+        let raw = RawImage::rgb8(w, h, &rgb);
+        let mut whole = Mat::default();
+        Preprocessor::to_gray(&raw, &mut whole).unwrap();
+        let mut part = Mat::default();
+        Preprocessor::to_gray_window(&raw, (16, 8, 40, 32), &mut part).unwrap();
+        assert_eq!((part.cols(), part.rows()), (40, 32));
+        let (a, b) = (whole.data_bytes().unwrap(), part.data_bytes().unwrap());
+        for y in 0..32 {
+            for x in 0..40 {
+                assert_eq!(b[y * 40 + x], a[(y + 8) * 64 + x + 16], "({x}, {y})");
+            }
+        }
+        // Past the frame's edge, or empty: an error, not a panic.
+        assert!(Preprocessor::to_gray_window(&raw, (32, 8, 40, 32), &mut part).is_err());
+        assert!(Preprocessor::to_gray_window(&raw, (0, 0, 0, 32), &mut part).is_err());
+        assert!(Preprocessor::to_gray_window(&raw, (u32::MAX, 0, 2, 2), &mut part).is_err());
     }
 }
