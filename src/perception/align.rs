@@ -144,6 +144,9 @@ pub struct Alignment {
     pub iterations: usize,
     /// The largest corner move from the start, px.
     pub moved_px: f64,
+    /// The blur variant of the print the finest level ended with: the
+    /// next frame's tracking starts with it.
+    pub blur_variant: usize,
 }
 
 /// The print at one resolution.
@@ -714,6 +717,30 @@ impl PrintAligner {
     /// Aligns the print to `frame` from `start` (the print's corners in the
     /// frame's pixels, TL, TR, BR, BL).
     pub fn align(&self, frame: &GrayPyramid<'_>, start: &Corners) -> Result<Alignment, AlignError> {
+        self.align_from(frame, start, None)
+    }
+
+    /// Aligns the print to `frame` from the last frame's alignment of it:
+    /// its corners, its blur and its residuals' scale.
+    /// A print aligned on one level starts with the blur the last frame
+    /// ended with (the blur the frame has, not the sharp print, which on
+    /// a blurred frame costs a second pass); when that fails, the
+    /// alignment from the last corners as [`PrintAligner::align`] runs it.
+    pub fn track(&self, frame: &GrayPyramid<'_>, last: &Alignment) -> Result<Alignment, AlignError> {
+        match self.align_from(frame, &last.corners, Some(last.blur_variant)) {
+            Err(_) if last.blur_variant != 0 => self.align_from(frame, &last.corners, None),
+            result => result,
+        }
+    }
+
+    /// The alignment from `start`, coarse to fine; `tracked_blur`: the
+    /// blur variant the last frame ended with.
+    fn align_from(
+        &self,
+        frame: &GrayPyramid<'_>,
+        start: &Corners,
+        tracked_blur: Option<usize>,
+    ) -> Result<Alignment, AlignError> {
         let cfg = &self.config;
         if !is_convex(start) || signed_area(start).abs() < 16.0 {
             return Err(AlignError::Degenerate);
@@ -733,13 +760,11 @@ impl PrintAligner {
             fine += 1;
         }
         let mut schedule = vec![fine];
-        if std::env::var("NOCOARSE").is_err()
-            && fine + 1 < frame.levels()
-            && across / (2usize << fine) as f64 >= COARSE_MIN_WIDTH
-        {
+        if fine + 1 < frame.levels() && across / (2usize << fine) as f64 >= COARSE_MIN_WIDTH {
             schedule.insert(0, fine + 1);
         }
         let mut iterations = 0;
+        let mut final_variant = 0;
         for (n, &level) in schedule.iter().enumerate() {
             let (inv_s, off) = (1.0 / (1usize << level) as f64, to_level(0.0, level));
             let scale = Matrix3::new(inv_s, 0.0, off, 0.0, inv_s, off, 0.0, 0.0, 1.0);
@@ -750,10 +775,15 @@ impl PrintAligner {
             // one from the estimate of the level before; after a pass, a
             // print blurred differently that explains the frame better
             // runs the level again, at most twice.
-            let mut variant = if n == 0 {
-                0
-            } else {
-                self.blur_variant(frame, level, k, &(scale * h))
+            // A tracked print aligned on one level starts with the blur
+            // its last frame ended with: it sits where the print already
+            // is. (A coarse level's template is another, and its result
+            // picks the finest level's blur.)
+            let finest = n + 1 == schedule.len();
+            let mut variant = match (n, tracked_blur) {
+                (0, Some(v)) if finest && v <= self.blurred[k].len() => v,
+                (0, _) => 0,
+                _ => self.blur_variant(frame, level, k, &(scale * h)),
             };
             for _pass in 0..3 {
                 let template = self.variant(k, variant);
@@ -770,6 +800,9 @@ impl PrintAligner {
                     break;
                 }
                 variant = next;
+            }
+            if finest {
+                final_variant = variant;
             }
         }
         let corners = self.corners_of(&h).ok_or(AlignError::Collapsed)?;
@@ -800,6 +833,7 @@ impl PrintAligner {
             inlier_share,
             iterations,
             moved_px,
+            blur_variant: final_variant,
         })
     }
 
@@ -1197,6 +1231,47 @@ mod tests {
         assert!(aligner()
             .align(&GrayPyramid::window(view, (x0, y0), 4).unwrap(), &start)
             .is_err());
+    }
+
+    #[test]
+    fn tracking_a_blurred_print_starts_with_its_blur_and_lands_where_aligning_does() {
+        // A print 70 px across (one level), blurred as by motion or focus.
+        let truth = quad(300.0, 250.0, 35.0, 1.5);
+        let mut img = wall([90, 140, 120]);
+        warp_onto(&mut img, &print(), &truth, 4, 1.0);
+        crate::dataset::augment::box_blur(&mut img, 2);
+        crate::dataset::augment::box_blur(&mut img, 2);
+        let g = gray(&img);
+        let view = GrayView {
+            width: 640,
+            height: 480,
+            data: &g,
+        };
+        let frame = GrayPyramid::new(view, 4);
+        let aligner = aligner();
+        let first = aligner.align(&frame, &perturbed(&truth, 2.0, 3)).unwrap();
+        assert!(
+            first.blur_variant > 0,
+            "the frame is blurred: variant {}",
+            first.blur_variant
+        );
+        // The next frame, the same view: tracked from the last alignment,
+        // and aligned afresh from its corners.
+        let tracked = aligner.track(&frame, &first).unwrap();
+        let fresh = aligner.align(&frame, &first.corners).unwrap();
+        assert_eq!(tracked.blur_variant, fresh.blur_variant);
+        assert!(max_error(&tracked.corners, &fresh.corners) < 0.05);
+        assert!(
+            max_error(&tracked.corners, &truth) < 1.0,
+            "{:.2} px",
+            max_error(&tracked.corners, &truth)
+        );
+        assert!(
+            tracked.iterations < fresh.iterations,
+            "tracked {} iterations, fresh {}",
+            tracked.iterations,
+            fresh.iterations
+        );
     }
 
     #[test]

@@ -185,8 +185,10 @@ pub struct CnnDetector {
     pre: Preprocessor,
     gray: opencv::core::Mat,
     aligner: Option<PrintAligner>,
-    /// The last frame's aligned corners, where tracking starts from.
-    prior: Option<Corners>,
+    /// The last frame's alignment, where tracking starts from.
+    prior: Option<super::align::Alignment>,
+    /// The alignment this frame's untracked detection returned, if one.
+    fresh: Option<super::align::Alignment>,
     /// Stage times of the last call.
     pub times: CnnTimes,
     /// The architecture named in the model's metadata.
@@ -282,6 +284,7 @@ impl CnnDetector {
             gray: opencv::core::Mat::default(),
             aligner,
             prior: None,
+            fresh: None,
             times: CnnTimes::default(),
             arch,
         })
@@ -415,13 +418,16 @@ impl CnnDetector {
         self.times = CnnTimes::default();
         if let Some(prior) = self.prior.take().filter(|_| self.config.track) {
             if let Some(a) = self.track(raw, &prior)? {
-                self.prior = Some(a.corners);
+                self.prior = Some(a);
                 return Ok(aligned_detection(&a));
             }
         }
+        self.fresh = None;
         let result = self.detect_untracked(raw);
         self.prior = match &result {
-            Ok(det) if matches!(det.source, CornerSource::Aligned { .. }) => Some(det.corners),
+            Ok(det) if matches!(det.source, CornerSource::Aligned { .. }) => {
+                self.fresh.filter(|a| a.corners == det.corners)
+            }
             _ => None,
         };
         result
@@ -429,7 +435,12 @@ impl CnnDetector {
 
     /// The print aligned from `prior` on this frame, if it aligns and the
     /// result is plausible.
-    fn track(&mut self, raw: &RawImage<'_>, prior: &Corners) -> Result<Option<super::align::Alignment>, DetectError> {
+    fn track(
+        &mut self,
+        raw: &RawImage<'_>,
+        last: &super::align::Alignment,
+    ) -> Result<Option<super::align::Alignment>, DetectError> {
+        let prior = &last.corners;
         let Some(aligner) = &self.aligner else { return Ok(None) };
         let t = Instant::now();
         let window = tracking_window(prior, raw.width, raw.height);
@@ -445,7 +456,7 @@ impl CnnDetector {
         let pyramid = GrayPyramid::window(view, origin, PYRAMID_LEVELS).ok_or(CnnError::Preprocess(
             PreprocessError::OpenCv(format!("tracking window at {origin:?} is off the pyramid's grid")),
         ))?;
-        let result = aligner.align(&pyramid, prior);
+        let result = aligner.track(&pyramid, last);
         self.times.align_ms = t.elapsed().as_secs_f64() * 1000.0;
         let tracked = result.ok().filter(|a| {
             check(&aligned_detection(a), raw.width, raw.height, &self.config.sanity).is_ok()
@@ -468,7 +479,7 @@ impl CnnDetector {
         // it looks again before the frame is given up.
         if let Err(e) = check(&det, raw.width, raw.height, &self.config.sanity) {
             return match self.second_look(raw)? {
-                Some(a) => Ok(aligned_detection(&a)),
+                Some(a) => Ok(self.fresh_detection(a)),
                 None => Err(e),
             };
         }
@@ -479,12 +490,13 @@ impl CnnDetector {
                 let checked = check(&aligned, raw.width, raw.height, &self.config.sanity);
                 self.times.decode_ms += t.elapsed().as_secs_f64() * 1000.0;
                 if checked.is_ok() {
+                    self.fresh = Some(a);
                     return Ok(aligned);
                 }
             }
             Some(Err(e)) => {
                 if let Some(a) = self.second_look(raw)? {
-                    return Ok(aligned_detection(&a));
+                    return Ok(self.fresh_detection(a));
                 }
                 det.source = CornerSource::EdgesAfterAlignFailed(e)
             }
@@ -509,11 +521,19 @@ impl CnnDetector {
             if let Ok(a) = result {
                 let aligned = aligned_detection(&a);
                 if check(&aligned, raw.width, raw.height, &self.config.sanity).is_ok() {
+                    self.fresh = Some(a);
                     return Ok(aligned);
                 }
             }
         }
         Ok(det)
+    }
+
+    /// The detection of an alignment found without tracking, kept as
+    /// where the next frame's tracking starts.
+    fn fresh_detection(&mut self, a: super::align::Alignment) -> Detection {
+        self.fresh = Some(a);
+        aligned_detection(&a)
     }
 }
 
