@@ -722,6 +722,35 @@ impl PrintAligner {
 
     /// Aligns the print to `frame` from the last frame's alignment of it:
     /// its corners, its blur and its residuals' scale.
+    /// How well the sharp print correlates with the frame where `start`
+    /// puts it, on the level an alignment from there would begin with: a
+    /// ranking of starts that costs one sampling of the print, no
+    /// iteration. NaN for a start that cannot be aligned from.
+    pub fn start_score(&self, frame: &GrayPyramid<'_>, start: &Corners) -> f64 {
+        if !is_convex(start) || signed_area(start).abs() < 16.0 {
+            return f64::NAN;
+        }
+        let Ok(h) = crate::ibvs::depth::homography_from_points(&self.print_corners(), start) else {
+            return f64::NAN;
+        };
+        let cfg = &self.config;
+        let across = ((start[1] - start[0]).norm() + (start[2] - start[3]).norm()) / 2.0;
+        let mut level = 0;
+        while level + 1 < frame.levels() && across / (1usize << level) as f64 > cfg.max_template_width as f64 * 1.25 {
+            level += 1;
+        }
+        if level + 1 < frame.levels() && across / (2usize << level) as f64 >= COARSE_MIN_WIDTH {
+            level += 1;
+        }
+        let (inv_s, off) = (1.0 / (1usize << level) as f64, to_level(0.0, level));
+        let scale = Matrix3::new(inv_s, 0.0, off, 0.0, inv_s, off, 0.0, 0.0, 1.0);
+        let k = self.nearest_level(across / (1usize << level) as f64);
+        let values = frame.sample_warped(level, &(scale * h), &self.levels[k].q);
+        self.blur_probes[k]
+            .first()
+            .map_or(f64::NAN, |sharp| zncc_where_seen(sharp, &values))
+    }
+
     /// A print aligned on one level starts with the blur the last frame
     /// ended with (the blur the frame has, not the sharp print, which on
     /// a blurred frame costs a second pass); when that fails, the
@@ -1182,6 +1211,18 @@ mod tests {
         (0..4).map(|i| (a[i] - b[i]).norm()).fold(0.0, f64::max)
     }
 
+    /// The pyramid of a 640 x 480 gray frame.
+    fn pyramid_of(gray: &[u8]) -> GrayPyramid<'_> {
+        GrayPyramid::new(
+            GrayView {
+                width: 640,
+                height: 480,
+                data: gray,
+            },
+            4,
+        )
+    }
+
     fn align_on(img: &RgbImage, start: &Corners) -> Result<Alignment, AlignError> {
         let g = gray(img);
         let view = GrayView {
@@ -1242,12 +1283,7 @@ mod tests {
         crate::dataset::augment::box_blur(&mut img, 2);
         crate::dataset::augment::box_blur(&mut img, 2);
         let g = gray(&img);
-        let view = GrayView {
-            width: 640,
-            height: 480,
-            data: &g,
-        };
-        let frame = GrayPyramid::new(view, 4);
+        let frame = pyramid_of(&g);
         let aligner = aligner();
         let first = aligner.align(&frame, &perturbed(&truth, 2.0, 3)).unwrap();
         assert!(
@@ -1272,6 +1308,27 @@ mod tests {
             tracked.iterations,
             fresh.iterations
         );
+    }
+
+    #[test]
+    fn a_start_nearer_the_print_scores_higher_before_any_iteration() {
+        let truth = quad(320.0, 240.0, 90.0, 3.0);
+        let mut img = wall([150, 140, 120]);
+        warp_onto(&mut img, &print(), &truth, 4, 1.0);
+        let g = gray(&img);
+        let frame = pyramid_of(&g);
+        let aligner = aligner();
+        let mut scores = Vec::new();
+        for off in [0.0, 6.0, 14.0, 30.0] {
+            let mut start = truth;
+            start[2] += nalgebra::Vector2::new(off, off * 0.7);
+            scores.push(aligner.start_score(&frame, &start));
+        }
+        assert!(scores[0] > 0.9, "{scores:?}");
+        assert!(scores.windows(2).all(|w| w[0] > w[1]), "{scores:?}");
+        let mut folded = truth;
+        folded.swap(1, 2);
+        assert!(aligner.start_score(&frame, &folded).is_nan());
     }
 
     #[test]

@@ -390,16 +390,26 @@ impl CnnDetector {
         // One corner far off (hidden, washed out, drawn to clutter) can put
         // the start outside the alignment's reach: start again from each
         // corner rebuilt from the other three, and keep the best match.
+        // Only the starts the print correlates with best are aligned (up
+        // to eight candidates, each a full alignment when it fails).
         if let (Err(_), Some(completion)) = (&result, &self.config.completion) {
-            let mut best: Option<super::align::Alignment> = None;
+            let mut starts: Vec<(f64, Corners)> = Vec::new();
             for i in 0..4 {
                 for candidate in rectangle_corners(&completion.camera, &det.corners, i, completion.target_aspect) {
                     let mut start = det.corners;
                     start[i] = candidate;
-                    if let Ok(a) = aligner.align(&pyramid, &start) {
-                        if best.map_or(true, |b| a.score > b.score) {
-                            best = Some(a);
-                        }
+                    let score = aligner.start_score(&pyramid, &start);
+                    if score.is_finite() {
+                        starts.push((score, start));
+                    }
+                }
+            }
+            starts.sort_by(|a, b| b.0.total_cmp(&a.0));
+            let mut best: Option<super::align::Alignment> = None;
+            for (_, start) in starts.iter().take(MAX_REBUILT_STARTS) {
+                if let Ok(a) = aligner.align(&pyramid, start) {
+                    if best.map_or(true, |b| a.score > b.score) {
+                        best = Some(a);
                     }
                 }
             }
@@ -634,6 +644,11 @@ fn gray_view_of(gray: &opencv::core::Mat) -> Result<GrayView<'_>, CnnError> {
         data: gray.data_bytes().map_err(cv)?,
     })
 }
+
+/// A failed alignment starts again from at most this many of the
+/// network's quadrilaterals with one corner rebuilt from the other three,
+/// the ones the print correlates with best where they put it.
+const MAX_REBUILT_STARTS: usize = 3;
 
 /// Levels of the frame's pyramid above the frame (the alignment uses the
 /// coarsest for a print over 1.5 frames wide).
