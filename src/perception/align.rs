@@ -161,6 +161,10 @@ struct TemplateLevel {
     sd: Vec<[f64; 8]>,
     /// Which of the [`PHOTO_CELLS`] each driving pixel's light is fitted in.
     cell: Vec<u8>,
+    /// The range of the print's brightness over each driving pixel and
+    /// its four neighbours [`FLAT_REACH`] pixels away: what the frame
+    /// shows there when the print is seen (see [`FLAT_RANGE`]).
+    reach_range: Vec<f64>,
 }
 
 /// Weighted sums of a photometric fit `frame = gain * print + bias`.
@@ -425,6 +429,18 @@ fn to_level(x0: f64, level: usize) -> f64 {
 /// away (the occlusion world's start view, 58 px across, did).
 const COARSE_MIN_WIDTH: f64 = 40.0;
 
+/// An occluder is flat where the print is not: a driving pixel whose
+/// frame brightness, at it and [`FLAT_REACH`] pixels away on each side,
+/// spans under this many grey levels, and under [`FLAT_SHARE`] of what the
+/// print spans there times the fitted gain, is hidden, and left out once
+/// the robust phase starts. Without it a dark plain box over half of the
+/// print drew the print's dark areas onto it (the hidden corner 2-5 px
+/// inward in the occlusion world), since part of every dark-to-bright
+/// edge under it still fits.
+const FLAT_RANGE: f64 = 4.0;
+const FLAT_SHARE: f64 = 0.25;
+const FLAT_REACH: usize = 2;
+
 /// Cells of the print (across, down) whose light is fitted on its own.
 const PHOTO_CELLS: (usize, usize) = (4, 3);
 
@@ -442,6 +458,18 @@ fn template_widths(config: &AlignConfig) -> Vec<usize> {
         widths.push(next);
     }
     widths
+}
+
+/// A robust scale (standard deviation) of absolute residuals from their
+/// 30th percentile (0.385 sigma for Gaussian residuals): unlike the median
+/// absolute deviation it holds with up to about two thirds of the
+/// residuals from an occluder (reorders the slice; 0 for an empty one).
+fn lower_scale(abs_residuals: &mut [f64]) -> f64 {
+    if abs_residuals.is_empty() {
+        return 0.0;
+    }
+    let k = abs_residuals.len() * 3 / 10;
+    *abs_residuals.select_nth_unstable_by(k, |a, b| a.total_cmp(b)).1 / 0.385
 }
 
 /// Median of a slice (reorders it); 0 for an empty one.
@@ -616,12 +644,19 @@ impl PrintAligner {
         candidates.sort_by_key(|c| (c.2, c.1));
         let stride = candidates.len().div_ceil(max_pixels).max(1);
         let (mut q, mut tv, mut sd, mut cell) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let mut reach_range = Vec::new();
+        let r = FLAT_REACH as isize;
+        let at = |i: isize, j: isize| t[(j.clamp(0, th as isize - 1) as usize) * tw + i.clamp(0, tw as isize - 1) as usize];
         for (_, i, j, [gx, gy]) in candidates.into_iter().step_by(stride) {
             let [x, y] = q_of(i, j);
             q.push([x, y]);
             let cx = (((x + 1.0) / 2.0 * PHOTO_CELLS.0 as f64) as usize).min(PHOTO_CELLS.0 - 1);
             let cy = (((y / aspect + 1.0) / 2.0 * PHOTO_CELLS.1 as f64) as usize).min(PHOTO_CELLS.1 - 1);
             cell.push((cy * PHOTO_CELLS.0 + cx) as u8);
+            let (ii, jj) = (i as isize, j as isize);
+            let around = [at(ii, jj), at(ii - r, jj), at(ii + r, jj), at(ii, jj - r), at(ii, jj + r)];
+            let (lo, hi) = around.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(*v), b.max(*v)));
+            reach_range.push(hi - lo);
             tv.push(t[j * tw + i]);
             sd.push([
                 gx * x,
@@ -646,6 +681,7 @@ impl PrintAligner {
             t: tv,
             sd,
             cell,
+            reach_range,
         }
     }
 
@@ -701,6 +737,9 @@ impl PrintAligner {
             schedule.insert(0, fine + 1);
         }
         let mut iterations = 0;
+        // The frame's light (gain, bias) over the print, carried from
+        // iteration to iteration and level to level.
+        let mut light = (f64::NAN, f64::NAN);
         for (n, &level) in schedule.iter().enumerate() {
             let (inv_s, off) = (1.0 / (1usize << level) as f64, to_level(0.0, level));
             let scale = Matrix3::new(inv_s, 0.0, off, 0.0, inv_s, off, 0.0, 0.0, 1.0);
@@ -718,7 +757,7 @@ impl PrintAligner {
             };
             for _pass in 0..3 {
                 let template = self.variant(k, variant);
-                iterations += self.align_level(frame, level, template, &scale, &mut h, start, max_shift)?;
+                iterations += self.align_level(frame, level, template, &scale, &mut h, start, max_shift, &mut light)?;
                 let next = self.blur_variant(frame, level, k, &(scale * h));
                 if next == variant {
                     break;
@@ -740,12 +779,19 @@ impl PrintAligner {
         // the blur the same way).
         let k = self.nearest_level(across / (1usize << level) as f64);
         let (variant, samples) = self.sharpness_variant(frame, &h, k, level);
-        let (score, inlier_share) = self.final_score(&samples, self.variant(k, variant));
+        let template = self.variant(k, variant);
+        let (mut score, mut inlier_share) = self.final_score(&samples, template);
         if score.is_nan() || score < cfg.min_zncc || inlier_share.is_nan() || inlier_share < cfg.min_inlier_share {
-            return Err(AlignError::PoorMatch {
-                score,
-                inliers: inlier_share * 100.0,
-            });
+            // A plain occluder over up to about half of the print: scored
+            // without what it hides, on finer cells, with higher bars.
+            let occluded = self.occluded_score(&samples, template, light);
+            if !occluded.passes() {
+                return Err(AlignError::PoorMatch {
+                    score,
+                    inliers: inlier_share * 100.0,
+                });
+            }
+            (score, inlier_share) = (occluded.score, occluded.share);
         }
         let moved_px = (0..4).map(|i| (corners[i] - start[i]).norm()).fold(0.0, f64::max);
         Ok(Alignment {
@@ -843,6 +889,7 @@ impl PrintAligner {
         h: &mut Matrix3<f64>,
         start: &Corners,
         max_shift: f64,
+        light: &mut (f64, f64),
     ) -> Result<usize, AlignError> {
         let cfg = &self.config;
         let mut iterations = 0;
@@ -860,7 +907,7 @@ impl PrintAligner {
             // weight at all.
             let robust = if k < 2 { Robust::Huber } else { Robust::Tukey };
             let hl = scale * *h;
-            let (dp, cost) = self.iteration(frame, level, template, &hl, robust, &mut sigma)?;
+            let (dp, cost) = self.iteration(frame, level, template, &hl, robust, &mut sigma, light)?;
             match best {
                 Some((c, previous)) if k >= 3 && cost > c * 1.02 => {
                     *h = previous;
@@ -901,6 +948,7 @@ impl PrintAligner {
         hl: &Matrix3<f64>,
         robust: Robust,
         sigma: &mut f64,
+        light: &mut (f64, f64),
     ) -> Result<(SVector<f64, 8>, f64), AlignError> {
         let cfg = &self.config;
         let n = template.q.len();
@@ -912,6 +960,27 @@ impl PrintAligner {
                     if v > lo && v < hi {
                         values[k] = v;
                     }
+                }
+            }
+        }
+        if robust == Robust::Tukey && light.0.is_finite() {
+            let reach = FLAT_REACH as f64;
+            for (k, q) in template.q.iter().enumerate() {
+                let v = values[k];
+                if !v.is_finite() {
+                    continue;
+                }
+                let Some((x, y)) = project(hl, *q) else { continue };
+                let (mut lo_v, mut hi_v) = (v, v);
+                for (dx, dy) in [(-reach, 0.0), (reach, 0.0), (0.0, -reach), (0.0, reach)] {
+                    if let Some(u) = frame.sample(level, x + dx, y + dy) {
+                        lo_v = lo_v.min(u);
+                        hi_v = hi_v.max(u);
+                    }
+                }
+                let span = hi_v - lo_v;
+                if span < FLAT_RANGE && span < FLAT_SHARE * light.0 * template.reach_range[k] {
+                    values[k] = f64::NAN;
                 }
             }
         }
@@ -931,21 +1000,62 @@ impl PrintAligner {
             }
             robust.weight((v - bias) / gain - template.t[k], sigma)
         };
-        // Plain least squares first, then once more under the weights of
-        // its residuals (an occluder must not bias the gain).
-        let fit_global = |gain: f64, bias: f64, sigma: f64| -> (f64, f64) {
+        // The light: from the last iteration's (the first iteration of an
+        // alignment starts from the best of a plain least-squares fit over
+        // the whole print and one per cell, by the residuals' lower
+        // quantile: an occluder over half of the print drags the plain fit's
+        // gain to zero), then refitted twice under Tukey weights at the
+        // inliers' scale. A plain fit under an occluder that dark and that
+        // large collapses.
+        let plain = |sums: &LightSums| sums.solve();
+        let (mut gain, mut bias) = if light.0.is_finite() && light.0 > 0.0 {
+            *light
+        } else {
+            let mut global = LightSums::default();
+            let mut cell_sums = [LightSums::default(); PHOTO_CELLS.0 * PHOTO_CELLS.1];
+            for k in (0..n).filter(|k| values[*k].is_finite()) {
+                global.add(1.0, template.t[k], values[k]);
+                cell_sums[template.cell[k] as usize].add(1.0, template.t[k], values[k]);
+            }
+            let mut best = (f64::INFINITY, plain(&global));
+            for (g, b) in std::iter::once(plain(&global)).chain(cell_sums.iter().map(plain)) {
+                if !(g.is_finite() && g > 0.02) {
+                    continue;
+                }
+                let mut r: Vec<f64> = (0..n)
+                    .filter(|k| values[*k].is_finite())
+                    .map(|k| ((values[k] - b) / g - template.t[k]).abs())
+                    .collect();
+                let cost = lower_scale(&mut r);
+                if cost < best.0 {
+                    best = (cost, (g, b));
+                }
+            }
+            best.1
+        };
+        let mut light_scale = f64::INFINITY;
+        for _ in 0..2 {
+            if !(gain.is_finite() && gain > 0.0) {
+                break;
+            }
+            let mut r: Vec<f64> = (0..n)
+                .filter(|k| values[*k].is_finite())
+                .map(|k| ((values[k] - bias) / gain - template.t[k]).abs())
+                .collect();
+            let scale = lower_scale(&mut r).max(2.0);
+            light_scale = scale;
             let mut sums = LightSums::default();
-            for k in 0..n {
-                let w = weight_of(k, gain, bias, sigma);
+            for k in (0..n).filter(|k| values[*k].is_finite()) {
+                let w = Robust::Tukey.weight((values[k] - bias) / gain - template.t[k], scale);
                 if w > 0.0 {
                     sums.add(w, template.t[k], values[k]);
                 }
             }
-            sums.solve()
-        };
-        let (mut gain, mut bias) = fit_global(1.0, 0.0, f64::INFINITY);
-        if sigma.is_finite() && gain.is_finite() && gain > 0.0 {
-            (gain, bias) = fit_global(gain, bias, *sigma);
+            let (g, b) = sums.solve();
+            if !(g.is_finite() && g > 0.0) {
+                break;
+            }
+            (gain, bias) = (g, b);
         }
         // A dark room at 15 % brightness still fits a gain of 0.05 and
         // aligns; below 0.02 the frame barely follows the print at all.
@@ -954,12 +1064,15 @@ impl PrintAligner {
         }
         // The print's 4 x 3 cells: the light is fitted per cell (a lamp's
         // glow over one corner, a window on one side), not only globally,
-        // under the global fit's weights, all cells in one pass; a cell
-        // that cannot be fitted (too few pixels seen, no contrast) keeps the
+        // under the global fit's weights (at the light's own scale on a
+        // level's first iteration), all cells in one pass; a cell that
+        // cannot be fitted (too few pixels seen, no contrast) keeps the
         // global light.
+        *light = (gain, bias);
+        let cell_sigma = if sigma.is_finite() { *sigma } else { light_scale };
         let mut cell_sums = [LightSums::default(); PHOTO_CELLS.0 * PHOTO_CELLS.1];
         for k in 0..n {
-            let w = weight_of(k, gain, bias, *sigma);
+            let w = weight_of(k, gain, bias, cell_sigma);
             if w > 0.0 {
                 cell_sums[template.cell[k] as usize].add(w, template.t[k], values[k]);
             }
@@ -971,9 +1084,9 @@ impl PrintAligner {
                 *cell = (g, b);
             }
         }
-        let light = |k: usize| cells[template.cell[k] as usize];
+        let light_of = |k: usize| cells[template.cell[k] as usize];
         let residual = |k: usize| {
-            let (g, b) = light(k);
+            let (g, b) = light_of(k);
             (values[k] - b) / g - template.t[k]
         };
         let mut residuals: Vec<f64> = (0..n)
@@ -981,11 +1094,11 @@ impl PrintAligner {
             .map(|k| residual(k).abs())
             .collect();
         let mean_abs = residuals.iter().sum::<f64>() / residuals.len().max(1) as f64;
-        *sigma = (1.4826 * median(&mut residuals)).max(2.0);
+        *sigma = lower_scale(&mut residuals).max(2.0);
         let mut hess = SMatrix::<f64, 8, 8>::zeros();
         let mut grad = SVector::<f64, 8>::zeros();
         for k in 0..n {
-            let (g, b) = light(k);
+            let (g, b) = light_of(k);
             let w = weight_of(k, g, b, *sigma);
             if w <= 0.0 {
                 continue;
@@ -1064,6 +1177,161 @@ impl PrintAligner {
         }
         (median(&mut scores), scored_pixels as f64 / total)
     }
+}
+
+/// The finer cells (across, down) of [`PrintAligner::occluded_score`].
+const OCCLUDED_CELLS: (usize, usize) = (8, 6);
+/// A cell with less than this share of its pixels seen (not hidden, not
+/// outside the frame, not clipped) is left out of the occluded score.
+const OCCLUDED_MIN_CELL_SEEN: f64 = 0.7;
+/// The occluded score's bars: the median cell ZNCC over the cells scored,
+/// the share of the print's pixels in them, and, of the cells off the
+/// outer ring (a card's outline matches the print's border, not its
+/// inside), how many must be scored and their median.
+const OCCLUDED_MIN_ZNCC: f64 = 0.7;
+const OCCLUDED_MIN_SHARE: f64 = 0.3;
+const OCCLUDED_MIN_INNER_CELLS: usize = 2;
+const OCCLUDED_MIN_INNER_ZNCC: f64 = 0.5;
+
+/// The match of an aligned print with a plain occluder left out (see
+/// [`PrintAligner::occluded_score`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct OccludedScore {
+    pub score: f64,
+    pub share: f64,
+    pub inner_score: f64,
+    pub inner_cells: usize,
+}
+
+impl OccludedScore {
+    pub fn passes(&self) -> bool {
+        self.score >= OCCLUDED_MIN_ZNCC
+            && self.share >= OCCLUDED_MIN_SHARE
+            && self.inner_cells >= OCCLUDED_MIN_INNER_CELLS
+            && self.inner_score >= OCCLUDED_MIN_INNER_ZNCC
+    }
+}
+
+/// Which samples of a `width`-wide grid a plain occluder hides: where the
+/// frame `frame` spans under [`FLAT_RANGE`] grey levels over the sample
+/// and its neighbours [`FLAT_REACH`] samples away, and either under
+/// [`FLAT_SHARE`] of what the print `print` spans there under the light
+/// `(gain, bias)`, or off the print's brightness there by more than
+/// [`LEVEL_MISMATCH`] of the print's spread (a flat print area under a
+/// box of another colour); then grown by [`FLAT_REACH`] samples over the
+/// occluder's own edge. NaN samples are not hidden: they are not seen at
+/// all.
+pub(crate) fn hidden_by_flat(frame: &[f64], print: &[f64], width: usize, light: (f64, f64)) -> Vec<bool> {
+    let height = frame.len() / width.max(1);
+    let r = FLAT_REACH as isize;
+    let cross = [(0, 0), (-r, 0), (r, 0), (0, -r), (0, r)];
+    let at = |i: isize, j: isize| -> Option<usize> {
+        (i >= 0 && j >= 0 && i < width as isize && j < height as isize).then(|| j as usize * width + i as usize)
+    };
+    let span = |v: &[f64], i: isize, j: isize| -> f64 {
+        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        for (di, dj) in cross {
+            if let Some(u) = at(i + di, j + dj).map(|k| v[k]).filter(|u| u.is_finite()) {
+                lo = lo.min(u);
+                hi = hi.max(u);
+            }
+        }
+        hi - lo
+    };
+    let (gain, bias) = if light.0.is_finite() && light.0 > 0.0 && light.1.is_finite() {
+        light
+    } else {
+        return vec![false; frame.len()];
+    };
+    let n = print.len().max(1) as f64;
+    let mean = print.iter().sum::<f64>() / n;
+    let spread = (print.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / n).sqrt();
+    let core: Vec<bool> = (0..frame.len())
+        .map(|k| {
+            if !frame[k].is_finite() {
+                return false;
+            }
+            let (i, j) = ((k % width) as isize, (k / width) as isize);
+            let seen = span(frame, i, j);
+            seen < FLAT_RANGE
+                && (seen < FLAT_SHARE * gain * span(print, i, j)
+                    || (frame[k] - (gain * print[k] + bias)).abs() > LEVEL_MISMATCH * gain * spread)
+        })
+        .collect();
+    (0..frame.len())
+        .map(|k| {
+            let (i, j) = ((k % width) as isize, (k / width) as isize);
+            frame[k].is_finite() && cross.iter().any(|(di, dj)| at(i + di, j + dj).is_some_and(|m| core[m]))
+        })
+        .collect()
+}
+
+/// See [`hidden_by_flat`].
+const LEVEL_MISMATCH: f64 = 0.5;
+
+impl PrintAligner {
+    /// The final match with a plain occluder left out: the template's
+    /// pixels the frame shows flat where the print is not
+    /// ([`hidden_by_flat`]) are not compared, the print is cut into the
+    /// finer [`OCCLUDED_CELLS`], a cell mostly hidden, outside the frame
+    /// or clipped is skipped (no evidence either way), and the others are
+    /// scored by ZNCC over their seen pixels (a cell flat in the print or
+    /// in the frame is skipped too). The cells off the outer ring are
+    /// counted apart. Nothing is selected by how well it matches: only by
+    /// what the frame shows flat.
+    pub(crate) fn occluded_score(&self, samples: &[f64], template: &TemplateLevel, light: (f64, f64)) -> OccludedScore {
+        let (lo, hi) = (self.config.dark_clip as f64, self.config.bright_clip as f64);
+        let tw = template.width;
+        let th = template.all_q.len() / tw.max(1);
+        let hidden = hidden_by_flat(samples, &template.all_t, tw, light);
+        let (cx, cy) = OCCLUDED_CELLS;
+        let mut cells: Vec<(usize, Vec<(f64, f64)>)> = vec![(0, Vec::new()); cx * cy];
+        for (k, (t, &v)) in template.all_t.iter().zip(samples).enumerate() {
+            let (i, j) = (k % tw, k / tw);
+            let cell = (j * cy / th.max(1)).min(cy - 1) * cx + (i * cx / tw).min(cx - 1);
+            cells[cell].0 += 1;
+            if v > lo && v < hi && !hidden[k] {
+                cells[cell].1.push((*t, v));
+            }
+        }
+        let total = template.all_q.len() as f64;
+        let (mut scores, mut inner) = (Vec::new(), Vec::new());
+        let mut scored_pixels = 0usize;
+        for (c, (size, pairs)) in cells.iter().enumerate() {
+            let n = pairs.len() as f64;
+            if pairs.len() < 16 || n < OCCLUDED_MIN_CELL_SEEN * *size as f64 {
+                continue;
+            }
+            let Some(z) = pair_zncc(pairs) else { continue };
+            scores.push(z);
+            scored_pixels += pairs.len();
+            let (i, j) = (c % cx, c / cx);
+            if i > 0 && j > 0 && i + 1 < cx && j + 1 < cy {
+                inner.push(z);
+            }
+        }
+        OccludedScore {
+            score: if scores.len() < 8 { 0.0 } else { median(&mut scores) },
+            share: scored_pixels as f64 / total,
+            inner_cells: inner.len(),
+            inner_score: median(&mut inner),
+        }
+    }
+}
+
+/// ZNCC of (print, frame) pairs; `None` where the print or the frame is
+/// flat (the thresholds of [`PrintAligner::final_score`]).
+fn pair_zncc(pairs: &[(f64, f64)]) -> Option<f64> {
+    let n = pairs.len() as f64;
+    let (mt, mi) = pairs.iter().fold((0.0, 0.0), |(a, b), (t, i)| (a + t, b + i));
+    let (mt, mi) = (mt / n, mi / n);
+    let (mut stt, mut sii, mut sti) = (0.0, 0.0, 0.0);
+    for (t, i) in pairs {
+        stt += (t - mt) * (t - mt);
+        sii += (i - mi) * (i - mi);
+        sti += (t - mt) * (i - mi);
+    }
+    (stt >= n * 16.0 && sii >= n * 4.0).then(|| sti / (stt * sii).sqrt())
 }
 
 #[cfg(test)]
@@ -1274,3 +1542,4 @@ mod tests {
         assert!(blurred_error(&matched, 100.0, 0) < 0.15);
     }
 }
+

@@ -445,6 +445,187 @@ impl PrintTemplate {
     }
 }
 
+/// The bars of [`PrintTemplate::check_occluded`]: the median cell ZNCC
+/// with what a plain occluder hides left out, its lead over the print's
+/// turns scored the same way, the inside's score and the cells scored.
+const OCCLUDED_MIN_SCORE: f64 = 0.7;
+const OCCLUDED_MIN_LEAD: f64 = 0.25;
+const OCCLUDED_MIN_INTERIOR: f64 = 0.5;
+const OCCLUDED_MIN_CELLS: usize = 6;
+/// A cell with less than this share of its samples seen is left out.
+const OCCLUDED_MIN_CELL_SEEN: f64 = 0.7;
+
+/// The light `(gain, bias)` of `frame = gain * print + bias` over the
+/// finite pairs, robust to a plain occluder over half of them: the best of
+/// a plain fit over all and over each of `groups` (by the residuals'
+/// lower quantile), refitted twice under Tukey weights.
+fn robust_light(print: &[f64], frame: &[f64], groups: &[Vec<usize>]) -> (f64, f64) {
+    let fit = |idx: &mut dyn Iterator<Item = (usize, f64)>| -> (f64, f64) {
+        let (mut w, mut t, mut i, mut tt, mut ti) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        for (k, wk) in idx {
+            let (a, b) = (print[k], frame[k]);
+            w += wk;
+            t += wk * a;
+            i += wk * b;
+            tt += wk * a * a;
+            ti += wk * a * b;
+        }
+        let var = tt * w - t * t;
+        if w < 8.0 || var.abs() < 1e-9 {
+            return (f64::NAN, f64::NAN);
+        }
+        let g = (ti * w - t * i) / var;
+        (g, (i - g * t) / w)
+    };
+    let seen: Vec<usize> = (0..frame.len()).filter(|k| frame[*k].is_finite()).collect();
+    let abs_res = |(g, b): (f64, f64)| -> Vec<f64> { seen.iter().map(|&k| ((frame[k] - b) / g - print[k]).abs()).collect() };
+    let lower = |mut r: Vec<f64>| -> f64 {
+        if r.is_empty() {
+            return f64::INFINITY;
+        }
+        let k = r.len() * 3 / 10;
+        *r.select_nth_unstable_by(k, |a, b| a.total_cmp(b)).1 / 0.385
+    };
+    let mut best = (f64::INFINITY, (f64::NAN, f64::NAN));
+    let candidates = std::iter::once(fit(&mut seen.iter().map(|&k| (k, 1.0)))).chain(
+        groups
+            .iter()
+            .map(|g| fit(&mut g.iter().copied().filter(|k| frame[*k].is_finite()).map(|k| (k, 1.0)))),
+    );
+    for light in candidates.collect::<Vec<_>>() {
+        if !(light.0.is_finite() && light.0 > 0.0) {
+            continue;
+        }
+        let cost = lower(abs_res(light));
+        if cost < best.0 {
+            best = (cost, light);
+        }
+    }
+    let mut light = best.1;
+    for _ in 0..2 {
+        if !(light.0.is_finite() && light.0 > 0.0) {
+            break;
+        }
+        let scale = lower(abs_res(light)).max(2.0);
+        let c = 4.685 * scale;
+        let (g, b) = light;
+        let next = fit(&mut seen.iter().filter_map(|&k| {
+            let u = ((frame[k] - b) / g - print[k]) / c;
+            (u.abs() < 1.0).then(|| (k, (1.0 - u * u) * (1.0 - u * u)))
+        }));
+        if !(next.0.is_finite() && next.0 > 0.0) {
+            break;
+        }
+        light = next;
+    }
+    light
+}
+
+impl PrintTemplate {
+    /// The median ZNCC over the textured cells against the print's samples
+    /// `print`, with the samples a plain occluder hides
+    /// ([`crate::perception::align::hidden_by_flat`]) and the outermost
+    /// `ring` left out; a cell mostly hidden or outside the image is
+    /// skipped (no evidence either way), as is one flat in the frame.
+    /// Returns the score and the cells scored (0 and 0 for an unseen or
+    /// too small print).
+    fn occluded_cell_score(&self, print: &[f64], h: &Matrix3<f64>, frame: &[f64], ring: usize) -> (f64, usize) {
+        let groups: Vec<Vec<usize>> = self
+            .cells
+            .iter()
+            .map(|c| {
+                (c.y0..c.y1)
+                    .flat_map(|y| (c.x0..c.x1).map(move |x| y * self.width + x))
+                    .collect()
+            })
+            .collect();
+        let light = robust_light(print, frame, &groups);
+        let hidden = crate::perception::align::hidden_by_flat(frame, print, self.width, light);
+        let inside = |x: usize, y: usize| x >= ring && y >= ring && x + ring < self.width && y + ring < self.height;
+        let mut scores = Vec::new();
+        for c in &self.cells {
+            if cell_footprint(h, c, self.width, self.height) < ((c.x1 - c.x0) * (c.y1 - c.y0)) as f64 {
+                return (0.0, 0);
+            }
+            let (mut a, mut b) = (Vec::new(), Vec::new());
+            let mut samples = 0;
+            for y in c.y0..c.y1 {
+                for x in c.x0..c.x1 {
+                    if !inside(x, y) {
+                        continue;
+                    }
+                    samples += 1;
+                    let k = y * self.width + x;
+                    if frame[k].is_finite() && !hidden[k] {
+                        a.push(print[k]);
+                        b.push(frame[k]);
+                    }
+                }
+            }
+            if samples == 0 || (a.len() as f64) < OCCLUDED_MIN_CELL_SEEN * samples as f64 {
+                continue;
+            }
+            if let Some(z) = zncc(&a, &b) {
+                scores.push(z);
+            }
+        }
+        if scores.is_empty() {
+            return (0.0, 0);
+        }
+        scores.sort_by(|a, b| a.total_cmp(b));
+        (scores[scores.len() / 2], scores.len())
+    }
+
+    /// Whether the frame shows the print at `corners` (aligned corners)
+    /// with a plain occluder over part of it: the occluded cell score
+    /// ([`PrintTemplate::occluded_cell_score`]) of at least
+    /// [`OCCLUDED_MIN_SCORE`] over at least [`OCCLUDED_MIN_CELLS`] cells,
+    /// a lead of [`OCCLUDED_MIN_LEAD`] over each turn of the print scored
+    /// the same way, and an inside (without the outer ring) of at least
+    /// [`OCCLUDED_MIN_INTERIOR`] over at least 3 cells. Against the
+    /// sharp print only. Returns the verdict and the inside's score.
+    pub fn check_occluded(&self, raw: &RawImage<'_>, corners: &Corners) -> (Verdict, f64) {
+        let failed = |score: f64| {
+            (
+                Verdict {
+                    score,
+                    turned: f64::NAN,
+                    min_score: OCCLUDED_MIN_SCORE,
+                },
+                0.0,
+            )
+        };
+        let Some((h, frame)) = self.sample(raw, corners, &[0.25, 0.75]) else {
+            return failed(0.0);
+        };
+        let (score, cells) = self.occluded_cell_score(&self.gray, &h, &frame, 0);
+        if score < OCCLUDED_MIN_SCORE || cells < OCCLUDED_MIN_CELLS {
+            return failed(score);
+        }
+        let (interior, inner_cells) = self.occluded_cell_score(&self.gray, &h, &frame, 1);
+        let mut turned = f64::NEG_INFINITY;
+        for k in 1..4 {
+            let c = [0, 1, 2, 3].map(|i| corners[(i + k) % 4]);
+            let t = match self.sample(raw, &c, &[0.5]) {
+                Some((ht, ft)) => self.occluded_cell_score(&self.gray, &ht, &ft, 0).0,
+                None => 0.0,
+            };
+            turned = turned.max(t);
+        }
+        let lead_ok = score >= turned + OCCLUDED_MIN_LEAD;
+        let inside_ok = interior >= OCCLUDED_MIN_INTERIOR && inner_cells >= 3;
+        (
+            Verdict {
+                score,
+                // A lead or an inside short of the bars fails the verdict.
+                turned: if lead_ok && inside_ok { turned } else { score },
+                min_score: OCCLUDED_MIN_SCORE,
+            },
+            interior,
+        )
+    }
+}
+
 /// The verdict on one frame's corners.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Verdict {

@@ -814,6 +814,16 @@ impl ServoCore {
         // explanation of the frame: they pass as they are, or not at all.
         if let CornerSource::Aligned { .. } = det.source {
             let (verdict, interior) = template.check_exact_and_interior(raw, &det.corners, INTERIOR_MIN_SCORE);
+            // A plain occluder over up to about half of the print: judged
+            // again without what it hides, with higher bars.
+            let (verdict, interior) = if verdict.passes() && interior >= INTERIOR_MIN_SCORE {
+                (verdict, interior)
+            } else {
+                match template.check_occluded(raw, &det.corners) {
+                    (v, i) if v.passes() => (v, i),
+                    _ => (verdict, interior),
+                }
+            };
             return if verdict.passes() && interior >= INTERIOR_MIN_SCORE {
                 Ok(det)
             } else if verdict.passes() {
