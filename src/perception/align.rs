@@ -646,7 +646,8 @@ impl PrintAligner {
         let (mut q, mut tv, mut sd, mut cell) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         let mut reach_range = Vec::new();
         let r = FLAT_REACH as isize;
-        let at = |i: isize, j: isize| t[(j.clamp(0, th as isize - 1) as usize) * tw + i.clamp(0, tw as isize - 1) as usize];
+        let at =
+            |i: isize, j: isize| t[(j.clamp(0, th as isize - 1) as usize) * tw + i.clamp(0, tw as isize - 1) as usize];
         for (_, i, j, [gx, gy]) in candidates.into_iter().step_by(stride) {
             let [x, y] = q_of(i, j);
             q.push([x, y]);
@@ -654,8 +655,16 @@ impl PrintAligner {
             let cy = (((y / aspect + 1.0) / 2.0 * PHOTO_CELLS.1 as f64) as usize).min(PHOTO_CELLS.1 - 1);
             cell.push((cy * PHOTO_CELLS.0 + cx) as u8);
             let (ii, jj) = (i as isize, j as isize);
-            let around = [at(ii, jj), at(ii - r, jj), at(ii + r, jj), at(ii, jj - r), at(ii, jj + r)];
-            let (lo, hi) = around.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(*v), b.max(*v)));
+            let around = [
+                at(ii, jj),
+                at(ii - r, jj),
+                at(ii + r, jj),
+                at(ii, jj - r),
+                at(ii, jj + r),
+            ];
+            let (lo, hi) = around
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(*v), b.max(*v)));
             reach_range.push(hi - lo);
             tv.push(t[j * tw + i]);
             sd.push([
@@ -1459,6 +1468,65 @@ mod tests {
         assert!(a.score > 0.8, "the seen cells match: {}", a.score);
     }
 
+    /// A dark plain box (the occlusion world's) over the print's right
+    /// part and its top-right corner, `share` of the print's width.
+    fn boxed(img: &mut RgbImage, truth: &Corners, share: f64) {
+        let (x0, x1) = (truth[0].x, truth[1].x);
+        let left = x1 - share * (x1 - x0);
+        for y in (truth[0].y - 12.0) as u32..(truth[0].y + 0.85 * (truth[3].y - truth[0].y)) as u32 {
+            for x in left as u32..(x1 + 50.0) as u32 {
+                img.put(x, y, [80, 62, 47]);
+            }
+        }
+    }
+
+    #[test]
+    fn a_dark_box_over_half_the_print_and_a_corner_is_seen_through() {
+        let p = print();
+        let t = crate::perception::verify::PrintTemplate::load(
+            &crate::perception::verify::default_template_path(),
+            crate::perception::verify::VerifyConfig::default(),
+        )
+        .unwrap();
+        for (k, share) in [0.35, 0.45, 0.5].into_iter().enumerate() {
+            let truth = quad(320.0, 240.0, 100.0, 1.5);
+            let mut img = wall([225, 200, 195]);
+            warp_onto(&mut img, &p, &truth, 4, 1.0);
+            boxed(&mut img, &truth, share);
+            // Tracked: from the last frame's corners, 2 px off.
+            let start = perturbed(&truth, 2.0, 20 + k as u64);
+            let a = align_on(&img, &start).unwrap_or_else(|e| panic!("box over {share}: {e}"));
+            let e = max_error(&a.corners, &truth);
+            assert!(e < 1.0, "box over {share}: {e:.2} px");
+            // The servo's check of aligned corners confirms it, the right
+            // way up only.
+            let raw = crate::perception::preprocess::RawImage::rgb8(640, 480, &img.data);
+            let (v, inside) = t.check_occluded(&raw, &a.corners);
+            assert!(v.passes() && inside >= 0.5, "box over {share}: {v:?} inside {inside}");
+            let turned = [1, 2, 3, 0].map(|i| a.corners[i]);
+            assert!(!t.check_occluded(&raw, &turned).0.passes());
+            // The same box on the wall without the print: nothing to see.
+            let mut empty = wall([225, 200, 195]);
+            boxed(&mut empty, &truth, share);
+            assert!(align_on(&empty, &start).is_err(), "box over {share} without the print");
+            let raw = crate::perception::preprocess::RawImage::rgb8(640, 480, &empty.data);
+            assert!(!t.check_occluded(&raw, &truth).0.passes());
+            // A blank card of the print's size under the box: its outline
+            // is not the print.
+            let mut card = wall([225, 200, 195]);
+            let white = RgbImage {
+                width: p.width,
+                height: p.height,
+                data: vec![245; p.data.len()],
+            };
+            warp_onto(&mut card, &white, &truth, 4, 1.0);
+            boxed(&mut card, &truth, share);
+            assert!(align_on(&card, &start).is_err(), "a card under a box over {share}");
+            let raw = crate::perception::preprocess::RawImage::rgb8(640, 480, &card.data);
+            assert!(!t.check_occluded(&raw, &truth).0.passes());
+        }
+    }
+
     #[test]
     fn says_when_there_is_no_print() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
@@ -1542,4 +1610,3 @@ mod tests {
         assert!(blurred_error(&matched, 100.0, 0) < 0.15);
     }
 }
-

@@ -478,7 +478,8 @@ fn robust_light(print: &[f64], frame: &[f64], groups: &[Vec<usize>]) -> (f64, f6
         (g, (i - g * t) / w)
     };
     let seen: Vec<usize> = (0..frame.len()).filter(|k| frame[*k].is_finite()).collect();
-    let abs_res = |(g, b): (f64, f64)| -> Vec<f64> { seen.iter().map(|&k| ((frame[k] - b) / g - print[k]).abs()).collect() };
+    let abs_res =
+        |(g, b): (f64, f64)| -> Vec<f64> { seen.iter().map(|&k| ((frame[k] - b) / g - print[k]).abs()).collect() };
     let lower = |mut r: Vec<f64>| -> f64 {
         if r.is_empty() {
             return f64::INFINITY;
