@@ -948,7 +948,7 @@ impl PrintAligner {
     /// gain and bias fitted, the robust weights, and the update. Returns
     /// the update and the mean absolute residual before it.
     // `k` indexes the template's parallel arrays and the sampled values.
-    #[allow(clippy::needless_range_loop)]
+    #[allow(clippy::needless_range_loop, clippy::too_many_arguments)]
     fn iteration(
         &self,
         frame: &GrayPyramid<'_>,
@@ -1288,7 +1288,7 @@ impl PrintAligner {
     /// in the frame is skipped too). The cells off the outer ring are
     /// counted apart. Nothing is selected by how well it matches: only by
     /// what the frame shows flat.
-    pub(crate) fn occluded_score(&self, samples: &[f64], template: &TemplateLevel, light: (f64, f64)) -> OccludedScore {
+    fn occluded_score(&self, samples: &[f64], template: &TemplateLevel, light: (f64, f64)) -> OccludedScore {
         let (lo, hi) = (self.config.dark_clip as f64, self.config.bright_clip as f64);
         let tw = template.width;
         let th = template.all_q.len() / tw.max(1);

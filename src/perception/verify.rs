@@ -512,7 +512,7 @@ fn robust_light(print: &[f64], frame: &[f64], groups: &[Vec<usize>]) -> (f64, f6
         let (g, b) = light;
         let next = fit(&mut seen.iter().filter_map(|&k| {
             let u = ((frame[k] - b) / g - print[k]) / c;
-            (u.abs() < 1.0).then(|| (k, (1.0 - u * u) * (1.0 - u * u)))
+            (u.abs() < 1.0).then_some((k, (1.0 - u * u) * (1.0 - u * u)))
         }));
         if !(next.0.is_finite() && next.0 > 0.0) {
             break;
