@@ -144,6 +144,9 @@ pub struct Alignment {
     pub iterations: usize,
     /// The largest corner move from the start, px.
     pub moved_px: f64,
+    /// Accepted by the occluded score ([`PrintAligner::occluded_score`]):
+    /// a plain occluder hides part of the print.
+    pub occluded: bool,
 }
 
 /// The print at one resolution.
@@ -161,10 +164,8 @@ struct TemplateLevel {
     sd: Vec<[f64; 8]>,
     /// Which of the [`PHOTO_CELLS`] each driving pixel's light is fitted in.
     cell: Vec<u8>,
-    /// The range of the print's brightness over each driving pixel and
-    /// its four neighbours [`FLAT_REACH`] pixels away: what the frame
-    /// shows there when the print is seen (see [`FLAT_RANGE`]).
-    reach_range: Vec<f64>,
+    /// Each driving pixel's index in `all_q` / `all_t`.
+    grid: Vec<usize>,
 }
 
 /// Weighted sums of a photometric fit `frame = gain * print + bias`.
@@ -429,14 +430,12 @@ fn to_level(x0: f64, level: usize) -> f64 {
 /// away (the occlusion world's start view, 58 px across, did).
 const COARSE_MIN_WIDTH: f64 = 40.0;
 
-/// An occluder is flat where the print is not: a driving pixel whose
-/// frame brightness, at it and [`FLAT_REACH`] pixels away on each side,
-/// spans under this many grey levels, and under [`FLAT_SHARE`] of what the
-/// print spans there times the fitted gain, is hidden, and left out once
-/// the robust phase starts. Without it a dark plain box over half of the
-/// print drew the print's dark areas onto it (the hidden corner 2-5 px
-/// inward in the occlusion world), since part of every dark-to-bright
-/// edge under it still fits.
+/// An occluder is flat where the print is not: see [`hidden_by_flat`];
+/// the driving pixels it hides are left out once the robust phase
+/// starts. Without it a dark plain box over half of the print drew the
+/// print's dark areas onto it (the hidden corner 2-5 px inward in the
+/// occlusion world), since part of every dark-to-bright edge under it
+/// still fits.
 const FLAT_RANGE: f64 = 4.0;
 const FLAT_SHARE: f64 = 0.25;
 const FLAT_REACH: usize = 2;
@@ -644,28 +643,14 @@ impl PrintAligner {
         candidates.sort_by_key(|c| (c.2, c.1));
         let stride = candidates.len().div_ceil(max_pixels).max(1);
         let (mut q, mut tv, mut sd, mut cell) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-        let mut reach_range = Vec::new();
-        let r = FLAT_REACH as isize;
-        let at =
-            |i: isize, j: isize| t[(j.clamp(0, th as isize - 1) as usize) * tw + i.clamp(0, tw as isize - 1) as usize];
+        let mut grid = Vec::new();
         for (_, i, j, [gx, gy]) in candidates.into_iter().step_by(stride) {
             let [x, y] = q_of(i, j);
             q.push([x, y]);
             let cx = (((x + 1.0) / 2.0 * PHOTO_CELLS.0 as f64) as usize).min(PHOTO_CELLS.0 - 1);
             let cy = (((y / aspect + 1.0) / 2.0 * PHOTO_CELLS.1 as f64) as usize).min(PHOTO_CELLS.1 - 1);
             cell.push((cy * PHOTO_CELLS.0 + cx) as u8);
-            let (ii, jj) = (i as isize, j as isize);
-            let around = [
-                at(ii, jj),
-                at(ii - r, jj),
-                at(ii + r, jj),
-                at(ii, jj - r),
-                at(ii, jj + r),
-            ];
-            let (lo, hi) = around
-                .iter()
-                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(*v), b.max(*v)));
-            reach_range.push(hi - lo);
+            grid.push(j * tw + i);
             tv.push(t[j * tw + i]);
             sd.push([
                 gx * x,
@@ -690,7 +675,7 @@ impl PrintAligner {
             t: tv,
             sd,
             cell,
-            reach_range,
+            grid,
         }
     }
 
@@ -723,6 +708,20 @@ impl PrintAligner {
     /// Aligns the print to `frame` from `start` (the print's corners in the
     /// frame's pixels, TL, TR, BR, BL).
     pub fn align(&self, frame: &GrayPyramid<'_>, start: &Corners) -> Result<Alignment, AlignError> {
+        self.align_as(frame, start, false)
+    }
+
+    /// [`PrintAligner::align`] keeping the start's shape: only a move, a
+    /// turn and a scale of the print (in its own coordinates) are fitted.
+    /// For tracking under an occluder: with half of the print hidden the
+    /// perspective of the rest is barely pinned (the hidden side of the
+    /// occlusion world's print ran 1.5-3 px out), while between two frames
+    /// 33 ms apart the print's shape changes by a fraction of a pixel.
+    pub fn align_keeping_shape(&self, frame: &GrayPyramid<'_>, start: &Corners) -> Result<Alignment, AlignError> {
+        self.align_as(frame, start, true)
+    }
+
+    fn align_as(&self, frame: &GrayPyramid<'_>, start: &Corners, similarity: bool) -> Result<Alignment, AlignError> {
         let cfg = &self.config;
         if !is_convex(start) || signed_area(start).abs() < 16.0 {
             return Err(AlignError::Degenerate);
@@ -766,7 +765,9 @@ impl PrintAligner {
             };
             for _pass in 0..3 {
                 let template = self.variant(k, variant);
-                iterations += self.align_level(frame, level, template, &scale, &mut h, start, max_shift, &mut light)?;
+                iterations += self.align_level(
+                    frame, level, template, &scale, &mut h, start, max_shift, &mut light, similarity,
+                )?;
                 let next = self.blur_variant(frame, level, k, &(scale * h));
                 if next == variant {
                     break;
@@ -790,6 +791,7 @@ impl PrintAligner {
         let (variant, samples) = self.sharpness_variant(frame, &h, k, level);
         let template = self.variant(k, variant);
         let (mut score, mut inlier_share) = self.final_score(&samples, template);
+        let mut occluded_path = false;
         if score.is_nan() || score < cfg.min_zncc || inlier_share.is_nan() || inlier_share < cfg.min_inlier_share {
             // A plain occluder over up to about half of the print: scored
             // without what it hides, on finer cells, with higher bars.
@@ -801,6 +803,7 @@ impl PrintAligner {
                 });
             }
             (score, inlier_share) = (occluded.score, occluded.share);
+            occluded_path = true;
         }
         let moved_px = (0..4).map(|i| (corners[i] - start[i]).norm()).fold(0.0, f64::max);
         Ok(Alignment {
@@ -809,6 +812,7 @@ impl PrintAligner {
             inlier_share,
             iterations,
             moved_px,
+            occluded: occluded_path,
         })
     }
 
@@ -886,6 +890,32 @@ impl PrintAligner {
         (nearest.0, values)
     }
 
+    /// Which of the template's pixels a plain occluder hides where `hl`
+    /// (the warp into pyramid level `level`) puts the print
+    /// ([`hidden_by_flat`] over the whole template grid, so that it grows
+    /// over the occluder's edge).
+    fn hidden_grid(
+        &self,
+        frame: &GrayPyramid<'_>,
+        level: usize,
+        template: &TemplateLevel,
+        hl: &Matrix3<f64>,
+        light: (f64, f64),
+    ) -> Vec<bool> {
+        let (lo, hi) = (self.config.dark_clip as f64, self.config.bright_clip as f64);
+        let samples: Vec<f64> = template
+            .all_q
+            .iter()
+            .map(|q| {
+                project(hl, *q)
+                    .and_then(|(x, y)| frame.sample(level, x, y))
+                    .filter(|v| *v > lo && *v < hi)
+                    .unwrap_or(f64::NAN)
+            })
+            .collect();
+        hidden_by_flat(&samples, &template.all_t, template.width, light)
+    }
+
     /// Gauss-Newton on one pyramid level, updating `h`; the iterations
     /// run.
     #[allow(clippy::too_many_arguments)]
@@ -899,6 +929,7 @@ impl PrintAligner {
         start: &Corners,
         max_shift: f64,
         light: &mut (f64, f64),
+        similarity: bool,
     ) -> Result<usize, AlignError> {
         let cfg = &self.config;
         let mut iterations = 0;
@@ -909,6 +940,7 @@ impl PrintAligner {
         // stretching by a pixel each iteration) is undone and the level
         // ends.
         let mut best: Option<(f64, Matrix3<f64>)> = None;
+        let mut hidden: Option<Vec<bool>> = None;
         for k in 0..cfg.max_iterations {
             iterations += 1;
             // Huber while the scale of the residuals is still that of the
@@ -916,7 +948,23 @@ impl PrintAligner {
             // weight at all.
             let robust = if k < 2 { Robust::Huber } else { Robust::Tukey };
             let hl = scale * *h;
-            let (dp, cost) = self.iteration(frame, level, template, &hl, robust, &mut sigma, light)?;
+            // What a plain occluder hides, from the robust phase on
+            // (refreshed every few iterations: the print moves a fraction
+            // of a pixel by then).
+            if robust == Robust::Tukey && (k - 2) % 4 == 0 && light.0.is_finite() {
+                hidden = Some(self.hidden_grid(frame, level, template, &hl, *light));
+            }
+            let (dp, cost) = self.iteration(
+                frame,
+                level,
+                template,
+                &hl,
+                robust,
+                &mut sigma,
+                light,
+                hidden.as_deref(),
+                similarity,
+            )?;
             match best {
                 Some((c, previous)) if k >= 3 && cost > c * 1.02 => {
                     *h = previous;
@@ -958,6 +1006,8 @@ impl PrintAligner {
         robust: Robust,
         sigma: &mut f64,
         light: &mut (f64, f64),
+        hidden: Option<&[bool]>,
+        similarity: bool,
     ) -> Result<(SVector<f64, 8>, f64), AlignError> {
         let cfg = &self.config;
         let n = template.q.len();
@@ -972,24 +1022,10 @@ impl PrintAligner {
                 }
             }
         }
-        if robust == Robust::Tukey && light.0.is_finite() {
-            let reach = FLAT_REACH as f64;
-            for (k, q) in template.q.iter().enumerate() {
-                let v = values[k];
-                if !v.is_finite() {
-                    continue;
-                }
-                let Some((x, y)) = project(hl, *q) else { continue };
-                let (mut lo_v, mut hi_v) = (v, v);
-                for (dx, dy) in [(-reach, 0.0), (reach, 0.0), (0.0, -reach), (0.0, reach)] {
-                    if let Some(u) = frame.sample(level, x + dx, y + dy) {
-                        lo_v = lo_v.min(u);
-                        hi_v = hi_v.max(u);
-                    }
-                }
-                let span = hi_v - lo_v;
-                if span < FLAT_RANGE && span < FLAT_SHARE * light.0 * template.reach_range[k] {
-                    values[k] = f64::NAN;
+        if let Some(hidden) = hidden {
+            for (k, v) in values.iter_mut().enumerate() {
+                if hidden[template.grid[k]] {
+                    *v = f64::NAN;
                 }
             }
         }
@@ -1128,7 +1164,25 @@ impl PrintAligner {
                 hess[(a, b)] = hess[(b, a)];
             }
         }
-        let dp = hess.cholesky().ok_or(AlignError::Singular)?.solve(&grad);
+        let dp = if similarity {
+            // Only a move, a turn and a scale of the print in its own
+            // (isotropic) coordinates: p = S q, q = (scale, turn, tx, ty).
+            let mut basis = SMatrix::<f64, 8, 4>::zeros();
+            basis[(0, 0)] = 1.0;
+            basis[(3, 0)] = 1.0;
+            basis[(1, 1)] = 1.0;
+            basis[(2, 1)] = -1.0;
+            basis[(4, 2)] = 1.0;
+            basis[(5, 3)] = 1.0;
+            let reduced = basis.transpose() * hess * basis;
+            let dq = reduced
+                .cholesky()
+                .ok_or(AlignError::Singular)?
+                .solve(&(basis.transpose() * grad));
+            basis * dq
+        } else {
+            hess.cholesky().ok_or(AlignError::Singular)?.solve(&grad)
+        };
         if dp.iter().any(|v| !v.is_finite()) {
             return Err(AlignError::Singular);
         }

@@ -436,7 +436,25 @@ impl CnnDetector {
         self.times.preprocess.convert_ms = t.elapsed().as_secs_f64() * 1000.0;
         let t = Instant::now();
         let view = gray_view_of(&self.gray)?;
-        let result = aligner.align(&GrayPyramid::new(view, 4), prior);
+        let pyramid = GrayPyramid::new(view, 4);
+        let mut result = aligner.align(&pyramid, prior);
+        // When only the occluded score accepts the print (a plain occluder
+        // over much of it), or the full alignment fails, the print's shape
+        // is kept from the last frame, only its move, turn and scale fitted,
+        // if that aligns: with half of the print hidden its perspective is
+        // barely pinned (1.5-3 px off in the occlusion world), while at 30
+        // Hz the shape changes by a fraction of a pixel. (Kept whenever a
+        // sixth of the print was hidden, it lost the perspective change of
+        // the approach: 3.4 px at t = 3 s.)
+        let occluded = match &result {
+            Ok(a) => a.occluded,
+            Err(_) => true,
+        };
+        if occluded {
+            if let Ok(kept) = aligner.align_keeping_shape(&pyramid, prior) {
+                result = Ok(kept);
+            }
+        }
         self.times.align_ms = t.elapsed().as_secs_f64() * 1000.0;
         let tracked = result.ok().filter(|a| {
             check(&aligned_detection(a), raw.width, raw.height, &self.config.sanity).is_ok()
