@@ -164,8 +164,10 @@ struct TemplateLevel {
     sd: Vec<[f64; 8]>,
     /// Which of the [`PHOTO_CELLS`] each driving pixel's light is fitted in.
     cell: Vec<u8>,
-    /// Each driving pixel's index in `all_q` / `all_t`.
-    grid: Vec<usize>,
+    /// The range of the print's brightness over each driving pixel and
+    /// its four neighbours [`FLAT_REACH`] pixels away: what the frame
+    /// shows there when the print is seen (see [`FLAT_RANGE`]).
+    reach_range: Vec<f64>,
 }
 
 /// Weighted sums of a photometric fit `frame = gain * print + bias`.
@@ -643,14 +645,28 @@ impl PrintAligner {
         candidates.sort_by_key(|c| (c.2, c.1));
         let stride = candidates.len().div_ceil(max_pixels).max(1);
         let (mut q, mut tv, mut sd, mut cell) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-        let mut grid = Vec::new();
+        let mut reach_range = Vec::new();
+        let r = FLAT_REACH as isize;
+        let at =
+            |i: isize, j: isize| t[(j.clamp(0, th as isize - 1) as usize) * tw + i.clamp(0, tw as isize - 1) as usize];
         for (_, i, j, [gx, gy]) in candidates.into_iter().step_by(stride) {
             let [x, y] = q_of(i, j);
             q.push([x, y]);
             let cx = (((x + 1.0) / 2.0 * PHOTO_CELLS.0 as f64) as usize).min(PHOTO_CELLS.0 - 1);
             let cy = (((y / aspect + 1.0) / 2.0 * PHOTO_CELLS.1 as f64) as usize).min(PHOTO_CELLS.1 - 1);
             cell.push((cy * PHOTO_CELLS.0 + cx) as u8);
-            grid.push(j * tw + i);
+            let (ii, jj) = (i as isize, j as isize);
+            let around = [
+                at(ii, jj),
+                at(ii - r, jj),
+                at(ii + r, jj),
+                at(ii, jj - r),
+                at(ii, jj + r),
+            ];
+            let (lo, hi) = around
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(*v), b.max(*v)));
+            reach_range.push(hi - lo);
             tv.push(t[j * tw + i]);
             sd.push([
                 gx * x,
@@ -675,7 +691,7 @@ impl PrintAligner {
             t: tv,
             sd,
             cell,
-            grid,
+            reach_range,
         }
     }
 
@@ -890,32 +906,6 @@ impl PrintAligner {
         (nearest.0, values)
     }
 
-    /// Which of the template's pixels a plain occluder hides where `hl`
-    /// (the warp into pyramid level `level`) puts the print
-    /// ([`hidden_by_flat`] over the whole template grid, so that it grows
-    /// over the occluder's edge).
-    fn hidden_grid(
-        &self,
-        frame: &GrayPyramid<'_>,
-        level: usize,
-        template: &TemplateLevel,
-        hl: &Matrix3<f64>,
-        light: (f64, f64),
-    ) -> Vec<bool> {
-        let (lo, hi) = (self.config.dark_clip as f64, self.config.bright_clip as f64);
-        let samples: Vec<f64> = template
-            .all_q
-            .iter()
-            .map(|q| {
-                project(hl, *q)
-                    .and_then(|(x, y)| frame.sample(level, x, y))
-                    .filter(|v| *v > lo && *v < hi)
-                    .unwrap_or(f64::NAN)
-            })
-            .collect();
-        hidden_by_flat(&samples, &template.all_t, template.width, light)
-    }
-
     /// Gauss-Newton on one pyramid level, updating `h`; the iterations
     /// run.
     #[allow(clippy::too_many_arguments)]
@@ -940,7 +930,6 @@ impl PrintAligner {
         // stretching by a pixel each iteration) is undone and the level
         // ends.
         let mut best: Option<(f64, Matrix3<f64>)> = None;
-        let mut hidden: Option<Vec<bool>> = None;
         for k in 0..cfg.max_iterations {
             iterations += 1;
             // Huber while the scale of the residuals is still that of the
@@ -948,23 +937,7 @@ impl PrintAligner {
             // weight at all.
             let robust = if k < 2 { Robust::Huber } else { Robust::Tukey };
             let hl = scale * *h;
-            // What a plain occluder hides, from the robust phase on
-            // (refreshed every few iterations: the print moves a fraction
-            // of a pixel by then).
-            if robust == Robust::Tukey && (k - 2) % 4 == 0 && light.0.is_finite() {
-                hidden = Some(self.hidden_grid(frame, level, template, &hl, *light));
-            }
-            let (dp, cost) = self.iteration(
-                frame,
-                level,
-                template,
-                &hl,
-                robust,
-                &mut sigma,
-                light,
-                hidden.as_deref(),
-                similarity,
-            )?;
+            let (dp, cost) = self.iteration(frame, level, template, &hl, robust, &mut sigma, light, similarity)?;
             match best {
                 Some((c, previous)) if k >= 3 && cost > c * 1.02 => {
                     *h = previous;
@@ -1006,7 +979,6 @@ impl PrintAligner {
         robust: Robust,
         sigma: &mut f64,
         light: &mut (f64, f64),
-        hidden: Option<&[bool]>,
         similarity: bool,
     ) -> Result<(SVector<f64, 8>, f64), AlignError> {
         let cfg = &self.config;
@@ -1022,10 +994,24 @@ impl PrintAligner {
                 }
             }
         }
-        if let Some(hidden) = hidden {
-            for (k, v) in values.iter_mut().enumerate() {
-                if hidden[template.grid[k]] {
-                    *v = f64::NAN;
+        if robust == Robust::Tukey && light.0.is_finite() {
+            let reach = FLAT_REACH as f64;
+            for (k, q) in template.q.iter().enumerate() {
+                let v = values[k];
+                if !v.is_finite() {
+                    continue;
+                }
+                let Some((x, y)) = project(hl, *q) else { continue };
+                let (mut lo_v, mut hi_v) = (v, v);
+                for (dx, dy) in [(-reach, 0.0), (reach, 0.0), (0.0, -reach), (0.0, reach)] {
+                    if let Some(u) = frame.sample(level, x + dx, y + dy) {
+                        lo_v = lo_v.min(u);
+                        hi_v = hi_v.max(u);
+                    }
+                }
+                let span = hi_v - lo_v;
+                if span < FLAT_RANGE && span < FLAT_SHARE * light.0 * template.reach_range[k] {
+                    values[k] = f64::NAN;
                 }
             }
         }
