@@ -1237,10 +1237,10 @@ const OCCLUDED_MIN_CELL_SEEN: f64 = 0.7;
 /// the share of the print's pixels in them, and, of the cells off the
 /// outer ring (a card's outline matches the print's border, not its
 /// inside), how many must be scored and their median.
-const OCCLUDED_MIN_ZNCC: f64 = 0.7;
+const OCCLUDED_MIN_ZNCC: f64 = 0.6;
 const OCCLUDED_MIN_SHARE: f64 = 0.3;
 const OCCLUDED_MIN_INNER_CELLS: usize = 2;
-const OCCLUDED_MIN_INNER_ZNCC: f64 = 0.5;
+const OCCLUDED_MIN_INNER_ZNCC: f64 = 0.4;
 
 /// The match of an aligned print with a plain occluder left out (see
 /// [`PrintAligner::occluded_score`]).
