@@ -439,18 +439,15 @@ impl CnnDetector {
         let pyramid = GrayPyramid::new(view, 4);
         let mut result = aligner.align(&pyramid, prior);
         // When only the occluded score accepts the print (a plain occluder
-        // over much of it), or the full alignment fails, the print's shape
-        // is kept from the last frame, only its move, turn and scale fitted,
-        // if that aligns: with half of the print hidden its perspective is
+        // over much of it), the print's shape is kept from the last frame,
+        // only its move, turn and scale fitted, if that aligns: with half of the print hidden its perspective is
         // barely pinned (1.5-3 px off in the occlusion world), while at 30
         // Hz the shape changes by a fraction of a pixel. (Kept whenever a
         // sixth of the print was hidden, it lost the perspective change of
-        // the approach: 3.4 px at t = 3 s.)
-        let occluded = match &result {
-            Ok(a) => a.occluded,
-            Err(_) => true,
-        };
-        if occluded {
+        // the approach: 3.4 px at t = 3 s; tried also when the full
+        // alignment failed, it scaled a print in the background bag 7 %
+        // too large, 4.6 px off, and passed.)
+        if matches!(&result, Ok(a) if a.occluded) {
             if let Ok(kept) = aligner.align_keeping_shape(&pyramid, prior) {
                 result = Ok(kept);
             }
