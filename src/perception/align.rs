@@ -1568,6 +1568,32 @@ mod tests {
     }
 
     #[test]
+    fn keeping_the_shape_fits_only_a_move_a_turn_and_a_scale() {
+        let truth = quad(320.0, 240.0, 100.0, 1.5);
+        let mut img = wall([225, 200, 195]);
+        warp_onto(&mut img, &print(), &truth, 4, 1.0);
+        boxed(&mut img, &truth, 0.5);
+        // The last frame's print: 2 px to the left, 1.5 px down, 1 % smaller.
+        let c = truth.iter().fold(nalgebra::Vector2::zeros(), |s, p| s + p.coords) / 4.0;
+        let prior = truth.map(|p| Point2::from(c + (p.coords - c) * 0.99 + nalgebra::Vector2::new(-2.0, 1.5)));
+        let g = gray(&img);
+        let view = GrayView {
+            width: 640,
+            height: 480,
+            data: &g,
+        };
+        let a = aligner()
+            .align_keeping_shape(&GrayPyramid::new(view, 4), &prior)
+            .unwrap();
+        let e = max_error(&a.corners, &truth);
+        assert!(e < 0.5, "{e:.2} px");
+        // The prior's shape: a similarity of it (up to the perspective the
+        // similarity in the print's own coordinates goes through).
+        let misfit = crate::ibvs::predict::similarity_misfit(&prior, &a.corners, &[0, 1, 2, 3]);
+        assert!(misfit < 0.1, "shape changed by {misfit:.3} px");
+    }
+
+    #[test]
     fn says_when_there_is_no_print() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
         let start = quad(320.0, 240.0, 120.0, 0.0);
