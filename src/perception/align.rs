@@ -147,6 +147,9 @@ pub struct Alignment {
     /// The blur variant of the print the finest level ended with: the
     /// next frame's tracking starts with it.
     pub blur_variant: usize,
+    /// Accepted by the occluded score ([`PrintAligner::occluded_score`]):
+    /// a plain occluder hides part of the print.
+    pub occluded: bool,
 }
 
 /// The print at one resolution.
@@ -164,6 +167,10 @@ struct TemplateLevel {
     sd: Vec<[f64; 8]>,
     /// Which of the [`PHOTO_CELLS`] each driving pixel's light is fitted in.
     cell: Vec<u8>,
+    /// The range of the print's brightness over each driving pixel and
+    /// its four neighbours [`FLAT_REACH`] pixels away: what the frame
+    /// shows there when the print is seen (see [`FLAT_RANGE`]).
+    reach_range: Vec<f64>,
 }
 
 /// Weighted sums of a photometric fit `frame = gain * print + bias`.
@@ -399,6 +406,20 @@ impl<'a> GrayPyramid<'a> {
 }
 
 impl GrayPyramid<'_> {
+    /// Bilinear brightness at a level's pixel position (the frame's
+    /// positions); `None` outside the frame or the window.
+    fn sample(&self, level: usize, x: f64, y: f64) -> Option<f64> {
+        let (x, y) = (x - (self.origin.0 >> level) as f64, y - (self.origin.1 >> level) as f64);
+        let v = match level {
+            0 => bilinear(self.base.data, self.base.width, self.base.height, x, y),
+            l => {
+                let (w, h, data) = &self.coarse[l - 1];
+                bilinear(data, *w, *h, x, y)
+            }
+        };
+        v.is_finite().then_some(v)
+    }
+
     /// The level's brightness where `hl` (print coordinates to the level's
     /// pixels) puts each of `qs`, NaN outside the frame: one pass, the
     /// level chosen once (the alignment's largest cost is sampling).
@@ -424,8 +445,6 @@ fn warped<T: Copy + Into<f64>>(
     m: &Matrix3<f64>,
     qs: &[[f64; 2]],
 ) -> Vec<f64> {
-    let (wmax, hmax) = (w.saturating_sub(1) as f64, h.saturating_sub(1) as f64);
-    let at = |x: usize, y: usize| -> f64 { data.get(y * w + x).map_or(f64::NAN, |v| (*v).into()) };
     qs.iter()
         .map(|q| {
             let z = m[(2, 0)] * q[0] + m[(2, 1)] * q[1] + m[(2, 2)];
@@ -434,17 +453,26 @@ fn warped<T: Copy + Into<f64>>(
             }
             let x = (m[(0, 0)] * q[0] + m[(0, 1)] * q[1] + m[(0, 2)]) / z - origin.0;
             let y = (m[(1, 0)] * q[0] + m[(1, 1)] * q[1] + m[(1, 2)]) / z - origin.1;
-            if !(x >= 0.0 && y >= 0.0 && x <= wmax && y <= hmax) {
-                return f64::NAN;
-            }
-            let (x0, y0) = (x as usize, y as usize);
-            let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
-            let (fx, fy) = (x - x0 as f64, y - y0 as f64);
-            let top = at(x0, y0) + (at(x1, y0) - at(x0, y0)) * fx;
-            let bottom = at(x0, y1) + (at(x1, y1) - at(x0, y1)) * fx;
-            top + (bottom - top) * fy
+            bilinear(data, w, h, x, y)
         })
         .collect()
+}
+
+/// Bilinear brightness of a `w` x `h` image at its own pixel position
+/// `(x, y)`; NaN outside.
+#[inline]
+fn bilinear<T: Copy + Into<f64>>(data: &[T], w: usize, h: usize, x: f64, y: f64) -> f64 {
+    let (wmax, hmax) = (w.saturating_sub(1) as f64, h.saturating_sub(1) as f64);
+    if !(x >= 0.0 && y >= 0.0 && x <= wmax && y <= hmax) {
+        return f64::NAN;
+    }
+    let at = |x: usize, y: usize| -> f64 { data.get(y * w + x).map_or(f64::NAN, |v| (*v).into()) };
+    let (x0, y0) = (x as usize, y as usize);
+    let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+    let (fx, fy) = (x - x0 as f64, y - y0 as f64);
+    let top = at(x0, y0) + (at(x1, y0) - at(x0, y0)) * fx;
+    let bottom = at(x0, y1) + (at(x1, y1) - at(x0, y1)) * fx;
+    top + (bottom - top) * fy
 }
 
 /// Level-0 pixel position of a level-`l` position: a 2x2 box puts level
@@ -463,6 +491,15 @@ const COARSE_MIN_WIDTH: f64 = 40.0;
 /// its pixels: the finest level takes a start a tenth of a pixel off in
 /// two or three iterations.
 const COARSE_TOLERANCE_PX: f64 = 0.1;
+/// An occluder is flat where the print is not: see [`hidden_by_flat`];
+/// the driving pixels it hides are left out once the robust phase
+/// starts. Without it a dark plain box over half of the print drew the
+/// print's dark areas onto it (the hidden corner 2-5 px inward in the
+/// occlusion world), since part of every dark-to-bright edge under it
+/// still fits.
+const FLAT_RANGE: f64 = 4.0;
+const FLAT_SHARE: f64 = 0.25;
+const FLAT_REACH: usize = 2;
 
 /// Cells of the print (across, down) whose light is fitted on its own.
 const PHOTO_CELLS: (usize, usize) = (4, 3);
@@ -481,6 +518,18 @@ fn template_widths(config: &AlignConfig) -> Vec<usize> {
         widths.push(next);
     }
     widths
+}
+
+/// A robust scale (standard deviation) of absolute residuals from their
+/// 30th percentile (0.385 sigma for Gaussian residuals): unlike the median
+/// absolute deviation it holds with up to about two thirds of the
+/// residuals from an occluder (reorders the slice; 0 for an empty one).
+fn lower_scale(abs_residuals: &mut [f64]) -> f64 {
+    if abs_residuals.is_empty() {
+        return 0.0;
+    }
+    let k = abs_residuals.len() * 3 / 10;
+    *abs_residuals.select_nth_unstable_by(k, |a, b| a.total_cmp(b)).1 / 0.385
 }
 
 /// Median of a slice (reorders it); 0 for an empty one.
@@ -655,12 +704,28 @@ impl PrintAligner {
         candidates.sort_by_key(|c| (c.2, c.1));
         let stride = candidates.len().div_ceil(max_pixels).max(1);
         let (mut q, mut tv, mut sd, mut cell) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let mut reach_range = Vec::new();
+        let r = FLAT_REACH as isize;
+        let at =
+            |i: isize, j: isize| t[(j.clamp(0, th as isize - 1) as usize) * tw + i.clamp(0, tw as isize - 1) as usize];
         for (_, i, j, [gx, gy]) in candidates.into_iter().step_by(stride) {
             let [x, y] = q_of(i, j);
             q.push([x, y]);
             let cx = (((x + 1.0) / 2.0 * PHOTO_CELLS.0 as f64) as usize).min(PHOTO_CELLS.0 - 1);
             let cy = (((y / aspect + 1.0) / 2.0 * PHOTO_CELLS.1 as f64) as usize).min(PHOTO_CELLS.1 - 1);
             cell.push((cy * PHOTO_CELLS.0 + cx) as u8);
+            let (ii, jj) = (i as isize, j as isize);
+            let around = [
+                at(ii, jj),
+                at(ii - r, jj),
+                at(ii + r, jj),
+                at(ii, jj - r),
+                at(ii, jj + r),
+            ];
+            let (lo, hi) = around
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(*v), b.max(*v)));
+            reach_range.push(hi - lo);
             tv.push(t[j * tw + i]);
             sd.push([
                 gx * x,
@@ -685,6 +750,7 @@ impl PrintAligner {
             t: tv,
             sd,
             cell,
+            reach_range,
         }
     }
 
@@ -717,11 +783,19 @@ impl PrintAligner {
     /// Aligns the print to `frame` from `start` (the print's corners in the
     /// frame's pixels, TL, TR, BR, BL).
     pub fn align(&self, frame: &GrayPyramid<'_>, start: &Corners) -> Result<Alignment, AlignError> {
-        self.align_from(frame, start, None)
+        self.align_from(frame, start, None, false)
     }
 
-    /// Aligns the print to `frame` from the last frame's alignment of it:
-    /// its corners, its blur and its residuals' scale.
+    /// [`PrintAligner::align`] keeping the start's shape: only a move, a
+    /// turn and a scale of the print (in its own coordinates) are fitted.
+    /// For tracking under an occluder: with half of the print hidden the
+    /// perspective of the rest is barely pinned (the hidden side of the
+    /// occlusion world's print ran 1.5-3 px out), while between two frames
+    /// 33 ms apart the print's shape changes by a fraction of a pixel.
+    pub fn align_keeping_shape(&self, frame: &GrayPyramid<'_>, start: &Corners) -> Result<Alignment, AlignError> {
+        self.align_from(frame, start, None, true)
+    }
+
     /// How well the sharp print correlates with the frame where `start`
     /// puts it, on the level an alignment from there would begin with: a
     /// ranking of starts that costs one sampling of the print, no
@@ -756,19 +830,21 @@ impl PrintAligner {
     /// a blurred frame costs a second pass); when that fails, the
     /// alignment from the last corners as [`PrintAligner::align`] runs it.
     pub fn track(&self, frame: &GrayPyramid<'_>, last: &Alignment) -> Result<Alignment, AlignError> {
-        match self.align_from(frame, &last.corners, Some(last.blur_variant)) {
-            Err(_) if last.blur_variant != 0 => self.align_from(frame, &last.corners, None),
+        match self.align_from(frame, &last.corners, Some(last.blur_variant), false) {
+            Err(_) if last.blur_variant != 0 => self.align_from(frame, &last.corners, None, false),
             result => result,
         }
     }
 
     /// The alignment from `start`, coarse to fine; `tracked_blur`: the
-    /// blur variant the last frame ended with.
+    /// blur variant the last frame ended with; `similarity`: the start's
+    /// shape kept.
     fn align_from(
         &self,
         frame: &GrayPyramid<'_>,
         start: &Corners,
         tracked_blur: Option<usize>,
+        similarity: bool,
     ) -> Result<Alignment, AlignError> {
         let cfg = &self.config;
         if !is_convex(start) || signed_area(start).abs() < 16.0 {
@@ -794,6 +870,9 @@ impl PrintAligner {
         }
         let mut iterations = 0;
         let mut final_variant = 0;
+        // The frame's light (gain, bias) over the print, carried from
+        // iteration to iteration and level to level.
+        let mut light = (f64::NAN, f64::NAN);
         for (n, &level) in schedule.iter().enumerate() {
             let (inv_s, off) = (1.0 / (1usize << level) as f64, to_level(0.0, level));
             let scale = Matrix3::new(inv_s, 0.0, off, 0.0, inv_s, off, 0.0, 0.0, 1.0);
@@ -823,7 +902,9 @@ impl PrintAligner {
                 } else {
                     cfg.tolerance_px
                 };
-                iterations += self.align_level(frame, level, template, &scale, &mut h, start, max_shift, tolerance)?;
+                iterations += self.align_level(
+                    frame, level, template, &scale, &mut h, start, max_shift, tolerance, &mut light, similarity,
+                )?;
                 let next = self.blur_variant(frame, level, k, &(scale * h));
                 if next == variant {
                     break;
@@ -848,12 +929,21 @@ impl PrintAligner {
         // the blur the same way).
         let k = self.nearest_level(across / (1usize << level) as f64);
         let (variant, samples) = self.sharpness_variant(frame, &h, k, level);
-        let (score, inlier_share) = self.final_score(&samples, self.variant(k, variant));
+        let template = self.variant(k, variant);
+        let (mut score, mut inlier_share) = self.final_score(&samples, template);
+        let mut occluded_path = false;
         if score.is_nan() || score < cfg.min_zncc || inlier_share.is_nan() || inlier_share < cfg.min_inlier_share {
-            return Err(AlignError::PoorMatch {
-                score,
-                inliers: inlier_share * 100.0,
-            });
+            // A plain occluder over up to about half of the print: scored
+            // without what it hides, on finer cells, with higher bars.
+            let occluded = self.occluded_score(&samples, template, light);
+            if !occluded.passes() {
+                return Err(AlignError::PoorMatch {
+                    score,
+                    inliers: inlier_share * 100.0,
+                });
+            }
+            (score, inlier_share) = (occluded.score, occluded.share);
+            occluded_path = true;
         }
         let moved_px = (0..4).map(|i| (corners[i] - start[i]).norm()).fold(0.0, f64::max);
         Ok(Alignment {
@@ -863,6 +953,7 @@ impl PrintAligner {
             iterations,
             moved_px,
             blur_variant: final_variant,
+            occluded: occluded_path,
         })
     }
 
@@ -937,6 +1028,8 @@ impl PrintAligner {
         start: &Corners,
         max_shift: f64,
         tolerance_px: f64,
+        light: &mut (f64, f64),
+        similarity: bool,
     ) -> Result<usize, AlignError> {
         let cfg = &self.config;
         let mut iterations = 0;
@@ -954,7 +1047,7 @@ impl PrintAligner {
             // weight at all.
             let robust = if k < 2 { Robust::Huber } else { Robust::Tukey };
             let hl = scale * *h;
-            let (dp, cost) = self.iteration(frame, level, template, &hl, robust, &mut sigma)?;
+            let (dp, cost) = self.iteration(frame, level, template, &hl, robust, &mut sigma, light, similarity)?;
             match best {
                 Some((c, previous)) if k >= 3 && cost > c * 1.02 => {
                     *h = previous;
@@ -986,7 +1079,7 @@ impl PrintAligner {
     /// gain and bias fitted, the robust weights, and the update. Returns
     /// the update and the mean absolute residual before it.
     // `k` indexes the template's parallel arrays and the sampled values.
-    #[allow(clippy::needless_range_loop)]
+    #[allow(clippy::needless_range_loop, clippy::too_many_arguments)]
     fn iteration(
         &self,
         frame: &GrayPyramid<'_>,
@@ -995,6 +1088,8 @@ impl PrintAligner {
         hl: &Matrix3<f64>,
         robust: Robust,
         sigma: &mut f64,
+        light: &mut (f64, f64),
+        similarity: bool,
     ) -> Result<(SVector<f64, 8>, f64), AlignError> {
         let cfg = &self.config;
         let n = template.q.len();
@@ -1004,6 +1099,27 @@ impl PrintAligner {
             // NaN (unseen) fails both comparisons and stays NaN.
             if !(*v > lo && *v < hi) {
                 *v = f64::NAN;
+            }
+        }
+        if robust == Robust::Tukey && light.0.is_finite() {
+            let reach = FLAT_REACH as f64;
+            for (k, q) in template.q.iter().enumerate() {
+                let v = values[k];
+                if !v.is_finite() {
+                    continue;
+                }
+                let Some((x, y)) = project(hl, *q) else { continue };
+                let (mut lo_v, mut hi_v) = (v, v);
+                for (dx, dy) in [(-reach, 0.0), (reach, 0.0), (0.0, -reach), (0.0, reach)] {
+                    if let Some(u) = frame.sample(level, x + dx, y + dy) {
+                        lo_v = lo_v.min(u);
+                        hi_v = hi_v.max(u);
+                    }
+                }
+                let span = hi_v - lo_v;
+                if span < FLAT_RANGE && span < FLAT_SHARE * light.0 * template.reach_range[k] {
+                    values[k] = f64::NAN;
+                }
             }
         }
         let seen = values.iter().filter(|v| v.is_finite()).count();
@@ -1022,21 +1138,62 @@ impl PrintAligner {
             }
             robust.weight((v - bias) / gain - template.t[k], sigma)
         };
-        // Plain least squares first, then once more under the weights of
-        // its residuals (an occluder must not bias the gain).
-        let fit_global = |gain: f64, bias: f64, sigma: f64| -> (f64, f64) {
+        // The light: from the last iteration's (the first iteration of an
+        // alignment starts from the best of a plain least-squares fit over
+        // the whole print and one per cell, by the residuals' lower
+        // quantile: an occluder over half of the print drags the plain fit's
+        // gain to zero), then refitted twice under Tukey weights at the
+        // inliers' scale. A plain fit under an occluder that dark and that
+        // large collapses.
+        let plain = |sums: &LightSums| sums.solve();
+        let (mut gain, mut bias) = if light.0.is_finite() && light.0 > 0.0 {
+            *light
+        } else {
+            let mut global = LightSums::default();
+            let mut cell_sums = [LightSums::default(); PHOTO_CELLS.0 * PHOTO_CELLS.1];
+            for k in (0..n).filter(|k| values[*k].is_finite()) {
+                global.add(1.0, template.t[k], values[k]);
+                cell_sums[template.cell[k] as usize].add(1.0, template.t[k], values[k]);
+            }
+            let mut best = (f64::INFINITY, plain(&global));
+            for (g, b) in std::iter::once(plain(&global)).chain(cell_sums.iter().map(plain)) {
+                if !(g.is_finite() && g > 0.02) {
+                    continue;
+                }
+                let mut r: Vec<f64> = (0..n)
+                    .filter(|k| values[*k].is_finite())
+                    .map(|k| ((values[k] - b) / g - template.t[k]).abs())
+                    .collect();
+                let cost = lower_scale(&mut r);
+                if cost < best.0 {
+                    best = (cost, (g, b));
+                }
+            }
+            best.1
+        };
+        let mut light_scale = f64::INFINITY;
+        for _ in 0..2 {
+            if !(gain.is_finite() && gain > 0.0) {
+                break;
+            }
+            let mut r: Vec<f64> = (0..n)
+                .filter(|k| values[*k].is_finite())
+                .map(|k| ((values[k] - bias) / gain - template.t[k]).abs())
+                .collect();
+            let scale = lower_scale(&mut r).max(2.0);
+            light_scale = scale;
             let mut sums = LightSums::default();
-            for k in 0..n {
-                let w = weight_of(k, gain, bias, sigma);
+            for k in (0..n).filter(|k| values[*k].is_finite()) {
+                let w = Robust::Tukey.weight((values[k] - bias) / gain - template.t[k], scale);
                 if w > 0.0 {
                     sums.add(w, template.t[k], values[k]);
                 }
             }
-            sums.solve()
-        };
-        let (mut gain, mut bias) = fit_global(1.0, 0.0, f64::INFINITY);
-        if sigma.is_finite() && gain.is_finite() && gain > 0.0 {
-            (gain, bias) = fit_global(gain, bias, *sigma);
+            let (g, b) = sums.solve();
+            if !(g.is_finite() && g > 0.0) {
+                break;
+            }
+            (gain, bias) = (g, b);
         }
         // A dark room at 15 % brightness still fits a gain of 0.05 and
         // aligns; below 0.02 the frame barely follows the print at all.
@@ -1045,12 +1202,15 @@ impl PrintAligner {
         }
         // The print's 4 x 3 cells: the light is fitted per cell (a lamp's
         // glow over one corner, a window on one side), not only globally,
-        // under the global fit's weights, all cells in one pass; a cell
-        // that cannot be fitted (too few pixels seen, no contrast) keeps the
+        // under the global fit's weights (at the light's own scale on a
+        // level's first iteration), all cells in one pass; a cell that
+        // cannot be fitted (too few pixels seen, no contrast) keeps the
         // global light.
+        *light = (gain, bias);
+        let cell_sigma = if sigma.is_finite() { *sigma } else { light_scale };
         let mut cell_sums = [LightSums::default(); PHOTO_CELLS.0 * PHOTO_CELLS.1];
         for k in 0..n {
-            let w = weight_of(k, gain, bias, *sigma);
+            let w = weight_of(k, gain, bias, cell_sigma);
             if w > 0.0 {
                 cell_sums[template.cell[k] as usize].add(w, template.t[k], values[k]);
             }
@@ -1062,9 +1222,9 @@ impl PrintAligner {
                 *cell = (g, b);
             }
         }
-        let light = |k: usize| cells[template.cell[k] as usize];
+        let light_of = |k: usize| cells[template.cell[k] as usize];
         let residual = |k: usize| {
-            let (g, b) = light(k);
+            let (g, b) = light_of(k);
             (values[k] - b) / g - template.t[k]
         };
         let mut residuals: Vec<f64> = (0..n)
@@ -1072,11 +1232,11 @@ impl PrintAligner {
             .map(|k| residual(k).abs())
             .collect();
         let mean_abs = residuals.iter().sum::<f64>() / residuals.len().max(1) as f64;
-        *sigma = (1.4826 * median(&mut residuals)).max(2.0);
+        *sigma = lower_scale(&mut residuals).max(2.0);
         let mut hess = SMatrix::<f64, 8, 8>::zeros();
         let mut grad = SVector::<f64, 8>::zeros();
         for k in 0..n {
-            let (g, b) = light(k);
+            let (g, b) = light_of(k);
             let w = weight_of(k, g, b, *sigma);
             if w <= 0.0 {
                 continue;
@@ -1097,7 +1257,25 @@ impl PrintAligner {
                 hess[(a, b)] = hess[(b, a)];
             }
         }
-        let dp = hess.cholesky().ok_or(AlignError::Singular)?.solve(&grad);
+        let dp = if similarity {
+            // Only a move, a turn and a scale of the print in its own
+            // (isotropic) coordinates: p = S q, q = (scale, turn, tx, ty).
+            let mut basis = SMatrix::<f64, 8, 4>::zeros();
+            basis[(0, 0)] = 1.0;
+            basis[(3, 0)] = 1.0;
+            basis[(1, 1)] = 1.0;
+            basis[(2, 1)] = -1.0;
+            basis[(4, 2)] = 1.0;
+            basis[(5, 3)] = 1.0;
+            let reduced = basis.transpose() * hess * basis;
+            let dq = reduced
+                .cholesky()
+                .ok_or(AlignError::Singular)?
+                .solve(&(basis.transpose() * grad));
+            basis * dq
+        } else {
+            hess.cholesky().ok_or(AlignError::Singular)?.solve(&grad)
+        };
         if dp.iter().any(|v| !v.is_finite()) {
             return Err(AlignError::Singular);
         }
@@ -1155,6 +1333,161 @@ impl PrintAligner {
         }
         (median(&mut scores), scored_pixels as f64 / total)
     }
+}
+
+/// The finer cells (across, down) of [`PrintAligner::occluded_score`].
+const OCCLUDED_CELLS: (usize, usize) = (8, 6);
+/// A cell with less than this share of its pixels seen (not hidden, not
+/// outside the frame, not clipped) is left out of the occluded score.
+const OCCLUDED_MIN_CELL_SEEN: f64 = 0.7;
+/// The occluded score's bars: the median cell ZNCC over the cells scored,
+/// the share of the print's pixels in them, and, of the cells off the
+/// outer ring (a card's outline matches the print's border, not its
+/// inside), how many must be scored and their median.
+const OCCLUDED_MIN_ZNCC: f64 = 0.6;
+const OCCLUDED_MIN_SHARE: f64 = 0.3;
+const OCCLUDED_MIN_INNER_CELLS: usize = 2;
+const OCCLUDED_MIN_INNER_ZNCC: f64 = 0.4;
+
+/// The match of an aligned print with a plain occluder left out (see
+/// [`PrintAligner::occluded_score`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct OccludedScore {
+    pub score: f64,
+    pub share: f64,
+    pub inner_score: f64,
+    pub inner_cells: usize,
+}
+
+impl OccludedScore {
+    pub fn passes(&self) -> bool {
+        self.score >= OCCLUDED_MIN_ZNCC
+            && self.share >= OCCLUDED_MIN_SHARE
+            && self.inner_cells >= OCCLUDED_MIN_INNER_CELLS
+            && self.inner_score >= OCCLUDED_MIN_INNER_ZNCC
+    }
+}
+
+/// Which samples of a `width`-wide grid a plain occluder hides: where the
+/// frame `frame` spans under [`FLAT_RANGE`] grey levels over the sample
+/// and its neighbours [`FLAT_REACH`] samples away, and either under
+/// [`FLAT_SHARE`] of what the print `print` spans there under the light
+/// `(gain, bias)`, or off the print's brightness there by more than
+/// [`LEVEL_MISMATCH`] of the print's spread (a flat print area under a
+/// box of another colour); then grown by [`FLAT_REACH`] samples over the
+/// occluder's own edge. NaN samples are not hidden: they are not seen at
+/// all.
+pub(crate) fn hidden_by_flat(frame: &[f64], print: &[f64], width: usize, light: (f64, f64)) -> Vec<bool> {
+    let height = frame.len() / width.max(1);
+    let r = FLAT_REACH as isize;
+    let cross = [(0, 0), (-r, 0), (r, 0), (0, -r), (0, r)];
+    let at = |i: isize, j: isize| -> Option<usize> {
+        (i >= 0 && j >= 0 && i < width as isize && j < height as isize).then(|| j as usize * width + i as usize)
+    };
+    let span = |v: &[f64], i: isize, j: isize| -> f64 {
+        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        for (di, dj) in cross {
+            if let Some(u) = at(i + di, j + dj).map(|k| v[k]).filter(|u| u.is_finite()) {
+                lo = lo.min(u);
+                hi = hi.max(u);
+            }
+        }
+        hi - lo
+    };
+    let (gain, bias) = if light.0.is_finite() && light.0 > 0.0 && light.1.is_finite() {
+        light
+    } else {
+        return vec![false; frame.len()];
+    };
+    let n = print.len().max(1) as f64;
+    let mean = print.iter().sum::<f64>() / n;
+    let spread = (print.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / n).sqrt();
+    let core: Vec<bool> = (0..frame.len())
+        .map(|k| {
+            if !frame[k].is_finite() {
+                return false;
+            }
+            let (i, j) = ((k % width) as isize, (k / width) as isize);
+            let seen = span(frame, i, j);
+            seen < FLAT_RANGE
+                && (seen < FLAT_SHARE * gain * span(print, i, j)
+                    || (frame[k] - (gain * print[k] + bias)).abs() > LEVEL_MISMATCH * gain * spread)
+        })
+        .collect();
+    (0..frame.len())
+        .map(|k| {
+            let (i, j) = ((k % width) as isize, (k / width) as isize);
+            frame[k].is_finite() && cross.iter().any(|(di, dj)| at(i + di, j + dj).is_some_and(|m| core[m]))
+        })
+        .collect()
+}
+
+/// See [`hidden_by_flat`].
+const LEVEL_MISMATCH: f64 = 0.5;
+
+impl PrintAligner {
+    /// The final match with a plain occluder left out: the template's
+    /// pixels the frame shows flat where the print is not
+    /// ([`hidden_by_flat`]) are not compared, the print is cut into the
+    /// finer [`OCCLUDED_CELLS`], a cell mostly hidden, outside the frame
+    /// or clipped is skipped (no evidence either way), and the others are
+    /// scored by ZNCC over their seen pixels (a cell flat in the print or
+    /// in the frame is skipped too). The cells off the outer ring are
+    /// counted apart. Nothing is selected by how well it matches: only by
+    /// what the frame shows flat.
+    fn occluded_score(&self, samples: &[f64], template: &TemplateLevel, light: (f64, f64)) -> OccludedScore {
+        let (lo, hi) = (self.config.dark_clip as f64, self.config.bright_clip as f64);
+        let tw = template.width;
+        let th = template.all_q.len() / tw.max(1);
+        let hidden = hidden_by_flat(samples, &template.all_t, tw, light);
+        let (cx, cy) = OCCLUDED_CELLS;
+        let mut cells: Vec<(usize, Vec<(f64, f64)>)> = vec![(0, Vec::new()); cx * cy];
+        for (k, (t, &v)) in template.all_t.iter().zip(samples).enumerate() {
+            let (i, j) = (k % tw, k / tw);
+            let cell = (j * cy / th.max(1)).min(cy - 1) * cx + (i * cx / tw).min(cx - 1);
+            cells[cell].0 += 1;
+            if v > lo && v < hi && !hidden[k] {
+                cells[cell].1.push((*t, v));
+            }
+        }
+        let total = template.all_q.len() as f64;
+        let (mut scores, mut inner) = (Vec::new(), Vec::new());
+        let mut scored_pixels = 0usize;
+        for (c, (size, pairs)) in cells.iter().enumerate() {
+            let n = pairs.len() as f64;
+            if pairs.len() < 16 || n < OCCLUDED_MIN_CELL_SEEN * *size as f64 {
+                continue;
+            }
+            let Some(z) = pair_zncc(pairs) else { continue };
+            scores.push(z);
+            scored_pixels += pairs.len();
+            let (i, j) = (c % cx, c / cx);
+            if i > 0 && j > 0 && i + 1 < cx && j + 1 < cy {
+                inner.push(z);
+            }
+        }
+        OccludedScore {
+            score: if scores.len() < 8 { 0.0 } else { median(&mut scores) },
+            share: scored_pixels as f64 / total,
+            inner_cells: inner.len(),
+            inner_score: median(&mut inner),
+        }
+    }
+}
+
+/// ZNCC of (print, frame) pairs; `None` where the print or the frame is
+/// flat (the thresholds of [`PrintAligner::final_score`]).
+fn pair_zncc(pairs: &[(f64, f64)]) -> Option<f64> {
+    let n = pairs.len() as f64;
+    let (mt, mi) = pairs.iter().fold((0.0, 0.0), |(a, b), (t, i)| (a + t, b + i));
+    let (mt, mi) = (mt / n, mi / n);
+    let (mut stt, mut sii, mut sti) = (0.0, 0.0, 0.0);
+    for (t, i) in pairs {
+        stt += (t - mt) * (t - mt);
+        sii += (i - mi) * (i - mi);
+        sti += (t - mt) * (i - mi);
+    }
+    (stt >= n * 16.0 && sii >= n * 4.0).then(|| sti / (stt * sii).sqrt())
 }
 
 #[cfg(test)]
@@ -1296,7 +1629,8 @@ mod tests {
         let tracked = aligner.track(&frame, &first).unwrap();
         let fresh = aligner.align(&frame, &first.corners).unwrap();
         assert_eq!(tracked.blur_variant, fresh.blur_variant);
-        assert!(max_error(&tracked.corners, &fresh.corners) < 0.05);
+        let apart = max_error(&tracked.corners, &fresh.corners);
+        assert!(apart < 0.1, "tracked and fresh {apart:.3} px apart");
         assert!(
             max_error(&tracked.corners, &truth) < 1.0,
             "{:.2} px",
@@ -1390,6 +1724,91 @@ mod tests {
         let e = max_error(&a.corners, &truth);
         assert!(e < 0.5, "{e:.3} px");
         assert!(a.score > 0.8, "the seen cells match: {}", a.score);
+    }
+
+    /// A dark plain box (the occlusion world's) over the print's right
+    /// part and its top-right corner, `share` of the print's width.
+    fn boxed(img: &mut RgbImage, truth: &Corners, share: f64) {
+        let (x0, x1) = (truth[0].x, truth[1].x);
+        let left = x1 - share * (x1 - x0);
+        for y in (truth[0].y - 12.0) as u32..(truth[0].y + 0.85 * (truth[3].y - truth[0].y)) as u32 {
+            for x in left as u32..(x1 + 50.0) as u32 {
+                img.put(x, y, [80, 62, 47]);
+            }
+        }
+    }
+
+    #[test]
+    fn a_dark_box_over_half_the_print_and_a_corner_is_seen_through() {
+        let p = print();
+        let t = crate::perception::verify::PrintTemplate::load(
+            &crate::perception::verify::default_template_path(),
+            crate::perception::verify::VerifyConfig::default(),
+        )
+        .unwrap();
+        for (k, share) in [0.35, 0.45, 0.5].into_iter().enumerate() {
+            let truth = quad(320.0, 240.0, 100.0, 1.5);
+            let mut img = wall([225, 200, 195]);
+            warp_onto(&mut img, &p, &truth, 4, 1.0);
+            boxed(&mut img, &truth, share);
+            // Tracked: from the last frame's corners, 2 px off.
+            let start = perturbed(&truth, 2.0, 20 + k as u64);
+            let a = align_on(&img, &start).unwrap_or_else(|e| panic!("box over {share}: {e}"));
+            let e = max_error(&a.corners, &truth);
+            assert!(e < 1.0, "box over {share}: {e:.2} px");
+            // The servo's check of aligned corners confirms it, the right
+            // way up only.
+            let raw = crate::perception::preprocess::RawImage::rgb8(640, 480, &img.data);
+            let (v, inside) = t.check_occluded(&raw, &a.corners);
+            assert!(v.passes() && inside >= 0.5, "box over {share}: {v:?} inside {inside}");
+            let turned = [1, 2, 3, 0].map(|i| a.corners[i]);
+            assert!(!t.check_occluded(&raw, &turned).0.passes());
+            // The same box on the wall without the print: nothing to see.
+            let mut empty = wall([225, 200, 195]);
+            boxed(&mut empty, &truth, share);
+            assert!(align_on(&empty, &start).is_err(), "box over {share} without the print");
+            let raw = crate::perception::preprocess::RawImage::rgb8(640, 480, &empty.data);
+            assert!(!t.check_occluded(&raw, &truth).0.passes());
+            // A blank card of the print's size under the box: its outline
+            // is not the print.
+            let mut card = wall([225, 200, 195]);
+            let white = RgbImage {
+                width: p.width,
+                height: p.height,
+                data: vec![245; p.data.len()],
+            };
+            warp_onto(&mut card, &white, &truth, 4, 1.0);
+            boxed(&mut card, &truth, share);
+            assert!(align_on(&card, &start).is_err(), "a card under a box over {share}");
+            let raw = crate::perception::preprocess::RawImage::rgb8(640, 480, &card.data);
+            assert!(!t.check_occluded(&raw, &truth).0.passes());
+        }
+    }
+
+    #[test]
+    fn keeping_the_shape_fits_only_a_move_a_turn_and_a_scale() {
+        let truth = quad(320.0, 240.0, 100.0, 1.5);
+        let mut img = wall([225, 200, 195]);
+        warp_onto(&mut img, &print(), &truth, 4, 1.0);
+        boxed(&mut img, &truth, 0.5);
+        // The last frame's print: 2 px to the left, 1.5 px down, 1 % smaller.
+        let c = truth.iter().fold(nalgebra::Vector2::zeros(), |s, p| s + p.coords) / 4.0;
+        let prior = truth.map(|p| Point2::from(c + (p.coords - c) * 0.99 + nalgebra::Vector2::new(-2.0, 1.5)));
+        let g = gray(&img);
+        let view = GrayView {
+            width: 640,
+            height: 480,
+            data: &g,
+        };
+        let a = aligner()
+            .align_keeping_shape(&GrayPyramid::new(view, 4), &prior)
+            .unwrap();
+        let e = max_error(&a.corners, &truth);
+        assert!(e < 0.5, "{e:.2} px");
+        // The prior's shape: a similarity of it (up to the perspective the
+        // similarity in the print's own coordinates goes through).
+        let misfit = crate::ibvs::predict::similarity_misfit(&prior, &a.corners, &[0, 1, 2, 3]);
+        assert!(misfit < 0.1, "shape changed by {misfit:.3} px");
     }
 
     #[test]

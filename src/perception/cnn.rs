@@ -466,7 +466,21 @@ impl CnnDetector {
         let pyramid = GrayPyramid::window(view, origin, PYRAMID_LEVELS).ok_or(CnnError::Preprocess(
             PreprocessError::OpenCv(format!("tracking window at {origin:?} is off the pyramid's grid")),
         ))?;
-        let result = aligner.track(&pyramid, last);
+        let mut result = aligner.track(&pyramid, last);
+        // When only the occluded score accepts the print (a plain occluder
+        // over much of it), the print's shape is kept from the last frame,
+        // only its move, turn and scale fitted, if that aligns: with half of the print hidden its perspective is
+        // barely pinned (1.5-3 px off in the occlusion world), while at 30
+        // Hz the shape changes by a fraction of a pixel. (Kept whenever a
+        // sixth of the print was hidden, it lost the perspective change of
+        // the approach: 3.4 px at t = 3 s; tried also when the full
+        // alignment failed, it scaled a print in the background bag 7 %
+        // too large, 4.6 px off, and passed.)
+        if matches!(&result, Ok(a) if a.occluded) {
+            if let Ok(kept) = aligner.align_keeping_shape(&pyramid, prior) {
+                result = Ok(kept);
+            }
+        }
         self.times.align_ms = t.elapsed().as_secs_f64() * 1000.0;
         let tracked = result.ok().filter(|a| {
             check(&aligned_detection(a), raw.width, raw.height, &self.config.sanity).is_ok()
