@@ -281,6 +281,15 @@ fn timing_or_safe(params: &ServoParams) -> NodeTiming {
     })
 }
 
+/// How often the node sets TCP_NODELAY on the connections opened since.
+const NODELAY_PERIOD: Duration = Duration::from_millis(500);
+
+fn set_nodelay() {
+    if let Err(e) = crate::ros::nodelay::set_on_open_sockets() {
+        rosrust::ros_warn_throttle!(60.0, "cannot set TCP_NODELAY on the node's sockets: {e}");
+    }
+}
+
 /// Runs the node until SIGINT/SIGTERM or the master shuts it down.
 pub fn main() -> i32 {
     if let Err(e) = rosrust::try_init_with_options("ibvs_node", false) {
@@ -311,8 +320,15 @@ pub fn main() -> i32 {
         }
     };
     let period = shell.timing().watchdog_period;
+    let mut nodelay_at = Instant::now();
+    set_nodelay();
     while rosrust::is_ok() && !stop.load(Ordering::SeqCst) {
         std::thread::sleep(period);
+        // Subscribers that connected since (see `crate::ros::nodelay`).
+        if nodelay_at.elapsed() >= NODELAY_PERIOD {
+            nodelay_at = Instant::now();
+            set_nodelay();
+        }
         let now = rosrust::now();
         let outputs = FrameOutputs {
             pubs: &pubs,

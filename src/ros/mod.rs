@@ -8,6 +8,7 @@
 
 pub mod bag;
 pub mod ibvs_node;
+pub mod nodelay;
 pub mod plant_node;
 pub mod shell;
 
