@@ -475,6 +475,13 @@ fn bilinear<T: Copy + Into<f64>>(data: &[T], w: usize, h: usize, x: f64, y: f64)
     top + (bottom - top) * fy
 }
 
+/// The map from level-0 pixel positions to level `level`'s (see
+/// [`to_level`]).
+fn level_scale(level: usize) -> Matrix3<f64> {
+    let (inv_s, off) = (1.0 / (1usize << level) as f64, to_level(0.0, level));
+    Matrix3::new(inv_s, 0.0, off, 0.0, inv_s, off, 0.0, 0.0, 1.0)
+}
+
 /// Level-0 pixel position of a level-`l` position: a 2x2 box puts level
 /// `l`'s pixel `i` at the centre of level 0's pixels `2^l i .. 2^l (i+1)`.
 fn to_level(x0: f64, level: usize) -> f64 {
@@ -530,6 +537,20 @@ fn lower_scale(abs_residuals: &mut [f64]) -> f64 {
     }
     let k = abs_residuals.len() * 3 / 10;
     *abs_residuals.select_nth_unstable_by(k, |a, b| a.total_cmp(b)).1 / 0.385
+}
+
+/// [`lower_scale`] of the seen pixels' residuals `(value - bias) / gain -
+/// print` under one light, computed in `buf`.
+fn scale_under(values: &[f64], print: &[f64], (gain, bias): (f64, f64), buf: &mut Vec<f64>) -> f64 {
+    buf.clear();
+    buf.extend(
+        values
+            .iter()
+            .zip(print)
+            .filter(|(v, _)| v.is_finite())
+            .map(|(v, t)| ((v - bias) / gain - t).abs()),
+    );
+    lower_scale(buf)
 }
 
 /// Median of a slice (reorders it); 0 for an empty one.
@@ -807,22 +828,32 @@ impl PrintAligner {
         let Ok(h) = crate::ibvs::depth::homography_from_points(&self.print_corners(), start) else {
             return f64::NAN;
         };
-        let cfg = &self.config;
         let across = ((start[1] - start[0]).norm() + (start[2] - start[3]).norm()) / 2.0;
-        let mut level = 0;
-        while level + 1 < frame.levels() && across / (1usize << level) as f64 > cfg.max_template_width as f64 * 1.25 {
-            level += 1;
-        }
-        if level + 1 < frame.levels() && across / (2usize << level) as f64 >= COARSE_MIN_WIDTH {
-            level += 1;
-        }
-        let (inv_s, off) = (1.0 / (1usize << level) as f64, to_level(0.0, level));
-        let scale = Matrix3::new(inv_s, 0.0, off, 0.0, inv_s, off, 0.0, 0.0, 1.0);
+        let level = self.schedule(frame, across)[0];
+        let scale = level_scale(level);
         let k = self.nearest_level(across / (1usize << level) as f64);
         let values = frame.sample_warped(level, &(scale * h), &self.levels[k].q);
         self.blur_probes[k]
             .first()
             .map_or(f64::NAN, |sharp| zncc_where_seen(sharp, &values))
+    }
+
+    /// The pyramid levels an alignment of a print `across` px wide runs
+    /// on, coarsest first: the finest level where the print fits the
+    /// largest template (with a little slack), and one coarser level first
+    /// when the print is still wide enough there.
+    fn schedule(&self, frame: &GrayPyramid<'_>, across: f64) -> Vec<usize> {
+        let mut fine = 0;
+        while fine + 1 < frame.levels()
+            && across / (1usize << fine) as f64 > self.config.max_template_width as f64 * 1.25
+        {
+            fine += 1;
+        }
+        if fine + 1 < frame.levels() && across / (2usize << fine) as f64 >= COARSE_MIN_WIDTH {
+            vec![fine + 1, fine]
+        } else {
+            vec![fine]
+        }
     }
 
     /// A print aligned on one level starts with the blur the last frame
@@ -857,25 +888,14 @@ impl PrintAligner {
             return Err(AlignError::TooSmall(across));
         }
         let max_shift = cfg.max_shift_share * across + cfg.max_shift_px;
-        // The finest pyramid level where the print fits the largest
-        // template (with a little slack), and one coarser level first when
-        // the print is still wide enough there.
-        let mut fine = 0;
-        while fine + 1 < frame.levels() && across / (1usize << fine) as f64 > cfg.max_template_width as f64 * 1.25 {
-            fine += 1;
-        }
-        let mut schedule = vec![fine];
-        if fine + 1 < frame.levels() && across / (2usize << fine) as f64 >= COARSE_MIN_WIDTH {
-            schedule.insert(0, fine + 1);
-        }
+        let schedule = self.schedule(frame, across);
         let mut iterations = 0;
         let mut final_variant = 0;
         // The frame's light (gain, bias) over the print, carried from
         // iteration to iteration and level to level.
         let mut light = (f64::NAN, f64::NAN);
         for (n, &level) in schedule.iter().enumerate() {
-            let (inv_s, off) = (1.0 / (1usize << level) as f64, to_level(0.0, level));
-            let scale = Matrix3::new(inv_s, 0.0, off, 0.0, inv_s, off, 0.0, 0.0, 1.0);
+            let scale = level_scale(level);
             let k = self.nearest_level(across / (1usize << level) as f64);
             // The blur is judged only where the print already sits (a
             // blurred print correlates better with a misplaced start than
@@ -1001,8 +1021,7 @@ impl PrintAligner {
         level: usize,
     ) -> (usize, Vec<f64>) {
         let template = &self.levels[k];
-        let (inv_s, off) = (1.0 / (1usize << level) as f64, to_level(0.0, level));
-        let scale = Matrix3::new(inv_s, 0.0, off, 0.0, inv_s, off, 0.0, 0.0, 1.0);
+        let scale = level_scale(level);
         let values = frame.sample_warped(level, &(scale * h), &template.all_q);
         let seen = crate::perception::verify::sharpness(&values, template.width);
         let mut nearest = (0, f64::INFINITY);
@@ -1146,6 +1165,8 @@ impl PrintAligner {
         // inliers' scale. A plain fit under an occluder that dark and that
         // large collapses.
         let plain = |sums: &LightSums| sums.solve();
+        // One buffer for every residual scale of this iteration.
+        let mut scratch: Vec<f64> = Vec::with_capacity(n);
         let (mut gain, mut bias) = if light.0.is_finite() && light.0 > 0.0 {
             *light
         } else {
@@ -1160,11 +1181,7 @@ impl PrintAligner {
                 if !(g.is_finite() && g > 0.02) {
                     continue;
                 }
-                let mut r: Vec<f64> = (0..n)
-                    .filter(|k| values[*k].is_finite())
-                    .map(|k| ((values[k] - b) / g - template.t[k]).abs())
-                    .collect();
-                let cost = lower_scale(&mut r);
+                let cost = scale_under(&values, &template.t, (g, b), &mut scratch);
                 if cost < best.0 {
                     best = (cost, (g, b));
                 }
@@ -1176,11 +1193,7 @@ impl PrintAligner {
             if !(gain.is_finite() && gain > 0.0) {
                 break;
             }
-            let mut r: Vec<f64> = (0..n)
-                .filter(|k| values[*k].is_finite())
-                .map(|k| ((values[k] - bias) / gain - template.t[k]).abs())
-                .collect();
-            let scale = lower_scale(&mut r).max(2.0);
+            let scale = scale_under(&values, &template.t, (gain, bias), &mut scratch).max(2.0);
             light_scale = scale;
             let mut sums = LightSums::default();
             for k in (0..n).filter(|k| values[*k].is_finite()) {
@@ -1227,12 +1240,10 @@ impl PrintAligner {
             let (g, b) = light_of(k);
             (values[k] - b) / g - template.t[k]
         };
-        let mut residuals: Vec<f64> = (0..n)
-            .filter(|k| values[*k].is_finite())
-            .map(|k| residual(k).abs())
-            .collect();
-        let mean_abs = residuals.iter().sum::<f64>() / residuals.len().max(1) as f64;
-        *sigma = lower_scale(&mut residuals).max(2.0);
+        scratch.clear();
+        scratch.extend((0..n).filter(|k| values[*k].is_finite()).map(|k| residual(k).abs()));
+        let mean_abs = scratch.iter().sum::<f64>() / scratch.len().max(1) as f64;
+        *sigma = lower_scale(&mut scratch).max(2.0);
         let mut hess = SMatrix::<f64, 8, 8>::zeros();
         let mut grad = SVector::<f64, 8>::zeros();
         for k in 0..n {
