@@ -41,6 +41,10 @@ pub struct BenchArgs {
     /// again on four windows of a frame whose print did not align).
     #[arg(long)]
     pub without_second_look: bool,
+    /// Also list this many of the slowest frames of each run, with their
+    /// stage times and outcome (what makes the p99).
+    #[arg(long, default_value_t = 0)]
+    pub slowest: usize,
 }
 
 fn quantile(v: &mut [f64], q: f64) -> f64 {
@@ -59,10 +63,11 @@ pub fn main(args: &BenchArgs, stdout: &mut dyn Write) -> Result<(), String> {
         args.model.clone()
     };
     let config = DatasetConfig::default();
-    let frames: Vec<_> = (0..args.frames.max(1) as u64)
-        .map(|i| generate_sample(&config, 424242, i).map(|s| s.image))
+    let samples: Vec<_> = (0..args.frames.max(1) as u64)
+        .map(|i| generate_sample(&config, 424242, i))
         .collect::<Result<_, _>>()
         .map_err(|e| e.to_string())?;
+    let frames: Vec<_> = samples.iter().map(|s| &s.image).collect();
     let w = |e: std::io::Error| e.to_string();
     writeln!(
         stdout,
@@ -111,16 +116,25 @@ pub fn main(args: &BenchArgs, stdout: &mut dyn Write) -> Result<(), String> {
             "total",
         ];
         let mut stages: Vec<Vec<f64>> = vec![Vec::new(); names.len()];
+        // (total, infer, align, frame, outcome) of every timed frame.
+        let mut outcomes: Vec<(f64, f64, f64, usize, String)> = Vec::new();
         for (i, img) in frames.iter().cycle().take(frames.len() + args.warmup).enumerate() {
             let raw = RawImage::rgb8(img.width, img.height, &img.data);
             let t = std::time::Instant::now();
             det.times = Default::default();
-            let _ = det.detect_raw(&raw);
+            let result = det.detect_raw(&raw);
             let total = t.elapsed().as_secs_f64() * 1000.0;
             if i < args.warmup {
                 continue;
             }
             let s = det.times;
+            if args.slowest > 0 {
+                let outcome = match &result {
+                    Ok(d) => d.source.to_string(),
+                    Err(e) => format!("rejected: {e}"),
+                };
+                outcomes.push((total, s.infer_ms, s.align_ms, (i - args.warmup) % frames.len(), outcome));
+            }
             let v = [
                 s.preprocess.convert_ms,
                 s.preprocess.resize_ms,
@@ -162,6 +176,17 @@ pub fn main(args: &BenchArgs, stdout: &mut dyn Write) -> Result<(), String> {
                 totals.push((name.clone(), med));
             }
         }
+        outcomes.sort_by(|a, b| b.0.total_cmp(&a.0));
+        for (total, infer, align, frame, outcome) in outcomes.iter().take(args.slowest) {
+            let truth = &samples[*frame];
+            let seen = truth.visible.iter().filter(|v| **v).count();
+            writeln!(
+                stdout,
+                "slowest, {name}: frame {frame} ({}, {seen} of 4 corners in view): total {total:.2}, infer {infer:.2}, align {align:.2} ms: {outcome}",
+                truth.world.as_str()
+            )
+            .map_err(w)?;
+        }
     }
     if let Some((base_name, base)) = totals.first().cloned() {
         for (name, t) in totals.iter().skip(1) {
@@ -174,4 +199,48 @@ pub fn main(args: &BenchArgs, stdout: &mut dyn Write) -> Result<(), String> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn lists_the_slowest_frames_slowest_first_with_their_outcome_and_truth() {
+        let args = BenchArgs {
+            model: Vec::new(),
+            frames: 4,
+            threads: 1,
+            warmup: 0,
+            without_completion: false,
+            without_alignment: false,
+            without_second_look: false,
+            slowest: 3,
+        };
+        let mut out = Vec::new();
+        main(&args, &mut out).unwrap();
+        let text = String::from_utf8(out).unwrap();
+        let slowest: Vec<&str> = text.lines().filter(|l| l.starts_with("slowest, ")).collect();
+        assert_eq!(slowest.len(), 3, "{text}");
+        let totals: Vec<f64> = slowest
+            .iter()
+            .map(|l| {
+                let after = l.split("total ").nth(1).unwrap();
+                after.split(',').next().unwrap().parse().unwrap()
+            })
+            .collect();
+        assert!(totals.windows(2).all(|w| w[0] >= w[1]), "{totals:?}");
+        for line in &slowest {
+            assert!(line.contains(" of 4 corners in view): total "), "{line}");
+            let outcome = line.rsplit(" ms: ").next().unwrap();
+            assert!(
+                outcome.starts_with("aligned") || outcome.starts_with("edges") || outcome.starts_with("rejected"),
+                "{line}"
+            );
+        }
+        // Without the option, no such lines.
+        let mut out = Vec::new();
+        main(&BenchArgs { slowest: 0, ..args }, &mut out).unwrap();
+        assert!(!String::from_utf8(out).unwrap().contains("slowest, "));
+    }
 }

@@ -1,0 +1,91 @@
+//! The tracked alignment (what ibvs_node runs on nearly every frame in
+//! flight): the print aligned from the last frame's alignment on the next
+//! frame, the camera 1 cm and 0.3 degrees of yaw further, in the ideal and
+//! occlusion worlds, at the paper's start (print about 60 px wide) and goal
+//! (about 200 px). Prints the median and best of 200 runs per case, ms.
+//!
+//! `cargo bench --bench track`
+
+use std::f64::consts::FRAC_PI_2;
+use std::hint::black_box;
+use std::time::Instant;
+
+use deep_ibvs::ibvs::camera::{CameraMount, PinholeCamera};
+use deep_ibvs::image::RgbImage;
+use deep_ibvs::perception::align::{AlignConfig, GrayPyramid, PrintAligner};
+use deep_ibvs::perception::refine::GrayView;
+use deep_ibvs::plant::{render, QuadState, World, WorldKind};
+use nalgebra::{Isometry3, Point2, Translation3, Vector3};
+
+fn camera_pose(position: Vector3<f64>, yaw: f64) -> Isometry3<f64> {
+    let s = QuadState::hovering_at(position, yaw);
+    Isometry3::from_parts(Translation3::from(s.position), s.attitude) * CameraMount::default().body_from_camera()
+}
+
+fn gray(img: &RgbImage) -> Vec<u8> {
+    img.data
+        .chunks_exact(3)
+        .map(|p| (0.299 * p[0] as f64 + 0.587 * p[1] as f64 + 0.114 * p[2] as f64).round() as u8)
+        .collect()
+}
+
+fn view(g: &[u8]) -> GrayView<'_> {
+    GrayView {
+        width: 640,
+        height: 480,
+        data: g,
+    }
+}
+
+fn main() {
+    let camera = PinholeCamera::paper();
+    let aligner = PrintAligner::load(std::path::Path::new("models/target_print.png"), AlignConfig::default())
+        .unwrap_or_else(|e| panic!("{e}"));
+    println!("tracked alignment of one 640x480 frame, median (best) of 200 runs, ms:");
+    for kind in [WorldKind::Ideal, WorldKind::Occlusion] {
+        let world = World::new(kind);
+        for (name, at) in [
+            ("start", Vector3::new(-1.0, -2.5, 1.5)),
+            ("goal", Vector3::new(0.0, -0.8, 1.0)),
+        ] {
+            let before = camera_pose(at, FRAC_PI_2);
+            let after = camera_pose(at + Vector3::new(0.01, 0.0, 0.0), FRAC_PI_2 + 0.3f64.to_radians());
+            let mut frames = [
+                RgbImage::new(camera.width, camera.height),
+                RgbImage::new(camera.width, camera.height),
+            ];
+            // The occluder's swing puts its edge over the print at t = 2 s.
+            let time = 2.0;
+            render(&world, &camera, &before, time, &mut frames[0]).unwrap_or_else(|e| panic!("{e}"));
+            render(&world, &camera, &after, time, &mut frames[1]).unwrap_or_else(|e| panic!("{e}"));
+            let truth = world
+                .target_corners_in_camera(&before)
+                .map(|p| camera.project(&p).unwrap_or(Point2::new(f64::NAN, f64::NAN)));
+            let grays = [gray(&frames[0]), gray(&frames[1])];
+            let Ok(last) = aligner.align(&GrayPyramid::new(view(&grays[0]), 4), &truth) else {
+                println!("{kind}_{name}: the first frame does not align; skipped");
+                continue;
+            };
+            let pyramid = GrayPyramid::new(view(&grays[1]), 4);
+            let mut times: Vec<f64> = (0..200)
+                .map(|_| {
+                    let t = Instant::now();
+                    black_box(aligner.track(black_box(&pyramid), &last).is_ok());
+                    t.elapsed().as_secs_f64() * 1e3
+                })
+                .collect();
+            times.sort_by(f64::total_cmp);
+            let result = aligner.track(&pyramid, &last);
+            println!(
+                "{:<16} {:>6.3} ({:.3})  {}",
+                format!("{kind}_{name}"),
+                times[100],
+                times[0],
+                match result {
+                    Ok(a) => format!("{} iterations", a.iterations),
+                    Err(e) => format!("fails: {e}"),
+                }
+            );
+        }
+    }
+}
