@@ -137,6 +137,13 @@ const BLURRED_MIN_INTERIOR: f64 = 0.6;
 /// ... and this lead of its score over the best turn.
 const BLURRED_MIN_LEAD: f64 = 0.35;
 
+/// A blurred print judged on its inside alone needs at least this inside
+/// score ...
+const BLURRED_INSIDE_ONLY_MIN: f64 = 0.85;
+
+/// ... and this lead over the inside score of every turn.
+const BLURRED_INSIDE_ONLY_LEAD: f64 = 0.5;
+
 /// How sharp a grid of samples is, whatever its gain: the mean absolute
 /// difference of neighbouring samples over their standard deviation (both
 /// over the finite samples). Blur lowers it; brightness and contrast do
@@ -709,10 +716,35 @@ impl PrintTemplate {
             && interior >= BLURRED_MIN_INTERIOR.max(min_interior)
             && blurred.score >= blurred.turned + BLURRED_MIN_LEAD
         {
-            (blurred, interior)
-        } else {
-            (sharp, sharp_interior)
+            return (blurred, interior);
         }
+        // A small print blurred by about its border's width: the border
+        // runs into the wall, which the blurred print cannot know (it is
+        // blurred on its own), so the outer cells mismatch and the plain
+        // score stays under its bar (0.16-0.49 on the held-out renders'
+        // 45-px prints, whose insides score 0.92-0.94 against the turns'
+        // 0.09-0.15). Judged on the inside alone then, by a wide margin
+        // over the inside of every turn.
+        if interior >= BLURRED_INSIDE_ONLY_MIN.max(min_interior) {
+            let turned = (1..4)
+                .map(|k| {
+                    let turn = [0, 1, 2, 3].map(|i| corners[(i + k) % 4]);
+                    self.sample(raw, &turn, &[0.25, 0.75])
+                        .map_or(f64::NEG_INFINITY, |(h, frame)| {
+                            self.cell_score_against(print, &h, &frame, 1)
+                        })
+                })
+                .fold(f64::NEG_INFINITY, f64::max);
+            if interior >= turned + BLURRED_INSIDE_ONLY_LEAD {
+                let verdict = Verdict {
+                    score: interior,
+                    turned,
+                    min_score: self.config.min_score,
+                };
+                return (verdict, interior);
+            }
+        }
+        (sharp, sharp_interior)
     }
 
     fn verdict(&self, raw: &RawImage<'_>, corners: &Corners, score: f64) -> Verdict {
@@ -961,6 +993,88 @@ mod tests {
         assert!(!t.check_exact_and_interior(&raw, &turned, 0.25).0.passes());
         let elsewhere = corners.map(|p| p + nalgebra::Vector2::new(-200.0, 150.0));
         assert!(!t.check_exact_and_interior(&raw, &elsewhere, 0.25).0.passes());
+    }
+
+    #[test]
+    fn a_small_print_blurred_past_its_border_is_judged_on_its_inside() {
+        use crate::dataset::{generate_sample, DatasetConfig};
+        use crate::plant::WorldKind;
+        // Held-out renders of the markers world (`deep_ibvs dataset --seed
+        // 913 --worlds markers`, frames 20 and 40): 45-px prints at about
+        // 3 m, out of focus, that the servo rejected where the alignment put
+        // them (0.1-0.6 px from the truth) before this rule.
+        let config = DatasetConfig {
+            worlds: vec![WorldKind::Markers],
+            ..DatasetConfig::default()
+        };
+        let t = shipped();
+        let aligner = crate::perception::align::PrintAligner::load(
+            &default_template_path(),
+            crate::perception::align::AlignConfig::default(),
+        )
+        .unwrap();
+        for index in [20, 40] {
+            let sample = generate_sample(&config, 913, index).unwrap();
+            let raw = RawImage::rgb8(sample.image.width, sample.image.height, &sample.image.data);
+            let gray: Vec<u8> = sample
+                .image
+                .data
+                .chunks_exact(3)
+                .map(|p| (0.299 * p[0] as f64 + 0.587 * p[1] as f64 + 0.114 * p[2] as f64).round() as u8)
+                .collect();
+            let view = crate::perception::refine::GrayView {
+                width: 640,
+                height: 480,
+                data: &gray,
+            };
+            let aligned = aligner
+                .align(&crate::perception::align::GrayPyramid::new(view, 4), &sample.corners)
+                .unwrap();
+            let corners = aligned.corners;
+            let off = (0..4)
+                .map(|i| (corners[i] - sample.corners[i]).norm())
+                .fold(0.0, f64::max);
+            assert!(off < 1.0, "frame {index}: aligned {off:.2} px from the truth");
+            let (h, samples) = t.sample(&raw, &corners, &[0.25, 0.75]).unwrap();
+            let seen = sharpness(&samples, t.width);
+            let nearest = (0..t.sharpness.len())
+                .min_by(|a, b| {
+                    (t.sharpness[*a] / seen)
+                        .ln()
+                        .abs()
+                        .total_cmp(&(t.sharpness[*b] / seen).ln().abs())
+                })
+                .unwrap();
+            assert!(nearest > 0, "frame {index} reads as blurred");
+            // The case: neither the sharp print nor the print blurred as
+            // much confirms it by the rules before.
+            assert!(!t.check_exact(&raw, &corners).passes(), "frame {index}: sharp");
+            let print = &t.blurred[nearest - 1];
+            let whole = t.verdict_against(print, &raw, &corners, t.cell_score_against(print, &h, &samples, 0));
+            let inside = t.cell_score_against(print, &h, &samples, 1);
+            assert!(
+                !(whole.passes() && inside >= BLURRED_MIN_INTERIOR && whole.score >= whole.turned + BLURRED_MIN_LEAD),
+                "frame {index}: the print blurred as much confirms it already: {whole:?}, inside {inside:.2}"
+            );
+            let (verdict, interior) = t.check_exact_and_interior(&raw, &corners, 0.25);
+            assert!(
+                verdict.passes()
+                    && interior >= BLURRED_INSIDE_ONLY_MIN
+                    && interior >= verdict.turned + BLURRED_INSIDE_ONLY_LEAD,
+                "frame {index}: {verdict:?}, inside {interior}"
+            );
+            // Turned a quarter, or where the print is not: still rejected.
+            let turned = [1, 2, 3, 0].map(|i| corners[i]);
+            assert!(
+                !t.check_exact_and_interior(&raw, &turned, 0.25).0.passes(),
+                "frame {index} turned"
+            );
+            let elsewhere = corners.map(|p| p + nalgebra::Vector2::new(-200.0, -150.0));
+            assert!(
+                !t.check_exact_and_interior(&raw, &elsewhere, 0.25).0.passes(),
+                "frame {index} elsewhere"
+            );
+        }
     }
 
     proptest! {
