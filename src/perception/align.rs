@@ -171,6 +171,16 @@ struct TemplateLevel {
     /// its four neighbours [`FLAT_REACH`] pixels away: what the frame
     /// shows there when the print is seen (see [`FLAT_RANGE`]).
     reach_range: Vec<f64>,
+    /// Each driving pixel's four neighbours [`FLAT_REACH`] template pixels
+    /// away (left, right, up, down; four per pixel), where the flat test
+    /// and the occluder's rim read the frame, and the print's brightness
+    /// there and twice as far out (NaN off the print's inside, where a
+    /// blurred print's outline mixes with the wall).
+    reach_q: Vec<[f64; 2]>,
+    reach_t: Vec<f64>,
+    far_t: Vec<f64>,
+    /// The standard deviation of the print's brightness.
+    spread: f64,
 }
 
 /// Weighted sums of a photometric fit `frame = gain * print + bias`.
@@ -726,6 +736,7 @@ impl PrintAligner {
         let stride = candidates.len().div_ceil(max_pixels).max(1);
         let (mut q, mut tv, mut sd, mut cell) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         let mut reach_range = Vec::new();
+        let (mut reach_q, mut reach_t, mut far_t) = (Vec::new(), Vec::new(), Vec::new());
         let r = FLAT_REACH as isize;
         let at =
             |i: isize, j: isize| t[(j.clamp(0, th as isize - 1) as usize) * tw + i.clamp(0, tw as isize - 1) as usize];
@@ -747,6 +758,25 @@ impl PrintAligner {
                 .iter()
                 .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(*v), b.max(*v)));
             reach_range.push(hi - lo);
+            // The print's inside: where a driving pixel could be.
+            let mm = m as isize;
+            let inside = |i: isize, j: isize| i >= mm && j >= mm && i < tw as isize - mm && j < th as isize - mm;
+            let print_at = |i: isize, j: isize| {
+                if inside(i, j) {
+                    t[j as usize * tw + i as usize]
+                } else {
+                    f64::NAN
+                }
+            };
+            for (di, dj) in [(-r, 0), (r, 0), (0, -r), (0, r)] {
+                let (ni, nj) = (ii + di, jj + dj);
+                reach_q.push([
+                    (ni as f64 + 0.5) / tw as f64 * 2.0 - 1.0,
+                    ((nj as f64 + 0.5) / th as f64 * 2.0 - 1.0) * aspect,
+                ]);
+                reach_t.push(print_at(ni, nj));
+                far_t.push(print_at(ii + 2 * di, jj + 2 * dj));
+            }
             tv.push(t[j * tw + i]);
             sd.push([
                 gx * x,
@@ -759,6 +789,11 @@ impl PrintAligner {
                 -(gx * x * y + gy * y * y),
             ]);
         }
+        let spread = {
+            let n = t.len().max(1) as f64;
+            let (sum, sq) = t.iter().fold((0.0, 0.0), |(a, b), v| (a + v, b + v * v));
+            (sq / n - (sum / n) * (sum / n)).max(0.0).sqrt()
+        };
         let all_q = (0..th)
             .flat_map(|j| (0..tw).map(move |i| (i, j)))
             .map(|(i, j)| q_of(i, j))
@@ -772,6 +807,10 @@ impl PrintAligner {
             sd,
             cell,
             reach_range,
+            reach_q,
+            reach_t,
+            far_t,
+            spread,
         }
     }
 
@@ -1120,21 +1159,21 @@ impl PrintAligner {
                 *v = f64::NAN;
             }
         }
+        // The frame at each driving pixel's four neighbours FLAT_REACH
+        // template pixels away (where `reach_range` measured the print, in
+        // one batch), for the flat test and the rim below.
+        let mut around: Vec<f64> = Vec::new();
         if robust == Robust::Tukey && light.0.is_finite() {
-            let reach = FLAT_REACH as f64;
-            for (k, q) in template.q.iter().enumerate() {
+            around = frame.sample_warped(level, hl, &template.reach_q);
+            for k in 0..n {
                 let v = values[k];
                 if !v.is_finite() {
                     continue;
                 }
-                let Some((x, y)) = project(hl, *q) else { continue };
-                let (mut lo_v, mut hi_v) = (v, v);
-                for (dx, dy) in [(-reach, 0.0), (reach, 0.0), (0.0, -reach), (0.0, reach)] {
-                    if let Some(u) = frame.sample(level, x + dx, y + dy) {
-                        lo_v = lo_v.min(u);
-                        hi_v = hi_v.max(u);
-                    }
-                }
+                let (lo_v, hi_v) = around[4 * k..4 * k + 4]
+                    .iter()
+                    .filter(|u| u.is_finite())
+                    .fold((v, v), |(a, b), u| (a.min(*u), b.max(*u)));
                 let span = hi_v - lo_v;
                 if span < FLAT_RANGE && span < FLAT_SHARE * light.0 * template.reach_range[k] {
                     values[k] = f64::NAN;
@@ -1244,11 +1283,63 @@ impl PrintAligner {
         scratch.extend((0..n).filter(|k| values[*k].is_finite()).map(|k| residual(k).abs()));
         let mean_abs = scratch.iter().sum::<f64>() / scratch.len().max(1) as f64;
         *sigma = lower_scale(&mut scratch).max(2.0);
+        let mut weights: Vec<f64> = (0..n)
+            .map(|k| {
+                let (g, b) = light_of(k);
+                weight_of(k, g, b, *sigma)
+            })
+            .collect();
+        if !around.is_empty() {
+            // The rim of an occluder: its edge covers the pixels along it
+            // partly (and the frame's blur mixes it in), so they show
+            // neither the print nor the occluder, their residuals are a
+            // fraction of the occluder's and stay under Tukey's cut, and
+            // the flat test, which needs the frame flat on both sides,
+            // misses them. On the occlusion world's box edge over the
+            // print's inner border (-30 to -60 grey levels at a scale of
+            // 19) they drew the hidden corner 2 px off. A driving pixel is
+            // left out when, along one of the four directions, the frame
+            // FLAT_REACH and twice that away is the same flat occluder:
+            // flat between the two, off the print at both (beyond Tukey's
+            // cut), and either flat where the print is not or off the
+            // print's brightness by LEVEL_MISMATCH of its spread (the
+            // tests of `hidden_by_flat`). Clipped samples are not an
+            // occluder (the pixels beside a clipped white block are
+            // sound).
+            let cut = 4.685 * *sigma;
+            for (k, w) in weights.iter_mut().enumerate() {
+                if *w <= 0.0 {
+                    continue;
+                }
+                let (g, b) = light_of(k);
+                let off = |u: f64, t: f64| u > lo && u < hi && t.is_finite() && ((u - b) / g - t).abs() >= cut;
+                let rim = (0..4).any(|d| {
+                    let (u, t) = (around[4 * k + d], template.reach_t[4 * k + d]);
+                    let t2 = template.far_t[4 * k + d];
+                    if !off(u, t) || !t2.is_finite() {
+                        return false;
+                    }
+                    let (q, qd) = (template.q[k], template.reach_q[4 * k + d]);
+                    let far = [2.0 * qd[0] - q[0], 2.0 * qd[1] - q[1]];
+                    let Some(u2) = project(hl, far).and_then(|(x, y)| frame.sample(level, x, y)) else {
+                        return false;
+                    };
+                    let span = (u2 - u).abs();
+                    let mismatch = LEVEL_MISMATCH * template.spread;
+                    span < FLAT_RANGE
+                        && off(u2, t2)
+                        && (span < FLAT_SHARE * g * (t2 - t).abs()
+                            || (((u - b) / g - t).abs() > mismatch && ((u2 - b) / g - t2).abs() > mismatch))
+                });
+                if rim {
+                    *w = 0.0;
+                }
+            }
+        }
         let mut hess = SMatrix::<f64, 8, 8>::zeros();
         let mut grad = SVector::<f64, 8>::zeros();
         for k in 0..n {
-            let (g, b) = light_of(k);
-            let w = weight_of(k, g, b, *sigma);
+            let w = weights[k];
             if w <= 0.0 {
                 continue;
             }
@@ -1793,6 +1884,46 @@ mod tests {
             assert!(align_on(&card, &start).is_err(), "a card under a box over {share}");
             let raw = crate::perception::preprocess::RawImage::rgb8(640, 480, &card.data);
             assert!(!t.check_occluded(&raw, &truth).0.passes());
+        }
+    }
+
+    /// The occlusion world's box coming over the print's top-right corner
+    /// (two frames of the closed loop near the goal, rendered as the sim
+    /// renders them): the box's edge runs along the print's inner border,
+    /// and the pixels it covers in part drew the corner 2.3 and 2.1 px off
+    /// before the rim was left out.
+    #[test]
+    fn the_rim_of_a_box_edge_over_the_border_does_not_draw_the_corner() {
+        use crate::ibvs::camera::{CameraMount, PinholeCamera};
+        use crate::plant::world::{World, WorldKind};
+        use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+        let aligner = aligner();
+        let world = World::with_seed(WorldKind::Occlusion, 0);
+        let camera = PinholeCamera::paper();
+        for (t, x, y, z, roll, pitch, yaw) in [
+            (18.5333, 0.000910, -0.800436, 1.000019, 0.001053, 0.000171, 1.571798),
+            (18.6667, 0.000915, -0.800483, 0.999948, 0.008945, 0.002168, 1.574086),
+        ] {
+            let w_t_b = Isometry3::from_parts(
+                Translation3::new(x, y, z),
+                UnitQuaternion::from_euler_angles(roll, pitch, yaw),
+            );
+            let w_t_c = w_t_b * CameraMount::default().body_from_camera();
+            let mut img = RgbImage::new(1, 1);
+            crate::plant::render::render(&world, &camera, &w_t_c, t, &mut img).unwrap();
+            let corners: Vec<_> = world
+                .target_corners_in_camera(&w_t_c)
+                .iter()
+                .map(|p| camera.project(p).unwrap())
+                .collect();
+            let truth = [corners[0], corners[1], corners[2], corners[3]];
+            let g = gray(&img);
+            let pyramid = pyramid_of(&g);
+            // Tracked from a print aligned on this frame from the truth.
+            let first = aligner.align(&pyramid, &truth).unwrap();
+            let a = aligner.track(&pyramid, &first).unwrap();
+            let e = max_error(&a.corners, &truth);
+            assert!(e < 0.5, "t = {t}: {e:.2} px");
         }
     }
 
