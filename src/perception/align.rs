@@ -541,24 +541,30 @@ fn template_widths(config: &AlignConfig) -> Vec<usize> {
 /// 30th percentile (0.385 sigma for Gaussian residuals): unlike the median
 /// absolute deviation it holds with up to about two thirds of the
 /// residuals from an occluder (reorders the slice; 0 for an empty one).
-fn lower_scale(abs_residuals: &mut [f64]) -> f64 {
-    if abs_residuals.is_empty() {
+///
+/// The residuals come as their bit patterns ([`f64::to_bits`]): for
+/// non-negative floats the patterns order as the values do, and a
+/// selection on integers takes a fraction of the time of one by
+/// `total_cmp` (three per iteration of the alignment, over every driving
+/// pixel).
+fn lower_scale(abs_residual_bits: &mut [u64]) -> f64 {
+    if abs_residual_bits.is_empty() {
         return 0.0;
     }
-    let k = abs_residuals.len() * 3 / 10;
-    *abs_residuals.select_nth_unstable_by(k, |a, b| a.total_cmp(b)).1 / 0.385
+    let k = abs_residual_bits.len() * 3 / 10;
+    f64::from_bits(*abs_residual_bits.select_nth_unstable(k).1) / 0.385
 }
 
 /// [`lower_scale`] of the seen pixels' residuals `(value - bias) / gain -
 /// print` under one light, computed in `buf`.
-fn scale_under(values: &[f64], print: &[f64], (gain, bias): (f64, f64), buf: &mut Vec<f64>) -> f64 {
+fn scale_under(values: &[f64], print: &[f64], (gain, bias): (f64, f64), buf: &mut Vec<u64>) -> f64 {
     buf.clear();
     buf.extend(
         values
             .iter()
             .zip(print)
             .filter(|(v, _)| v.is_finite())
-            .map(|(v, t)| ((v - bias) / gain - t).abs()),
+            .map(|(v, t)| ((v - bias) / gain - t).abs().to_bits()),
     );
     lower_scale(buf)
 }
@@ -1205,7 +1211,7 @@ impl PrintAligner {
         // large collapses.
         let plain = |sums: &LightSums| sums.solve();
         // One buffer for every residual scale of this iteration.
-        let mut scratch: Vec<f64> = Vec::with_capacity(n);
+        let mut scratch: Vec<u64> = Vec::with_capacity(n);
         let (mut gain, mut bias) = if light.0.is_finite() && light.0 > 0.0 {
             *light
         } else {
@@ -1280,8 +1286,12 @@ impl PrintAligner {
             (values[k] - b) / g - template.t[k]
         };
         scratch.clear();
-        scratch.extend((0..n).filter(|k| values[*k].is_finite()).map(|k| residual(k).abs()));
-        let mean_abs = scratch.iter().sum::<f64>() / scratch.len().max(1) as f64;
+        scratch.extend(
+            (0..n)
+                .filter(|k| values[*k].is_finite())
+                .map(|k| residual(k).abs().to_bits()),
+        );
+        let mean_abs = scratch.iter().map(|b| f64::from_bits(*b)).sum::<f64>() / scratch.len().max(1) as f64;
         *sigma = lower_scale(&mut scratch).max(2.0);
         let mut weights: Vec<f64> = (0..n)
             .map(|k| {
