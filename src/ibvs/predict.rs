@@ -325,6 +325,36 @@ impl CommandHistory {
     }
 }
 
+/// The best similarity image of `predicted` fitted to `measured` (least
+/// squares over the corners `used`): `w = c z + t` in complex numbers, as
+/// the centres `(predicted, measured)` and `c`. `None` with fewer than two
+/// corners or all of them at one point.
+fn fit_similarity(
+    predicted: &Corners,
+    measured: &Corners,
+    used: &[usize],
+) -> Option<((f64, f64), (f64, f64), (f64, f64))> {
+    if used.len() < 2 {
+        return None;
+    }
+    let n = used.len() as f64;
+    let mean = |c: &Corners| {
+        let (x, y) = used.iter().fold((0.0, 0.0), |(x, y), &i| (x + c[i].x, y + c[i].y));
+        (x / n, y / n)
+    };
+    let (px, py) = mean(predicted);
+    let (mx, my) = mean(measured);
+    let (mut re, mut im, mut norm) = (0.0, 0.0, 0.0);
+    for &i in used {
+        let (zx, zy) = (predicted[i].x - px, predicted[i].y - py);
+        let (wx, wy) = (measured[i].x - mx, measured[i].y - my);
+        re += wx * zx + wy * zy;
+        im += wy * zx - wx * zy;
+        norm += zx * zx + zy * zy;
+    }
+    (norm > 0.0 && re.is_finite() && im.is_finite()).then(|| ((px, py), (mx, my), (re / norm, im / norm)))
+}
+
 /// How far `measured` is from the best similarity image of `predicted`
 /// (least squares over the corners `used`): the largest distance of a used
 /// corner, normalized units. A drone's unmodelled motion moves the four
@@ -334,26 +364,9 @@ pub fn similarity_misfit(predicted: &Corners, measured: &Corners, used: &[usize]
     if used.len() < 3 {
         return 0.0;
     }
-    let n = used.len() as f64;
-    let mean = |c: &Corners| {
-        let (x, y) = used.iter().fold((0.0, 0.0), |(x, y), &i| (x + c[i].x, y + c[i].y));
-        (x / n, y / n)
-    };
-    let (px, py) = mean(predicted);
-    let (mx, my) = mean(measured);
-    // w = c z in complex numbers, z and w centred.
-    let (mut re, mut im, mut norm) = (0.0, 0.0, 0.0);
-    for &i in used {
-        let (zx, zy) = (predicted[i].x - px, predicted[i].y - py);
-        let (wx, wy) = (measured[i].x - mx, measured[i].y - my);
-        re += wx * zx + wy * zy;
-        im += wy * zx - wx * zy;
-        norm += zx * zx + zy * zy;
-    }
-    if norm <= 0.0 {
+    let Some(((px, py), (mx, my), (cr, ci))) = fit_similarity(predicted, measured, used) else {
         return f64::INFINITY;
-    }
-    let (cr, ci) = (re / norm, im / norm);
+    };
     used.iter()
         .map(|&i| {
             let (zx, zy) = (predicted[i].x - px, predicted[i].y - py);
@@ -361,6 +374,21 @@ pub fn similarity_misfit(predicted: &Corners, measured: &Corners, used: &[usize]
             (wx - (cr * zx - ci * zy)).hypot(wy - (cr * zy + ci * zx))
         })
         .fold(0.0, f64::max)
+}
+
+/// `predicted` moved, turned and scaled onto `measured` as well as a
+/// similarity can (least squares over the corners `used`; all four
+/// corners are mapped): what a measurement says when only its position,
+/// turn and size are to be believed, its shape being the prediction's.
+/// `measured` itself when no similarity can be fitted.
+pub fn similarity_onto(predicted: &Corners, measured: &Corners, used: &[usize]) -> Corners {
+    let Some(((px, py), (mx, my), (cr, ci))) = fit_similarity(predicted, measured, used) else {
+        return *measured;
+    };
+    predicted.map(|p| {
+        let (zx, zy) = (p.x - px, p.y - py);
+        Point2::new(mx + cr * zx - ci * zy, my + cr * zy + ci * zx)
+    })
 }
 
 /// Moves the features and their depths along the body twists `pieces`
@@ -519,6 +547,56 @@ mod tests {
         let moved: f64 = pieces.iter().map(|(dt, v)| dt * v[0]).sum();
         assert!((moved - (x(0.3) - x(0.05))).abs() < 1e-12);
         assert!((end[0] - 0.4 * (1.0 - (-1.2f64).exp())).abs() < 1e-12);
+    }
+
+    proptest! {
+        // A similarity's image is fitted exactly; any measurement's fit
+        // has no misfit left against it (its shape is the prediction's),
+        // shares the measurement's centre, and is the closest such image:
+        // no nearby similarity lands nearer the measurement.
+        #[test]
+        fn the_similarity_onto_a_measurement_keeps_the_predicted_shape(
+            pts in proptest::array::uniform8(-0.4..0.4f64),
+            (scale, turn, tx, ty) in (0.7..1.4f64, -0.5..0.5f64, -0.2..0.2f64, -0.2..0.2f64),
+            noise in proptest::array::uniform8(-0.01..0.01f64),
+        ) {
+            let predicted: Corners = [0, 1, 2, 3].map(|i| Point2::new(pts[2 * i], pts[2 * i + 1]));
+            let spread = predicted.iter().map(|p| (p - predicted[0]).norm()).fold(0.0, f64::max);
+            prop_assume!(spread > 0.05);
+            let (c, s) = (scale * turn.cos(), scale * turn.sin());
+            let moved = predicted.map(|p| Point2::new(c * p.x - s * p.y + tx, s * p.x + c * p.y + ty));
+            let all = [0, 1, 2, 3];
+            let fitted = similarity_onto(&predicted, &moved, &all);
+            for i in 0..4 {
+                prop_assert!((fitted[i] - moved[i]).norm() < 1e-12);
+            }
+            let measured: Corners = [0, 1, 2, 3].map(|i| moved[i] + nalgebra::Vector2::new(noise[2 * i], noise[2 * i + 1]));
+            let fitted = similarity_onto(&predicted, &measured, &all);
+            prop_assert!(similarity_misfit(&predicted, &fitted, &all) < 1e-12);
+            let centre = |c: &Corners| c.iter().fold(nalgebra::Vector2::zeros(), |a, p| a + p.coords) / 4.0;
+            prop_assert!((centre(&fitted) - centre(&measured)).norm() < 1e-12);
+            let cost = |c: &Corners| (0..4).map(|i| (c[i] - measured[i]).norm_squared()).sum::<f64>();
+            // Perturbing the fitted similarity (its scale-turn and shift)
+            // only moves it further from the measurement.
+            let (pc, mc) = (centre(&predicted), centre(&fitted));
+            let z = |p: &Point2<f64>| p.coords - pc;
+            prop_assume!(z(&predicted[1]).norm() > 0.01);
+            // The fitted scale-turn, read back from one corner (a
+            // similarity maps every corner by the same one).
+            let (re, im) = {
+                let a = z(&predicted[1]);
+                let b = fitted[1].coords - mc;
+                let n = a.norm_squared();
+                ((b.x * a.x + b.y * a.y) / n, (b.y * a.x - b.x * a.y) / n)
+            };
+            for (dre, dim, dx, dy) in [(1e-3, 0.0, 0.0, 0.0), (-1e-3, 0.0, 0.0, 0.0), (0.0, 1e-3, 0.0, 0.0), (0.0, -1e-3, 0.0, 0.0), (0.0, 0.0, 1e-3, 0.0), (0.0, 0.0, 0.0, -1e-3)] {
+                let other = predicted.map(|p| {
+                    let v = z(&p);
+                    Point2::new(mc.x + dx + (re + dre) * v.x - (im + dim) * v.y, mc.y + dy + (re + dre) * v.y + (im + dim) * v.x)
+                });
+                prop_assert!(cost(&other) >= cost(&fitted) - 1e-15);
+            }
+        }
     }
 
     proptest! {

@@ -477,7 +477,10 @@ impl CnnDetector {
         // alignment failed, it scaled a print in the background bag 7 %
         // too large, 4.6 px off, and passed.)
         if matches!(&result, Ok(a) if a.occluded) {
-            if let Ok(kept) = aligner.align_keeping_shape(&pyramid, prior) {
+            if let Ok(mut kept) = aligner.align_keeping_shape(&pyramid, prior) {
+                // Its shape is the last frame's, not measured: the servo
+                // takes only its move, turn and scale.
+                kept.occluded = true;
                 result = Ok(kept);
             }
         }
@@ -712,6 +715,7 @@ fn aligned_detection(a: &super::align::Alignment) -> Detection {
         source: CornerSource::Aligned {
             score: a.score,
             inlier_share: a.inlier_share,
+            occluded: a.occluded,
         },
     }
 }

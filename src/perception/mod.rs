@@ -105,8 +105,13 @@ pub enum CornerSource {
     /// The edge refinement (and corner completion) after the network.
     Edges,
     /// The print's homography, aligned on its whole appearance
-    /// ([`align::PrintAligner`]).
-    Aligned { score: f64, inlier_share: f64 },
+    /// ([`align::PrintAligner`]); `occluded`: accepted only as a print
+    /// under a plain occluder, its shape barely pinned by what is seen.
+    Aligned {
+        score: f64,
+        inlier_share: f64,
+        occluded: bool,
+    },
     /// The alignment failed (the reason), so the edge refinement placed them.
     EdgesAfterAlignFailed(align::AlignError),
 }
@@ -116,11 +121,16 @@ impl std::fmt::Display for CornerSource {
         match self {
             CornerSource::Detector => f.write_str("detector"),
             CornerSource::Edges => f.write_str("edges"),
-            CornerSource::Aligned { score, inlier_share } => {
+            CornerSource::Aligned {
+                score,
+                inlier_share,
+                occluded,
+            } => {
                 write!(
                     f,
-                    "aligned (ZNCC {score:.3} over {:.0} % of the print)",
-                    inlier_share * 100.0
+                    "aligned (ZNCC {score:.3} over {:.0} % of the print{})",
+                    inlier_share * 100.0,
+                    if *occluded { ", under an occluder" } else { "" }
                 )
             }
             CornerSource::EdgesAfterAlignFailed(e) => write!(f, "edges (alignment failed: {e})"),

@@ -421,7 +421,18 @@ impl Predictor {
     /// leaves out keeps the prediction), then predicts them to the time
     /// the command acts (`stamp + horizon`, plus the lag's lead). Returns
     /// the filtered features and depths at `stamp` and the predicted ones.
-    #[allow(clippy::type_complexity)]
+    ///
+    /// `shape_pinned`: whether the measurement's shape is to be believed.
+    /// A print accepted only under an occluder (half of it hidden) pins
+    /// its position, turn and size, not its perspective: its corners on
+    /// the hidden side ran 1.2-1.7 px off for a second in the occlusion
+    /// world, a shape error the drone cannot null, which it answered by
+    /// sliding sideways and yawing (the mode the image barely sees) until
+    /// the true error left 0.01. Such a measurement corrects the
+    /// prediction only by the similarity that best moves it onto the
+    /// measurement; the shape stays the prediction's, which the commands
+    /// carry from the last frames seen whole.
+    #[allow(clippy::type_complexity, clippy::too_many_arguments)]
     fn filter_and_predict(
         &mut self,
         stamp: f64,
@@ -430,6 +441,7 @@ impl Predictor {
         weights: &[f64; 4],
         c_v_b4: &nalgebra::SMatrix<f64, 6, 4>,
         velocity: Option<[f64; 2]>,
+        shape_pinned: bool,
     ) -> ((Corners, [f64; 4]), (Corners, [f64; 4])) {
         let cfg = self.config;
         self.rejected = None;
@@ -439,6 +451,10 @@ impl Predictor {
             if gap > 0.0 && gap <= MAX_FILTER_GAP_S {
                 let (pieces, _) = self.history.pieces(t_prev, stamp, PREDICTION_STEP_S);
                 if let Ok((sp, zp)) = propagate(&s_prev, &z_prev, c_v_b4, &pieces) {
+                    if !shape_pinned {
+                        let used: Vec<usize> = (0..4).filter(|i| weights[*i] > 0.0).collect();
+                        s = crate::ibvs::predict::similarity_onto(&sp, &s, &used);
+                    }
                     // A frame whose quadrilateral does not have the
                     // predicted shape (beyond a similarity: the drone's
                     // unmodelled motion moves all corners alike) is an
@@ -991,6 +1007,7 @@ impl ServoCore {
                     .map_err(|e| e.to_string())?;
                 (roll, pitch) = (0.0, 0.0);
             }
+            let shape_pinned = !matches!(det.source, CornerSource::Aligned { occluded: true, .. });
             let ((filtered, _), (predicted, predicted_depths)) = p.filter_and_predict(
                 stamp,
                 horizon,
@@ -998,6 +1015,7 @@ impl ServoCore {
                 &weights,
                 &c_v_b4,
                 measured.velocity,
+                shape_pinned,
             );
             step.estimated_error_norm = weighted_error_norm(&filtered, desired, &weights);
             current = predicted;

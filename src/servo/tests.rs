@@ -282,6 +282,7 @@ fn aligned_corners_fly_only_where_the_print_is_and_a_failed_alignment_never_flie
     let aligned = CornerSource::Aligned {
         score: 0.97,
         inlier_share: 0.9,
+        occluded: false,
     };
     let mut servo = ServoCore::with_detector(ServoConfig::paper(), Box::new(FixedFrom(truth, aligned))).unwrap();
     let step = step_on(&mut servo, &img, 1.0);
@@ -339,6 +340,7 @@ fn a_blank_cards_outline_is_not_the_print_whatever_the_detector_says() {
         CornerSource::Aligned {
             score: 0.6,
             inlier_share: 0.8,
+            occluded: false,
         },
         CornerSource::EdgesAfterAlignFailed(AlignError::NoContrast(0.01)),
     ];
@@ -456,6 +458,7 @@ impl CornerDetector for Forgetful {
             source: crate::perception::CornerSource::Aligned {
                 score: 0.97,
                 inlier_share: 0.9,
+                occluded: false,
             },
         })
     }
