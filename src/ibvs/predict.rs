@@ -325,15 +325,17 @@ impl CommandHistory {
     }
 }
 
+/// A similarity `w - to = c (z - from)` in complex numbers.
+struct SimilarityFit {
+    from: (f64, f64),
+    to: (f64, f64),
+    c: (f64, f64),
+}
+
 /// The best similarity image of `predicted` fitted to `measured` (least
-/// squares over the corners `used`): `w = c z + t` in complex numbers, as
-/// the centres `(predicted, measured)` and `c`. `None` with fewer than two
-/// corners or all of them at one point.
-fn fit_similarity(
-    predicted: &Corners,
-    measured: &Corners,
-    used: &[usize],
-) -> Option<((f64, f64), (f64, f64), (f64, f64))> {
+/// squares over the corners `used`), about the centres of both. `None`
+/// with fewer than two corners or all of them at one point.
+fn fit_similarity(predicted: &Corners, measured: &Corners, used: &[usize]) -> Option<SimilarityFit> {
     if used.len() < 2 {
         return None;
     }
@@ -352,7 +354,11 @@ fn fit_similarity(
         im += wy * zx - wx * zy;
         norm += zx * zx + zy * zy;
     }
-    (norm > 0.0 && re.is_finite() && im.is_finite()).then(|| ((px, py), (mx, my), (re / norm, im / norm)))
+    (norm > 0.0 && re.is_finite() && im.is_finite()).then(|| SimilarityFit {
+        from: (px, py),
+        to: (mx, my),
+        c: (re / norm, im / norm),
+    })
 }
 
 /// How far `measured` is from the best similarity image of `predicted`
@@ -364,7 +370,12 @@ pub fn similarity_misfit(predicted: &Corners, measured: &Corners, used: &[usize]
     if used.len() < 3 {
         return 0.0;
     }
-    let Some(((px, py), (mx, my), (cr, ci))) = fit_similarity(predicted, measured, used) else {
+    let Some(SimilarityFit {
+        from: (px, py),
+        to: (mx, my),
+        c: (cr, ci),
+    }) = fit_similarity(predicted, measured, used)
+    else {
         return f64::INFINITY;
     };
     used.iter()
@@ -382,7 +393,12 @@ pub fn similarity_misfit(predicted: &Corners, measured: &Corners, used: &[usize]
 /// turn and size are to be believed, its shape being the prediction's.
 /// `measured` itself when no similarity can be fitted.
 pub fn similarity_onto(predicted: &Corners, measured: &Corners, used: &[usize]) -> Corners {
-    let Some(((px, py), (mx, my), (cr, ci))) = fit_similarity(predicted, measured, used) else {
+    let Some(SimilarityFit {
+        from: (px, py),
+        to: (mx, my),
+        c: (cr, ci),
+    }) = fit_similarity(predicted, measured, used)
+    else {
         return *measured;
     };
     predicted.map(|p| {
