@@ -62,7 +62,7 @@ latency: build
 	.venv-baseline/bin/python scripts/latency/bench.py --frames $(FRAMES) --rates 30 60
 
 bench: setup
-	$(CARGO) bench --locked --bench core --bench render
+	$(CARGO) bench --locked --bench core --bench render --bench track
 
 clean:
 	rm -rf .target bin $(OUT)

@@ -41,7 +41,14 @@ fn main() {
     let camera = PinholeCamera::paper();
     let aligner = PrintAligner::load(std::path::Path::new("models/target_print.png"), AlignConfig::default())
         .unwrap_or_else(|e| panic!("{e}"));
-    println!("tracked alignment of one 640x480 frame, median (best) of 200 runs, ms:");
+    // `cargo bench` passes --bench; `cargo test --all-targets` runs this
+    // binary too, where three runs check that it works.
+    let runs = if std::env::args().any(|a| a == "--bench") {
+        200
+    } else {
+        3
+    };
+    println!("tracked alignment of one 640x480 frame, median (best) of {runs} runs, ms:");
     for kind in [WorldKind::Ideal, WorldKind::Occlusion] {
         let world = World::new(kind);
         for (name, at) in [
@@ -67,7 +74,7 @@ fn main() {
                 continue;
             };
             let pyramid = GrayPyramid::new(view(&grays[1]), 4);
-            let mut times: Vec<f64> = (0..200)
+            let mut times: Vec<f64> = (0..runs)
                 .map(|_| {
                     let t = Instant::now();
                     black_box(aligner.track(black_box(&pyramid), &last).is_ok());
@@ -79,7 +86,7 @@ fn main() {
             println!(
                 "{:<16} {:>6.3} ({:.3})  {}",
                 format!("{kind}_{name}"),
-                times[100],
+                times[runs / 2],
                 times[0],
                 match result {
                     Ok(a) => format!("{} iterations", a.iterations),
