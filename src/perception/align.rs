@@ -849,7 +849,7 @@ impl PrintAligner {
     /// Aligns the print to `frame` from `start` (the print's corners in the
     /// frame's pixels, TL, TR, BR, BL).
     pub fn align(&self, frame: &GrayPyramid<'_>, start: &Corners) -> Result<Alignment, AlignError> {
-        self.align_from(frame, start, None, false)
+        self.align_from(frame, start, None, false, false)
     }
 
     /// [`PrintAligner::align`] keeping the start's shape: only a move, a
@@ -859,7 +859,7 @@ impl PrintAligner {
     /// occlusion world's print ran 1.5-3 px out), while between two frames
     /// 33 ms apart the print's shape changes by a fraction of a pixel.
     pub fn align_keeping_shape(&self, frame: &GrayPyramid<'_>, start: &Corners) -> Result<Alignment, AlignError> {
-        self.align_from(frame, start, None, true)
+        self.align_from(frame, start, None, true, true)
     }
 
     /// How well the sharp print correlates with the frame where `start`
@@ -906,21 +906,23 @@ impl PrintAligner {
     /// a blurred frame costs a second pass); when that fails, the
     /// alignment from the last corners as [`PrintAligner::align`] runs it.
     pub fn track(&self, frame: &GrayPyramid<'_>, last: &Alignment) -> Result<Alignment, AlignError> {
-        match self.align_from(frame, &last.corners, Some(last.blur_variant), false) {
-            Err(_) if last.blur_variant != 0 => self.align_from(frame, &last.corners, None, false),
+        match self.align_from(frame, &last.corners, Some(last.blur_variant), false, true) {
+            Err(_) if last.blur_variant != 0 => self.align_from(frame, &last.corners, None, false, true),
             result => result,
         }
     }
 
     /// The alignment from `start`, coarse to fine; `tracked_blur`: the
     /// blur variant the last frame ended with; `similarity`: the start's
-    /// shape kept.
+    /// shape kept; `tracking`: from the last frame's print, within a pixel
+    /// or so (the occluder's rim is left out, see `iteration`).
     fn align_from(
         &self,
         frame: &GrayPyramid<'_>,
         start: &Corners,
         tracked_blur: Option<usize>,
         similarity: bool,
+        tracking: bool,
     ) -> Result<Alignment, AlignError> {
         let cfg = &self.config;
         if !is_convex(start) || signed_area(start).abs() < 16.0 {
@@ -969,6 +971,7 @@ impl PrintAligner {
                 };
                 iterations += self.align_level(
                     frame, level, template, &scale, &mut h, start, max_shift, tolerance, &mut light, similarity,
+                    tracking,
                 )?;
                 let next = self.blur_variant(frame, level, k, &(scale * h));
                 if next == variant {
@@ -1094,6 +1097,7 @@ impl PrintAligner {
         tolerance_px: f64,
         light: &mut (f64, f64),
         similarity: bool,
+        tracking: bool,
     ) -> Result<usize, AlignError> {
         let cfg = &self.config;
         let mut iterations = 0;
@@ -1111,7 +1115,9 @@ impl PrintAligner {
             // weight at all.
             let robust = if k < 2 { Robust::Huber } else { Robust::Tukey };
             let hl = scale * *h;
-            let (dp, cost) = self.iteration(frame, level, template, &hl, robust, &mut sigma, light, similarity)?;
+            let (dp, cost) = self.iteration(
+                frame, level, template, &hl, robust, &mut sigma, light, similarity, tracking,
+            )?;
             match best {
                 Some((c, previous)) if k >= 3 && cost > c * 1.02 => {
                     *h = previous;
@@ -1154,6 +1160,7 @@ impl PrintAligner {
         sigma: &mut f64,
         light: &mut (f64, f64),
         similarity: bool,
+        tracking: bool,
     ) -> Result<(SVector<f64, 8>, f64), AlignError> {
         let cfg = &self.config;
         let n = template.q.len();
@@ -1165,21 +1172,40 @@ impl PrintAligner {
                 *v = f64::NAN;
             }
         }
-        // The frame at each driving pixel's four neighbours FLAT_REACH
-        // template pixels away (where `reach_range` measured the print, in
-        // one batch), for the flat test and the rim below.
+        // Tracking: the frame at each driving pixel's four neighbours
+        // FLAT_REACH template pixels away (where `reach_range` measured the
+        // print, in one batch), for the flat test and the rim below. From
+        // the network's corners, a few pixels off, the flat test reads the
+        // frame FLAT_REACH of the level's pixels away instead and the rim
+        // is not tested: with the template's neighbours and the rim, the
+        // held-out occlusion renders verified 235 of 265 full views instead
+        // of 241 (alignments 14-22 px off that the occluded acceptance
+        // took), and the rim alone cost 2 of them.
         let mut around: Vec<f64> = Vec::new();
         if robust == Robust::Tukey && light.0.is_finite() {
-            around = frame.sample_warped(level, hl, &template.reach_q);
+            if tracking {
+                around = frame.sample_warped(level, hl, &template.reach_q);
+            }
+            let reach = FLAT_REACH as f64;
             for k in 0..n {
                 let v = values[k];
                 if !v.is_finite() {
                     continue;
                 }
-                let (lo_v, hi_v) = around[4 * k..4 * k + 4]
-                    .iter()
-                    .filter(|u| u.is_finite())
-                    .fold((v, v), |(a, b), u| (a.min(*u), b.max(*u)));
+                let (lo_v, hi_v) = if tracking {
+                    around[4 * k..4 * k + 4]
+                        .iter()
+                        .filter(|u| u.is_finite())
+                        .fold((v, v), |(a, b), u| (a.min(*u), b.max(*u)))
+                } else {
+                    let Some((x, y)) = project(hl, template.q[k]) else {
+                        continue;
+                    };
+                    [(-reach, 0.0), (reach, 0.0), (0.0, -reach), (0.0, reach)]
+                        .iter()
+                        .filter_map(|(dx, dy)| frame.sample(level, x + dx, y + dy))
+                        .fold((v, v), |(a, b), u| (a.min(u), b.max(u)))
+                };
                 let span = hi_v - lo_v;
                 if span < FLAT_RANGE && span < FLAT_SHARE * light.0 * template.reach_range[k] {
                     values[k] = f64::NAN;
