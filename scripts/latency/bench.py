@@ -131,6 +131,11 @@ class Answers:
         with self.lock:
             self.answers.append((stamp, stages, status))
 
+    def paired(self):
+        """Whether both a cmd_vel and an answer have come since the last take."""
+        with self.lock:
+            return bool(self.cmds) and bool(self.answers)
+
     def take(self):
         with self.lock:
             cmds, answers = self.cmds, self.answers
@@ -154,6 +159,14 @@ def publish(pub, frame, rate, count):
 
 def measure(pub, frame, answers, pid, rate, frames):
     publish(pub, frame, rate, 15)  # warm-up, not counted
+    # On a loaded machine the node (loading its model) or this side's
+    # connections to its topics can take longer than the warm-up: more of
+    # it until a cmd_vel and an answer have both come (at most 20 s), so
+    # that no frame measured is lost to a connection still being made.
+    deadline = time.time() + 20.0
+    while not answers.paired() and time.time() < deadline:
+        publish(pub, frame, rate, 5)
+        time.sleep(0.1)
     time.sleep(0.5)
     answers.take()
     cpu0, wall0 = cpu_seconds(pid), time.time()
