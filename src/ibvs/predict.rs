@@ -332,6 +332,14 @@ struct SimilarityFit {
     c: (f64, f64),
 }
 
+impl SimilarityFit {
+    /// The image of `p`.
+    fn apply(&self, p: &Point2<f64>) -> Point2<f64> {
+        let ((cr, ci), (zx, zy)) = (self.c, (p.x - self.from.0, p.y - self.from.1));
+        Point2::new(self.to.0 + cr * zx - ci * zy, self.to.1 + cr * zy + ci * zx)
+    }
+}
+
 /// The best similarity image of `predicted` fitted to `measured` (least
 /// squares over the corners `used`), about the centres of both. `None`
 /// with fewer than two corners or all of them at one point.
@@ -370,20 +378,11 @@ pub fn similarity_misfit(predicted: &Corners, measured: &Corners, used: &[usize]
     if used.len() < 3 {
         return 0.0;
     }
-    let Some(SimilarityFit {
-        from: (px, py),
-        to: (mx, my),
-        c: (cr, ci),
-    }) = fit_similarity(predicted, measured, used)
-    else {
+    let Some(fit) = fit_similarity(predicted, measured, used) else {
         return f64::INFINITY;
     };
     used.iter()
-        .map(|&i| {
-            let (zx, zy) = (predicted[i].x - px, predicted[i].y - py);
-            let (wx, wy) = (measured[i].x - mx, measured[i].y - my);
-            (wx - (cr * zx - ci * zy)).hypot(wy - (cr * zy + ci * zx))
-        })
+        .map(|&i| (measured[i] - fit.apply(&predicted[i])).norm())
         .fold(0.0, f64::max)
 }
 
@@ -393,18 +392,10 @@ pub fn similarity_misfit(predicted: &Corners, measured: &Corners, used: &[usize]
 /// turn and size are to be believed, its shape being the prediction's.
 /// `measured` itself when no similarity can be fitted.
 pub fn similarity_onto(predicted: &Corners, measured: &Corners, used: &[usize]) -> Corners {
-    let Some(SimilarityFit {
-        from: (px, py),
-        to: (mx, my),
-        c: (cr, ci),
-    }) = fit_similarity(predicted, measured, used)
-    else {
-        return *measured;
-    };
-    predicted.map(|p| {
-        let (zx, zy) = (p.x - px, p.y - py);
-        Point2::new(mx + cr * zx - ci * zy, my + cr * zy + ci * zx)
-    })
+    match fit_similarity(predicted, measured, used) {
+        Some(fit) => predicted.map(|p| fit.apply(&p)),
+        None => *measured,
+    }
 }
 
 /// Moves the features and their depths along the body twists `pieces`
