@@ -176,6 +176,12 @@ const MIN_SEEN_CELLS: usize = 6;
 /// flat.
 const FLAT_STD: f64 = 1.0;
 
+/// The corners in the order of the print turned by `k` quarters (the
+/// turns a verdict must beat).
+fn turned_by(corners: &Corners, k: usize) -> Corners {
+    [0, 1, 2, 3].map(|i| corners[(i + k) % 4])
+}
+
 /// ZNCC of two patches; `None` when the frame's patch is flat.
 fn zncc(a: &[f64], b: &[f64]) -> Option<f64> {
     let n = a.len() as f64;
@@ -613,7 +619,7 @@ impl PrintTemplate {
         let (interior, inner_cells) = self.occluded_cell_score(&self.gray, &h, &frame, 1);
         let mut turned = f64::NEG_INFINITY;
         for k in 1..4 {
-            let c = [0, 1, 2, 3].map(|i| corners[(i + k) % 4]);
+            let c = turned_by(corners, k);
             let t = match self.sample(raw, &c, &[0.5]) {
                 Some((ht, ft)) => self.occluded_cell_score(&self.gray, &ht, &ft, 0).0,
                 None => 0.0,
@@ -728,7 +734,7 @@ impl PrintTemplate {
         if interior >= BLURRED_INSIDE_ONLY_MIN.max(min_interior) {
             let turned = (1..4)
                 .map(|k| {
-                    let turn = [0, 1, 2, 3].map(|i| corners[(i + k) % 4]);
+                    let turn = turned_by(corners, k);
                     self.sample(raw, &turn, &[0.25, 0.75])
                         .map_or(f64::NEG_INFINITY, |(h, frame)| {
                             self.cell_score_against(print, &h, &frame, 1)
@@ -758,7 +764,7 @@ impl PrintTemplate {
         // failing one is not checked against them: NaN).
         let turned = if score >= self.config.min_score {
             (1..4)
-                .map(|k| self.quick_score_against(print, raw, &[0, 1, 2, 3].map(|i| corners[(i + k) % 4])))
+                .map(|k| self.quick_score_against(print, raw, &turned_by(corners, k)))
                 .fold(f64::NEG_INFINITY, f64::max)
         } else {
             f64::NAN
@@ -939,7 +945,7 @@ mod tests {
         assert!(t.check(&raw, &corners).passes());
         assert!(!t.check(&RawImage::rgb8(320, 240, &grey), &corners).passes());
         for k in 1..4 {
-            let turned = [0, 1, 2, 3].map(|i| corners[(i + k) % 4]);
+            let turned = turned_by(&corners, k);
             let v = t.check(&raw, &turned);
             assert!(!v.passes(), "turned by {k} quarters: {v:?}");
         }
