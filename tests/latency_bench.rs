@@ -58,6 +58,7 @@ fn the_latency_benchmark_measures_ibvs_node_and_the_rospy_baseline() {
         ),
     ] {
         let row = &json[node][0];
+        assert_eq!(row["answers_without_cmd_vel"], 0, "{node}: {row}");
         let answered = row["answered"].as_u64().unwrap();
         assert!(answered >= 27, "{node}: {answered} of 30 frames answered: {row}");
         let e2e = &row["end_to_end_ms"];
@@ -84,4 +85,37 @@ fn the_latency_benchmark_measures_ibvs_node_and_the_rospy_baseline() {
         "{}",
         json["ibvs_node"][0]
     );
+}
+
+/// The pairing of cmd_vel arrivals with answers, on a recorded sequence:
+/// a watchdog hover whose cmd_vel came before the measurement began and
+/// whose answer after it must not shift the frames' pairs by one (which
+/// read as a one-frame hold of every command at 30 Hz).
+#[test]
+fn the_benchmark_pairs_each_answer_with_the_cmd_vel_of_the_same_command() {
+    let repo = common::repo();
+    let python = repo.join(".venv-baseline/bin/python");
+    let script = r#"
+import sys
+sys.path.insert(0, "scripts/latency")
+from bench import pair
+hover = (0.0, 0.0, 0.0, 0.0)
+a, b = (0.1, 0.2, 0.0, 0.01), (0.1, 0.2, 0.0, 0.02)
+# The hover's cmd_vel was taken before; its answer came after.
+cmds = [(10.0035, a), (10.037, b), (10.08, hover)]
+answers = [(None, None, 5, hover), (10.0, {}, 0, a), (10.0333, {}, 0, b), (None, None, 5, hover)]
+print(pair(cmds, answers))
+"#;
+    let out = Command::new(&python)
+        .args(["-c", script])
+        .current_dir(&repo)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(stdout.trim(), "[10.08, 10.0035, 10.037, None]");
 }

@@ -9,9 +9,10 @@ checks, no tracking, no hover paths: a node nobody should fly, kept as the
 yardstick of what the Rust node's extra work costs.
 
 Publishes bebop/cmd_vel (geometry_msgs/Twist) and then ~answer
-(std_msgs/Float64MultiArray: the image's stamp and the seconds spent in
-preprocessing, the network, the law and in all), one pair per frame, as
-ibvs_node publishes cmd_vel and then ~state.
+(std_msgs/Float64MultiArray: the image's stamp, the seconds spent in
+preprocessing, the network, the law and in all, the image's transport,
+and the command's four values), one pair per frame, as ibvs_node
+publishes cmd_vel and then ~state.
 
     baseline_node.py --model MODEL --desired u0 v0 u1 v1 u2 v2 u3 v3
 """
@@ -79,7 +80,11 @@ class Baseline:
         cmd.linear.x, cmd.linear.y, cmd.linear.z, cmd.angular.z = (float(b) for b in body)
         t3 = time.perf_counter()
         self.cmd.publish(cmd)
-        self.answer.publish(Float64MultiArray(data=[msg.header.stamp.to_sec(), t1 - t0, t2 - t1, t3 - t2, time.perf_counter() - t0, receive]))
+        # The command follows the stages, so that the benchmark pairs this
+        # answer with its cmd_vel by value.
+        stages = [t1 - t0, t2 - t1, t3 - t2, time.perf_counter() - t0, receive]
+        command = [cmd.linear.x, cmd.linear.y, cmd.linear.z, cmd.angular.z]
+        self.answer.publish(Float64MultiArray(data=[msg.header.stamp.to_sec(), *stages, *command]))
 
 
 def main():

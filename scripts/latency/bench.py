@@ -98,10 +98,10 @@ class Answers:
             rospy.Subscriber(answer_topic, rospy.AnyMsg, self.on_answer, tcp_nodelay=True),
         ]
 
-    def on_cmd(self, _):
+    def on_cmd(self, msg):
         t = time.time()
         with self.lock:
-            self.cmds.append(t)
+            self.cmds.append((t, twist_key(msg)))
 
     def on_answer(self, raw):
         if self.cls is None:
@@ -113,8 +113,9 @@ class Answers:
         msg = self.cls()
         msg.deserialize(raw._buff)
         if self.kind == "baseline":
-            stamp, stages = msg.data[0], dict(zip(BASELINE_STAGES, msg.data[1:]))
-            status = 0
+            n = len(BASELINE_STAGES)
+            stamp, stages = msg.data[0], dict(zip(BASELINE_STAGES, msg.data[1 : 1 + n]))
+            status, command = 0, tuple(msg.data[1 + n : 5 + n])
         else:
             # The watchdog's hover (no frame answered in time) is not an
             # answer to a frame: it is paired with its own cmd_vel and left
@@ -128,8 +129,9 @@ class Answers:
                 stages["receive"] = msg.image_age
                 status = msg.status
             self.desired = list(msg.desired_corners)
+            command = twist_key(msg.command)
         with self.lock:
-            self.answers.append((stamp, stages, status))
+            self.answers.append((stamp, stages, status, command))
 
     def paired(self):
         """Whether both a cmd_vel and an answer have come since the last take."""
@@ -145,6 +147,28 @@ class Answers:
     def close(self):
         for s in self.subs:
             s.unregister()
+
+
+def twist_key(t):
+    """The four values the drone flies, which pair a cmd_vel with its answer."""
+    return (t.linear.x, t.linear.y, t.linear.z, t.angular.z)
+
+
+def pair(cmds, answers):
+    """The cmd_vel arrival time of each answer, None where none matches.
+
+    A cmd_vel is paired with the answer that carries the same command, the
+    earliest unpaired one of that value: not by position, because a
+    watchdog hover whose cmd_vel came before the measurement began and
+    whose answer after it would shift every later pair by one frame (at
+    30 Hz, a one-frame "hold" of 33 ms that no message ever had).
+    """
+    by_value = {}
+    for t, key in cmds:
+        by_value.setdefault(key, []).append(t)
+    for times in by_value.values():
+        times.reverse()  # pop() gives the earliest
+    return [by_value[a[3]].pop() if by_value.get(a[3]) else None for a in answers]
 
 
 def publish(pub, frame, rate, count):
@@ -175,8 +199,9 @@ def measure(pub, frame, answers, pid, rate, frames):
     cpu = (cpu_seconds(pid) - cpu0) / (time.time() - wall0)
     time.sleep(0.5)
     cmds, got = answers.take()
-    n = min(len(cmds), len(got))
-    end_to_end = [cmds[j] - got[j][0] for j in range(n) if got[j][0] is not None]
+    arrivals = pair(cmds, got)
+    end_to_end = [t - g[0] for t, g in zip(arrivals, got) if g[0] is not None and t is not None]
+    unpaired = sum(1 for t, g in zip(arrivals, got) if g[0] is not None and t is None)
     watchdog = sum(1 for g in got if g[0] is None)
     got = [g for g in got if g[0] is not None]
     stages = {s: summary_ms([g[1][s] for g in got]) for s in got[0][1]} if got else {}
@@ -188,6 +213,7 @@ def measure(pub, frame, answers, pid, rate, frames):
         "stages_ms": stages,
         "cpu_share": cpu,
         "watchdog_hovers": watchdog,
+        "answers_without_cmd_vel": unpaired,
         "statuses": sorted({g[2] for g in got}),
     }
 
@@ -235,8 +261,10 @@ def table(results):
             stages = "; ".join(
                 f"{s} {v['median']:.2f} / {v['p99']:.2f} / {v['max']:.2f}" for s, v in r["stages_ms"].items()
             )
+            lost = r["answers_without_cmd_vel"]
+            answered = f"{r['answered']} of {r['published']}" + (f" ({lost} without a cmd_vel)" if lost else "")
             lines.append(
-                f"| {name} | {r['rate_hz']:g} Hz | {r['answered']} of {r['published']} "
+                f"| {name} | {r['rate_hz']:g} Hz | {answered} "
                 f"| {e['median']:.2f} / {e['p99']:.2f} / {e['max']:.2f} | {100 * r['cpu_share']:.0f} | {stages} |"
             )
     return "\n".join(lines)
