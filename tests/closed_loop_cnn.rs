@@ -11,9 +11,11 @@
 //! above the measured 6-9 ms) rather than measured, so that the outcome
 //! does not depend on the load of the machine running the tests.
 
-use deep_ibvs::ibvs::{Gain, LawConfig};
+use deep_ibvs::ibvs::{Gain, LawConfig, PredictionConfig, Reduction};
 use deep_ibvs::perception::cnn::{CnnConfig, CnnDetector};
+use deep_ibvs::perception::CornerSource;
 use deep_ibvs::plant::world::WorldKind;
+use deep_ibvs::servo::params::{PREDICTIVE_DAMPING, PREDICTIVE_LAMBDA};
 use deep_ibvs::servo::ServoConfig;
 use deep_ibvs::sim::{run, SimConfig, SimSummary};
 
@@ -77,4 +79,51 @@ fn settles_at_the_goal_through_the_cnn_with_a_light_spot_on_the_corners() {
 #[test]
 fn settles_at_the_goal_through_the_cnn_on_a_brick_wall() {
     settles_at_the_goal(WorldKind::Background, 0.03);
+}
+
+/// Issue 12's occlusion world through the CNN with the predictive servo
+/// (a fixed 33 ms + 12 ms delay, so the run does not depend on the
+/// machine): the box crosses the print near the end of the 20 s, and
+/// while it hides part of it the frames are flown on their similarity
+/// alone. Converged strictly by 8 s, and the true error held too.
+#[test]
+fn the_predictive_servo_converges_by_eight_seconds_with_the_box_crossing_the_print() {
+    let delay = 0.045;
+    let config = SimConfig {
+        world: WorldKind::Occlusion,
+        duration: 20.0,
+        measured_delay: false,
+        perception_delay: delay,
+        servo: ServoConfig {
+            law: LawConfig {
+                gain: Gain::Constant {
+                    lambda: PREDICTIVE_LAMBDA,
+                },
+                reduction: Reduction::VirtualCamera,
+                damping: PREDICTIVE_DAMPING,
+                ..LawConfig::default()
+            },
+            prediction: Some(PredictionConfig {
+                delay,
+                ..PredictionConfig::default()
+            }),
+            ..ServoConfig::paper()
+        },
+        ..SimConfig::default()
+    };
+    let cnn = CnnDetector::load(CnnConfig::default()).unwrap();
+    let result = run(&config, Box::new(cnn)).unwrap();
+    let s = &result.summary;
+    assert!(!s.crashed, "{s:?}");
+    let t = s.convergence_time_s.unwrap_or(f64::INFINITY);
+    let truth = s.true_convergence_time_s.unwrap_or(f64::INFINITY);
+    assert!(t <= 8.0 && truth <= 8.0, "converged at {t} s (true {truth} s): {s:?}");
+    assert!(s.min_wall_distance_m >= 0.78 && s.commands_within_limits, "{s:?}");
+    // The box did hide enough of the print for its shape to go unpinned.
+    let unpinned = result
+        .records
+        .iter()
+        .filter(|r| matches!(r.source, Some(CornerSource::Aligned { occluded: true, .. })))
+        .count();
+    assert!(unpinned >= 10, "{unpinned} frames flown on a similarity alone");
 }

@@ -106,6 +106,7 @@ pub fn records_from_bag(args: &ReportArgs) -> Result<(Vec<SimRecord>, usize, Vec
             true_error_norm: f64::NAN,
             estimated_error_norm: f64::NAN,
             corner_error_px: f64::NAN,
+            source: None,
         });
     }
     Ok((records, odom.len(), latencies))

@@ -386,6 +386,23 @@ pub fn similarity_misfit(predicted: &Corners, measured: &Corners, used: &[usize]
         .fold(0.0, f64::max)
 }
 
+/// A measurement whose shape is believed only beyond `deadband`
+/// (normalized units): within it, [`similarity_onto`] (the prediction's
+/// shape, the measurement's position, turn and size); beyond it, the
+/// measurement pulled towards that by `deadband` along each corner's
+/// line, so that no corner is more than `similarity_misfit - deadband`
+/// from the similarity image. An occluder biases a shape by a bounded
+/// amount, which the deadband absorbs; a shape the drone's drift changed
+/// by more is followed, less the deadband.
+pub fn shape_beyond_deadband(predicted: &Corners, measured: &Corners, used: &[usize], deadband: f64) -> Corners {
+    let onto = similarity_onto(predicted, measured, used);
+    let misfit = similarity_misfit(predicted, measured, used);
+    // 0 / 0, an infinite misfit (no similarity) and a zero one are all
+    // handled by the clamp: NaN.min(1) is 1.
+    let towards_onto = (deadband / misfit).min(1.0);
+    [0, 1, 2, 3].map(|i| measured[i] + (onto[i] - measured[i]) * towards_onto)
+}
+
 /// `predicted` moved, turned and scaled onto `measured` as well as a
 /// similarity can (least squares over the corners `used`; all four
 /// corners are mapped): what a measurement says when only its position,
@@ -602,6 +619,53 @@ mod tests {
                     Point2::new(mc.x + dx + (re + dre) * v.x - (im + dim) * v.y, mc.y + dy + (re + dre) * v.y + (im + dim) * v.x)
                 });
                 prop_assert!(cost(&other) >= cost(&fitted) - 1e-15);
+            }
+        }
+    }
+
+    proptest! {
+        // Within the deadband the shape is the prediction's (the
+        // similarity image); beyond it each corner is pulled towards that
+        // image by the deadband's share of its misfit, so the largest
+        // distance left is the misfit less the deadband, and the result's
+        // position is the measurement's.
+        #[test]
+        fn a_shape_is_believed_only_beyond_the_deadband(
+            pts in proptest::array::uniform8(-0.4..0.4f64),
+            (scale, turn, tx, ty) in (0.7..1.4f64, -0.5..0.5f64, -0.2..0.2f64, -0.2..0.2f64),
+            bend in proptest::array::uniform8(-0.02..0.02f64),
+            deadband in 0.0..0.02f64,
+        ) {
+            let predicted: Corners = [0, 1, 2, 3].map(|i| Point2::new(pts[2 * i], pts[2 * i + 1]));
+            let spread = predicted.iter().map(|p| (p - predicted[0]).norm()).fold(0.0, f64::max);
+            prop_assume!(spread > 0.05);
+            let (c, s) = (scale * turn.cos(), scale * turn.sin());
+            let measured: Corners = [0, 1, 2, 3].map(|i| {
+                let p = predicted[i];
+                Point2::new(c * p.x - s * p.y + tx + bend[2 * i], s * p.x + c * p.y + ty + bend[2 * i + 1])
+            });
+            let all = [0, 1, 2, 3];
+            let misfit = similarity_misfit(&predicted, &measured, &all);
+            let onto = similarity_onto(&predicted, &measured, &all);
+            let got = shape_beyond_deadband(&predicted, &measured, &all, deadband);
+            let left = (0..4).map(|i| (got[i] - onto[i]).norm()).fold(0.0, f64::max);
+            if misfit <= deadband {
+                prop_assert!(left < 1e-12, "{left} left within the deadband");
+            } else {
+                prop_assert!((left - (misfit - deadband)).abs() < 1e-12, "{left} vs {misfit} - {deadband}");
+                // Each corner lies on the segment from the measurement to
+                // the similarity image.
+                for i in 0..4 {
+                    let (a, b) = ((got[i] - measured[i]).norm(), (onto[i] - got[i]).norm());
+                    prop_assert!((a + b - (onto[i] - measured[i]).norm()).abs() < 1e-12);
+                }
+            }
+            let centre = |c: &Corners| c.iter().fold(nalgebra::Vector2::zeros(), |a, p| a + p.coords) / 4.0;
+            prop_assert!((centre(&got) - centre(&measured)).norm() < 1e-12);
+            // No deadband: the measurement itself.
+            let raw = shape_beyond_deadband(&predicted, &measured, &all, 0.0);
+            for i in 0..4 {
+                prop_assert!((raw[i] - measured[i]).norm() < 1e-12);
             }
         }
     }

@@ -150,6 +150,31 @@ pub struct Alignment {
     /// Accepted by the occluded score ([`PrintAligner::occluded_score`]):
     /// a plain occluder hides part of the print.
     pub occluded: bool,
+    /// Share of the print's pixels (those inside the frame) that the
+    /// frame shows flat where the print is not, or flat and off the
+    /// print's brightness ([`hidden_by_flat`]): a plain occluder over the
+    /// print, whatever the score. 0 when the light could not be fitted.
+    pub hidden_share: f64,
+}
+
+/// From this share of the print hidden by a plain occluder
+/// ([`Alignment::hidden_share`]) an alignment pins the print's position,
+/// turn and size, not its shape. In the occlusion world the box hid 20-45 %
+/// of the print for seconds while the plain score still passed (0.80
+/// over 83-92 % of the cells), and the far corners came out 0.5-1.3 px
+/// off, a shape error the drone flew on. Frames without an occluder
+/// reach 0.15-0.17 at most (20 s runs through every world: flat parts of
+/// the print, a hotspot).
+pub const SHAPE_UNPINNED_HIDDEN_SHARE: f64 = 0.2;
+
+impl Alignment {
+    /// Whether the alignment's shape (its perspective, beyond a
+    /// similarity) is the frame's: not when only the occluded score
+    /// accepted it, nor when a plain occluder hides
+    /// [`SHAPE_UNPINNED_HIDDEN_SHARE`] of the print or more.
+    pub fn shape_pinned(&self) -> bool {
+        !self.occluded && self.hidden_share < SHAPE_UNPINNED_HIDDEN_SHARE
+    }
 }
 
 /// The print at one resolution.
@@ -1014,6 +1039,12 @@ impl PrintAligner {
             occluded_path = true;
         }
         let moved_px = (0..4).map(|i| (corners[i] - start[i]).norm()).fold(0.0, f64::max);
+        let hidden_share = hidden_share(
+            &samples,
+            template,
+            light,
+            (cfg.dark_clip as f64, cfg.bright_clip as f64),
+        );
         Ok(Alignment {
             corners,
             score,
@@ -1022,6 +1053,7 @@ impl PrintAligner {
             moved_px,
             blur_variant: final_variant,
             occluded: occluded_path,
+            hidden_share,
         })
     }
 
@@ -1563,6 +1595,24 @@ pub(crate) fn hidden_by_flat(frame: &[f64], print: &[f64], width: usize, light: 
 /// See [`hidden_by_flat`].
 const LEVEL_MISMATCH: f64 = 0.5;
 
+/// The share of the template's pixels seen in the frame (inside it and
+/// not clipped) that [`hidden_by_flat`] marks hidden; 0 without a light.
+fn hidden_share(samples: &[f64], template: &TemplateLevel, light: (f64, f64), (lo, hi): (f64, f64)) -> f64 {
+    let hidden = hidden_by_flat(samples, &template.all_t, template.width, light);
+    let (mut seen, mut flat) = (0usize, 0usize);
+    for (v, h) in samples.iter().zip(&hidden) {
+        if *v > lo && *v < hi {
+            seen += 1;
+            flat += usize::from(*h);
+        }
+    }
+    if seen == 0 {
+        0.0
+    } else {
+        flat as f64 / seen as f64
+    }
+}
+
 impl PrintAligner {
     /// The final match with a plain occluder left out: the template's
     /// pixels the frame shows flat where the print is not
@@ -1921,6 +1971,32 @@ mod tests {
             let raw = crate::perception::preprocess::RawImage::rgb8(640, 480, &card.data);
             assert!(!t.check_occluded(&raw, &truth).0.passes());
         }
+    }
+
+    /// A box over a fifth or more of the print leaves the shape unpinned
+    /// whether or not the plain score still passes; the print seen whole,
+    /// or with a sliver covered, pins it.
+    #[test]
+    fn a_box_over_a_fifth_of_the_print_unpins_its_shape() {
+        let p = print();
+        let truth = quad(320.0, 240.0, 100.0, 1.5);
+        let mut whole = wall([225, 200, 195]);
+        warp_onto(&mut whole, &p, &truth, 4, 1.0);
+        for k in 0..3 {
+            let start = perturbed(&truth, 1.0, 40 + k);
+            let a = align_on(&whole, &start).unwrap_or_else(|e| panic!("whole print: {e}"));
+            assert!(a.shape_pinned() && a.hidden_share < 0.1, "whole print: {a:?}");
+        }
+        let mut shares = Vec::new();
+        for share in [0.05, 0.3, 0.45] {
+            let mut img = whole.clone();
+            boxed(&mut img, &truth, share);
+            let a = align_on(&img, &perturbed(&truth, 1.0, 50)).unwrap_or_else(|e| panic!("box over {share}: {e}"));
+            assert_eq!(a.shape_pinned(), share < 0.2, "box over {share}: {a:?}");
+            shares.push(a.hidden_share);
+        }
+        // More box, more of the print hidden.
+        assert!(shares.windows(2).all(|w| w[0] < w[1]), "{shares:?}");
     }
 
     /// The occlusion world's box coming over the print's top-right corner

@@ -715,7 +715,7 @@ fn aligned_detection(a: &super::align::Alignment) -> Detection {
         source: CornerSource::Aligned {
             score: a.score,
             inlier_share: a.inlier_share,
-            occluded: a.occluded,
+            occluded: !a.shape_pinned(),
         },
     }
 }

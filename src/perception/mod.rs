@@ -105,8 +105,10 @@ pub enum CornerSource {
     /// The edge refinement (and corner completion) after the network.
     Edges,
     /// The print's homography, aligned on its whole appearance
-    /// ([`align::PrintAligner`]); `occluded`: accepted only as a print
-    /// under a plain occluder, its shape barely pinned by what is seen.
+    /// ([`align::PrintAligner`]); `occluded`: a plain occluder hides
+    /// enough of the print that its shape is barely pinned by what is
+    /// seen ([`align::Alignment::shape_pinned`]): the servo takes only its
+    /// move, turn and scale.
     Aligned {
         score: f64,
         inlier_share: f64,

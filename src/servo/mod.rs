@@ -220,6 +220,12 @@ pub struct ServoStep {
     /// The stamp went backwards from the previous image (a bag on loop, a
     /// restarted driver): the servo carries on from this image.
     pub stamp_went_back: bool,
+    /// What placed the corners the servo flew on (`None` when it flew on
+    /// none): a frame aligned only under an occluder moves the feature
+    /// filter by a similarity alone, and the simulator's CSV says which
+    /// frames those were.
+    #[serde(skip)]
+    pub source: Option<CornerSource>,
 }
 
 impl ServoStep {
@@ -243,6 +249,7 @@ impl ServoStep {
             estimated_error_norm: f64::NAN,
             horizon: f64::NAN,
             stamp_went_back: false,
+            source: None,
         }
     }
 
@@ -352,6 +359,20 @@ struct Predictor {
 /// For messages: normalized units in pixels of the paper's camera.
 const PX_PER_NORMALIZED: f64 = 462.137;
 
+/// How far (px, the largest corner's distance beyond a similarity) a
+/// measurement whose shape is not pinned may differ from the predicted
+/// shape and still move the filter by a similarity alone. A similarity is
+/// blind to the mode the drone controls worst (a lateral offset with a
+/// compensating yaw changes the print's perspective, not its position or
+/// size): fed only similarities while a box hid half of the print, the
+/// drone drifted in that mode until the true error left 0.01 with the
+/// filter's still at 0.004. An occluder biased the shape by up to about a
+/// pixel at the far corners; a larger difference is the drone's drift,
+/// and the measured shape is taken by what exceeds the deadband (all of
+/// it at once hovered the drone early in the approach: a prediction 3 px
+/// off a similarity reads as a misplaced corner).
+const UNPINNED_SHAPE_DEADBAND_PX: f64 = 1.5;
+
 impl Predictor {
     fn new(config: PredictionConfig) -> Self {
         Self {
@@ -423,7 +444,8 @@ impl Predictor {
     /// the filtered features and depths at `stamp` and the predicted ones.
     ///
     /// `shape_pinned`: whether the measurement's shape is to be believed.
-    /// A print accepted only under an occluder (half of it hidden) pins
+    /// A print seen partly under an occluder (a fifth of it or more hidden,
+    /// or accepted only by the occluded score) pins
     /// its position, turn and size, not its perspective: its corners on
     /// the hidden side ran 1.2-1.7 px off for a second in the occlusion
     /// world, a shape error the drone cannot null, which it answered by
@@ -431,7 +453,8 @@ impl Predictor {
     /// the true error left 0.01. Such a measurement corrects the
     /// prediction only by the similarity that best moves it onto the
     /// measurement; the shape stays the prediction's, which the commands
-    /// carry from the last frames seen whole.
+    /// carry from the last frames seen whole, within
+    /// [`UNPINNED_SHAPE_DEADBAND_PX`] of the measured one.
     #[allow(clippy::type_complexity, clippy::too_many_arguments)]
     fn filter_and_predict(
         &mut self,
@@ -453,7 +476,12 @@ impl Predictor {
                 if let Ok((sp, zp)) = propagate(&s_prev, &z_prev, c_v_b4, &pieces) {
                     if !shape_pinned {
                         let used: Vec<usize> = (0..4).filter(|i| weights[*i] > 0.0).collect();
-                        s = crate::ibvs::predict::similarity_onto(&sp, &s, &used);
+                        // The shape is the prediction's within a deadband;
+                        // beyond it the prediction has drifted more than an
+                        // occluder biases a shape (see
+                        // `UNPINNED_SHAPE_DEADBAND_PX`).
+                        let deadband = UNPINNED_SHAPE_DEADBAND_PX / PX_PER_NORMALIZED;
+                        s = crate::ibvs::predict::shape_beyond_deadband(&sp, &s, &used, deadband);
                     }
                     // A frame whose quadrilateral does not have the
                     // predicted shape (beyond a similarity: the drone's
@@ -928,6 +956,7 @@ impl ServoCore {
         let mut step = self.hover(stamp, ServoStatus::Ok, "");
         step.current_corners = flatten(&det.corners);
         step.confidence = det.confidence;
+        step.source = Some(det.source);
         let law = self.law_output(stamp, det, measured, horizon, &mut step);
         // A verified detection the prediction does not believe: hover.
         if let Some(why) = self.predictor.as_mut().and_then(|p| p.rejected.take()) {

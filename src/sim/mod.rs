@@ -21,7 +21,7 @@ use crate::ibvs::features::{error_vector, normalize_corners};
 use crate::ibvs::{Corners, IbvsError, OutputConvention, PinholeCamera, Pose4};
 use crate::image::RgbImage;
 use crate::perception::preprocess::RawImage;
-use crate::perception::{Frame, GroundTruth};
+use crate::perception::{CornerSource, Frame, GroundTruth};
 use crate::plant::controller::{BodyCommand, CommandConvention, OnboardLimits};
 use crate::plant::dynamics::{QuadParams, QuadState};
 use crate::plant::render::render;
@@ -163,6 +163,8 @@ pub struct SimRecord {
     /// Only the simulator knows it: it tells a detector's error in flight
     /// apart from the law's.
     pub corner_error_px: f64,
+    /// What placed the corners (see [`ServoStep::source`]).
+    pub source: Option<CornerSource>,
 }
 
 /// The run's summary (the `--json` object).
@@ -484,6 +486,7 @@ fn record(now: f64, state: &QuadState, step: &ServoStep, gt: &GroundTruth, true_
         true_error_norm,
         estimated_error_norm: step.estimated_error_norm,
         corner_error_px: detected.map_or(f64::NAN, |c| mean_corner_error(&c, gt)),
+        source: step.source,
     }
 }
 
@@ -665,11 +668,33 @@ fn summarize(
 }
 
 /// Writes the run as CSV: one row per camera frame.
+/// The CSV's `source`, `source_score` and `source_share`: what placed the
+/// corners (`aligned`, `aligned_occluded`, `edges`, `edges_after_align_failed`,
+/// `detector`; empty when the servo flew on none) and, for an alignment,
+/// its ZNCC and the share of the print it was scored over (NaN otherwise).
+fn source_columns(source: Option<&CornerSource>) -> (&'static str, f64, f64) {
+    match source {
+        None => ("", f64::NAN, f64::NAN),
+        Some(CornerSource::Detector) => ("detector", f64::NAN, f64::NAN),
+        Some(CornerSource::Edges) => ("edges", f64::NAN, f64::NAN),
+        Some(CornerSource::EdgesAfterAlignFailed(_)) => ("edges_after_align_failed", f64::NAN, f64::NAN),
+        Some(CornerSource::Aligned {
+            score,
+            inlier_share,
+            occluded,
+        }) => (
+            if *occluded { "aligned_occluded" } else { "aligned" },
+            *score,
+            *inlier_share,
+        ),
+    }
+}
+
 pub fn write_csv(records: &[SimRecord], path: &Path) -> Result<(), SimError> {
     let mut f = std::io::BufWriter::new(std::fs::File::create(path)?);
     writeln!(
         f,
-        "t,x,y,z,roll,pitch,yaw,cmd_vx,cmd_vy,cmd_vz,cmd_wz,vx,vy,vz,wz,u1,v1,u2,v2,u3,v3,u4,v4,error_norm,cond,lambda,status,corner_error_px,true_error_norm,estimated_error_norm"
+        "t,x,y,z,roll,pitch,yaw,cmd_vx,cmd_vy,cmd_vz,cmd_wz,vx,vy,vz,wz,u1,v1,u2,v2,u3,v3,u4,v4,error_norm,cond,lambda,status,corner_error_px,true_error_norm,estimated_error_norm,source,source_score,source_share"
     )?;
     for r in records {
         let mut row: Vec<String> = vec![format!("{:.4}", r.time)];
@@ -683,6 +708,10 @@ pub fn write_csv(records: &[SimRecord], path: &Path) -> Result<(), SimError> {
         row.push(format!("{:.3}", r.corner_error_px));
         row.push(format!("{:.6e}", r.true_error_norm));
         row.push(format!("{:.6e}", r.estimated_error_norm));
+        let (source, score, share) = source_columns(r.source.as_ref());
+        row.push(source.into());
+        row.push(format!("{score:.3}"));
+        row.push(format!("{share:.3}"));
         writeln!(f, "{}", row.join(","))?;
     }
     f.flush()?;
