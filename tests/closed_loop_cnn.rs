@@ -11,13 +11,14 @@
 //! above the measured 6-9 ms) rather than measured, so that the outcome
 //! does not depend on the load of the machine running the tests.
 
-use deep_ibvs::ibvs::{Gain, LawConfig, PredictionConfig, Reduction};
+use deep_ibvs::ibvs::{Gain, LawConfig};
 use deep_ibvs::perception::cnn::{CnnConfig, CnnDetector};
 use deep_ibvs::perception::CornerSource;
 use deep_ibvs::plant::world::WorldKind;
-use deep_ibvs::servo::params::{PREDICTIVE_DAMPING, PREDICTIVE_LAMBDA};
 use deep_ibvs::servo::ServoConfig;
 use deep_ibvs::sim::{run, SimConfig, SimSummary};
+
+mod common;
 
 fn fly(world: WorldKind, gain: Gain, duration: f64) -> SimSummary {
     let config = SimConfig {
@@ -94,21 +95,7 @@ fn the_predictive_servo_converges_by_eight_seconds_with_the_box_crossing_the_pri
         duration: 20.0,
         measured_delay: false,
         perception_delay: delay,
-        servo: ServoConfig {
-            law: LawConfig {
-                gain: Gain::Constant {
-                    lambda: PREDICTIVE_LAMBDA,
-                },
-                reduction: Reduction::VirtualCamera,
-                damping: PREDICTIVE_DAMPING,
-                ..LawConfig::default()
-            },
-            prediction: Some(PredictionConfig {
-                delay,
-                ..PredictionConfig::default()
-            }),
-            ..ServoConfig::paper()
-        },
+        servo: common::predictive_servo(delay),
         ..SimConfig::default()
     };
     let cnn = CnnDetector::load(CnnConfig::default()).unwrap();
@@ -126,4 +113,32 @@ fn the_predictive_servo_converges_by_eight_seconds_with_the_box_crossing_the_pri
         .filter(|r| matches!(r.source, Some(CornerSource::Aligned { occluded: true, .. })))
         .count();
     assert!(unpinned >= 10, "{unpinned} frames flown on a similarity alone");
+}
+
+/// With a fixed servo time the closed loop through the CNN is a function of
+/// its configuration: the plant's delay and the prediction's horizon both
+/// take that time, not the machine's (the prediction once added the
+/// measured time, and two runs of one command differed from the second
+/// frame on).
+#[test]
+fn a_cnn_flight_with_a_fixed_servo_time_is_the_same_every_run() {
+    let config = SimConfig {
+        world: WorldKind::Occlusion,
+        duration: 2.0,
+        measured_delay: true,
+        fixed_processing: Some(0.004),
+        perception_delay: 1.0 / 30.0,
+        servo: common::predictive_servo(1.0 / 30.0),
+        ..SimConfig::default()
+    };
+    let fly = || {
+        let cnn = CnnDetector::load(CnnConfig::default()).unwrap();
+        run(&config, Box::new(cnn)).unwrap().records
+    };
+    let (a, b) = (fly(), fly());
+    assert_eq!(a.len(), b.len());
+    for (x, y) in a.iter().zip(&b) {
+        assert_eq!(x.command, y.command, "t = {}", x.time);
+        assert_eq!(x.position, y.position, "t = {}", x.time);
+    }
 }

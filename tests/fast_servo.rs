@@ -2,34 +2,20 @@
 //! feature filter) against the simulated Bebop 2 with truth corners, the
 //! channel's jitter and drops, and the parallel sweep.
 
-use deep_ibvs::ibvs::{Gain, LawConfig, PredictionConfig, Reduction};
 use deep_ibvs::perception::truth::TruthDetector;
 use deep_ibvs::plant::world::WorldKind;
-use deep_ibvs::servo::params::{PREDICTIVE_DAMPING, PREDICTIVE_LAMBDA};
 use deep_ibvs::servo::{BoxedDetector, ServoConfig};
 use deep_ibvs::sim::sweep::{sweep_worlds, StartDistribution};
 use deep_ibvs::sim::{run, SimConfig, SimError};
+
+mod common;
 
 /// The paper's experiment with the predictive law compensating `delay`.
 fn predictive(delay: f64) -> SimConfig {
     SimConfig {
         duration: 12.0,
         perception_delay: delay,
-        servo: ServoConfig {
-            law: LawConfig {
-                gain: Gain::Constant {
-                    lambda: PREDICTIVE_LAMBDA,
-                },
-                reduction: Reduction::VirtualCamera,
-                damping: PREDICTIVE_DAMPING,
-                ..LawConfig::default()
-            },
-            prediction: Some(PredictionConfig {
-                delay,
-                ..PredictionConfig::default()
-            }),
-            ..ServoConfig::paper()
-        },
+        servo: common::predictive_servo(delay),
         ..SimConfig::default()
     }
 }

@@ -172,6 +172,7 @@ fn on_odom(shell: &ServoShell, msg: &Odometry) {
             pitch,
             velocity: Some([v.x, v.y]),
             frame_age: None,
+            own_time: None,
         },
         Instant::now(),
     );

@@ -314,6 +314,7 @@ mod tests {
             pitch: -0.05,
             velocity: Some([0.2, 0.0]),
             frame_age: None,
+            own_time: None,
         };
         let now = Instant::now();
         shell.on_odom(m, now);

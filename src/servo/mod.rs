@@ -282,6 +282,13 @@ pub struct Measured {
     /// the caller knows it (ibvs_node: now minus the header stamp); the
     /// prediction adds it to its configured delay.
     pub frame_age: Option<f64>,
+    /// The servo's own time for this frame as the caller accounts for it,
+    /// s: the simulator's fixed processing time (or 0 where it adds none
+    /// to the loop's delay), so that the prediction compensates the delay
+    /// the plant applies and a run does not depend on the machine's load.
+    /// `None` (ibvs_node): the time measured, for a detector whose time is
+    /// real.
+    pub own_time: Option<f64>,
 }
 
 /// The desired view, computed once per intrinsics.
@@ -766,7 +773,8 @@ impl ServoCore {
 
     /// The time from the frame's capture to its command acting, as the
     /// servo knows it: the configured delay, the frame's age on arrival
-    /// (when the caller knows it) and the servo's own time so far (when
+    /// (when the caller knows it) and the servo's own time (the caller's
+    /// account of it, [`Measured::own_time`], else the time so far when
     /// the detector's time is real). 0 without prediction.
     fn horizon(&self, measured: &Measured, start: Instant) -> f64 {
         let Some(p) = &self.predictor else {
@@ -776,10 +784,10 @@ impl ServoCore {
             .frame_age
             .filter(|a| a.is_finite() && (0.0..=1.0).contains(a))
             .unwrap_or(0.0);
-        let own = if self.detector.costs_real_time() {
-            start.elapsed().as_secs_f64()
-        } else {
-            0.0
+        let own = match measured.own_time {
+            Some(t) if t.is_finite() && t >= 0.0 => t,
+            _ if self.detector.costs_real_time() => start.elapsed().as_secs_f64(),
+            _ => 0.0,
         };
         p.config.delay + age + own
     }

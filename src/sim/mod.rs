@@ -433,6 +433,12 @@ impl FrameLoop {
             velocity: Some([heading.x, heading.y]),
             // The servo knows only its configured delay, not the channel's.
             frame_age: None,
+            // Its own time as the plant is delayed by it: measured only
+            // when the plant is delayed by the measured time.
+            own_time: match (config.measured_delay, config.fixed_processing) {
+                (false, _) => Some(0.0),
+                (true, fixed) => fixed,
+            },
         };
         let step = self.servo.step(&frame, &measured);
         let delay = if config.measured_delay {

@@ -36,6 +36,28 @@ fn master_port(log_dir: &Path) -> Option<u16> {
     host_port.rsplit(':').next()?.parse().ok()
 }
 
+/// The predictive servo (issue 12) compensating `delay` s, the paper's
+/// configuration otherwise: what `sim --gain predictive` flies.
+pub fn predictive_servo(delay: f64) -> deep_ibvs::servo::ServoConfig {
+    use deep_ibvs::ibvs::{Gain, LawConfig, PredictionConfig, Reduction};
+    use deep_ibvs::servo::params::{PREDICTIVE_DAMPING, PREDICTIVE_LAMBDA};
+    deep_ibvs::servo::ServoConfig {
+        law: LawConfig {
+            gain: Gain::Constant {
+                lambda: PREDICTIVE_LAMBDA,
+            },
+            reduction: Reduction::VirtualCamera,
+            damping: PREDICTIVE_DAMPING,
+            ..LawConfig::default()
+        },
+        prediction: Some(PredictionConfig {
+            delay,
+            ..PredictionConfig::default()
+        }),
+        ..deep_ibvs::servo::ServoConfig::paper()
+    }
+}
+
 pub fn repo() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
