@@ -373,12 +373,15 @@ const PX_PER_NORMALIZED: f64 = 462.137;
 /// compensating yaw changes the print's perspective, not its position or
 /// size): fed only similarities while a box hid half of the print, the
 /// drone drifted in that mode until the true error left 0.01 with the
-/// filter's still at 0.004. An occluder biased the shape by up to about a
-/// pixel at the far corners; a larger difference is the drone's drift,
-/// and the measured shape is taken by what exceeds the deadband (all of
-/// it at once hovered the drone early in the approach: a prediction 3 px
-/// off a similarity reads as a misplaced corner).
-const UNPINNED_SHAPE_DEADBAND_PX: f64 = 1.5;
+/// filter's still at 0.004. An occluder biased the shape by 0.5-2 px at
+/// the far corners; what exceeds the deadband is taken as the drone's
+/// drift (all of a shape difference at once hovered the drone early in
+/// the approach: a prediction 3 px off a similarity reads as a misplaced
+/// corner). Over 48 deterministic runs of the occlusion world
+/// (`--processing-ms 1..24`, both delays) 1.0 px and 1.5 px both met the
+/// issue's targets in 45; the true error stayed converged in 47 with
+/// 1.0 px and in 45 with 1.5 px (on the first 24, 0.75 px: 22).
+const UNPINNED_SHAPE_DEADBAND_PX: f64 = 1.0;
 
 impl Predictor {
     fn new(config: PredictionConfig) -> Self {
