@@ -221,9 +221,9 @@ pub struct ServoStep {
     /// restarted driver): the servo carries on from this image.
     pub stamp_went_back: bool,
     /// What placed the corners the servo flew on (`None` when it flew on
-    /// none): a frame aligned only under an occluder moves the feature
-    /// filter by a similarity alone, and the simulator's CSV says which
-    /// frames those were.
+    /// none): a frame whose alignment does not pin the print's shape (an
+    /// occluder over part of it) moves the feature filter by a similarity
+    /// alone, and the simulator's CSV says which frames those were.
     #[serde(skip)]
     pub source: Option<CornerSource>,
 }
