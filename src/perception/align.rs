@@ -163,8 +163,8 @@ pub struct Alignment {
 /// of the print for seconds while the plain score still passed (0.80
 /// over 83-92 % of the cells), and the far corners came out 0.5-1.3 px
 /// off, a shape error the drone flew on. Frames without an occluder
-/// reach 0.15-0.17 at most (20 s runs through every world: flat parts of
-/// the print, a hotspot).
+/// reach at most 0.12-0.17 (one 20 s run through each world: flat parts
+/// of the print, a hotspot).
 pub const SHAPE_UNPINNED_HIDDEN_SHARE: f64 = 0.2;
 
 impl Alignment {
