@@ -395,10 +395,18 @@ pub fn similarity_misfit(predicted: &Corners, measured: &Corners, used: &[usize]
 /// amount, which the deadband absorbs; a shape the drone's drift changed
 /// by more is followed, less the deadband.
 pub fn shape_beyond_deadband(predicted: &Corners, measured: &Corners, used: &[usize], deadband: f64) -> Corners {
-    let onto = similarity_onto(predicted, measured, used);
-    let misfit = similarity_misfit(predicted, measured, used);
-    // 0 / 0, an infinite misfit (no similarity) and a zero one are all
-    // handled by the clamp: NaN.min(1) is 1.
+    // One fit for the image and its misfit (as `similarity_onto` and
+    // `similarity_misfit` would each fit it); no fit: the measurement.
+    let Some(fit) = fit_similarity(predicted, measured, used) else {
+        return *measured;
+    };
+    let onto = predicted.map(|p| fit.apply(&p));
+    let misfit = if used.len() < 3 {
+        0.0
+    } else {
+        used.iter().map(|&i| (measured[i] - onto[i]).norm()).fold(0.0, f64::max)
+    };
+    // A zero misfit (0 / 0 is NaN) is handled by the clamp: NaN.min(1) is 1.
     let towards_onto = (deadband / misfit).min(1.0);
     [0, 1, 2, 3].map(|i| measured[i] + (onto[i] - measured[i]) * towards_onto)
 }

@@ -1024,11 +1024,14 @@ impl PrintAligner {
         let (variant, samples) = self.sharpness_variant(frame, &h, k, level);
         let template = self.variant(k, variant);
         let (mut score, mut inlier_share) = self.final_score(&samples, template);
+        // What a plain occluder hides, once: for the occluded score and
+        // for the share that decides whether the shape is pinned.
+        let hidden = hidden_by_flat(&samples, &template.all_t, template.width, light);
         let mut occluded_path = false;
         if score.is_nan() || score < cfg.min_zncc || inlier_share.is_nan() || inlier_share < cfg.min_inlier_share {
             // A plain occluder over up to about half of the print: scored
             // without what it hides, on finer cells, with higher bars.
-            let occluded = self.occluded_score(&samples, template, light);
+            let occluded = self.occluded_score(&samples, template, &hidden);
             if !occluded.passes() {
                 return Err(AlignError::PoorMatch {
                     score,
@@ -1039,12 +1042,7 @@ impl PrintAligner {
             occluded_path = true;
         }
         let moved_px = (0..4).map(|i| (corners[i] - start[i]).norm()).fold(0.0, f64::max);
-        let hidden_share = hidden_share(
-            &samples,
-            template,
-            light,
-            (cfg.dark_clip as f64, cfg.bright_clip as f64),
-        );
+        let hidden_share = hidden_share(&samples, &hidden, (cfg.dark_clip as f64, cfg.bright_clip as f64));
         Ok(Alignment {
             corners,
             score,
@@ -1596,11 +1594,11 @@ pub(crate) fn hidden_by_flat(frame: &[f64], print: &[f64], width: usize, light: 
 const LEVEL_MISMATCH: f64 = 0.5;
 
 /// The share of the template's pixels seen in the frame (inside it and
-/// not clipped) that [`hidden_by_flat`] marks hidden; 0 without a light.
-fn hidden_share(samples: &[f64], template: &TemplateLevel, light: (f64, f64), (lo, hi): (f64, f64)) -> f64 {
-    let hidden = hidden_by_flat(samples, &template.all_t, template.width, light);
+/// not clipped) that [`hidden_by_flat`] marked `hidden`; 0 without a light
+/// (nothing is marked then).
+fn hidden_share(samples: &[f64], hidden: &[bool], (lo, hi): (f64, f64)) -> f64 {
     let (mut seen, mut flat) = (0usize, 0usize);
-    for (v, h) in samples.iter().zip(&hidden) {
+    for (v, h) in samples.iter().zip(hidden) {
         if *v > lo && *v < hi {
             seen += 1;
             flat += usize::from(*h);
@@ -1622,12 +1620,12 @@ impl PrintAligner {
     /// scored by ZNCC over their seen pixels (a cell flat in the print or
     /// in the frame is skipped too). The cells off the outer ring are
     /// counted apart. Nothing is selected by how well it matches: only by
-    /// what the frame shows flat.
-    fn occluded_score(&self, samples: &[f64], template: &TemplateLevel, light: (f64, f64)) -> OccludedScore {
+    /// what the frame shows flat (`hidden`, [`hidden_by_flat`] of
+    /// `samples` under the alignment's light).
+    fn occluded_score(&self, samples: &[f64], template: &TemplateLevel, hidden: &[bool]) -> OccludedScore {
         let (lo, hi) = (self.config.dark_clip as f64, self.config.bright_clip as f64);
         let tw = template.width;
         let th = template.all_q.len() / tw.max(1);
-        let hidden = hidden_by_flat(samples, &template.all_t, tw, light);
         let (cx, cy) = OCCLUDED_CELLS;
         let mut cells: Vec<(usize, Vec<(f64, f64)>)> = vec![(0, Vec::new()); cx * cy];
         for (k, (t, &v)) in template.all_t.iter().zip(samples).enumerate() {
