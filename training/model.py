@@ -22,21 +22,43 @@ def conv_bn(cin, cout, stride=1, dilation=1):
     )
 
 
+def separable_bn(cin, cout, stride=1, dilation=1):
+    """A depthwise 3x3 then a pointwise 1x1 (MobileNet's block): about an
+    eighth of a dense 3x3's multiply-adds at these widths, which is what the
+    lean network saves where the resolution is high (the 40x30 fuse)."""
+    return nn.Sequential(
+        nn.Conv2d(cin, cin, 3, stride, padding=dilation, dilation=dilation, groups=cin, bias=False),
+        nn.BatchNorm2d(cin),
+        nn.ReLU(inplace=True),
+        nn.Conv2d(cin, cout, 1, bias=False),
+        nn.BatchNorm2d(cout),
+        nn.ReLU(inplace=True),
+    )
+
+
 class CornerNet(nn.Module):
-    def __init__(self, width=32, conf_head="local"):
+    def __init__(self, width=32, conf_head="local", separable="none"):
         super().__init__()
         self.conf_head = conf_head
         w = width
-        self.stem = nn.Sequential(conv_bn(3, w // 2, 2), conv_bn(w // 2, w // 2))  # /2
-        self.s2 = nn.Sequential(conv_bn(w // 2, w, 2), conv_bn(w, w))  # /4
-        self.s3 = nn.Sequential(conv_bn(w, 2 * w, 2), conv_bn(2 * w, 2 * w))  # /8
+        # `separable`: which stride-1 3x3 convolutions are depthwise-
+        # separable. "fuse" (`--arch cornernet-lean`): the two at 40x30
+        # before the heatmaps, over half of the dense network's
+        # multiply-adds; "all" (`--arch cornernet-slim`): every one, the
+        # strided ones staying dense (they make the features).
+        assert separable in ("none", "fuse", "all")
+        block = separable_bn if separable == "all" else conv_bn
+        fuse_block = conv_bn if separable == "none" else separable_bn
+        self.stem = nn.Sequential(conv_bn(3, w // 2, 2), block(w // 2, w // 2))  # /2
+        self.s2 = nn.Sequential(conv_bn(w // 2, w, 2), block(w, w))  # /4
+        self.s3 = nn.Sequential(conv_bn(w, 2 * w, 2), block(2 * w, 2 * w))  # /8
         self.s4 = nn.Sequential(
-            conv_bn(2 * w, 4 * w, 2), conv_bn(4 * w, 4 * w, dilation=2), conv_bn(4 * w, 4 * w, dilation=4)
+            conv_bn(2 * w, 4 * w, 2), block(4 * w, 4 * w, dilation=2), block(4 * w, 4 * w, dilation=4)
         )  # /16, wide receptive field: the whole target and its context
         self.lat3 = nn.Conv2d(2 * w, 2 * w, 1)
         self.lat2 = nn.Conv2d(w, 2 * w, 1)
         self.top = nn.Conv2d(4 * w, 2 * w, 1)
-        self.fuse = nn.Sequential(conv_bn(2 * w, 2 * w), conv_bn(2 * w, 2 * w))
+        self.fuse = nn.Sequential(fuse_block(2 * w, 2 * w), fuse_block(2 * w, 2 * w))
         self.heat = nn.Conv2d(2 * w, 4, 1)
         if conf_head == "pooled":
             # The first shipped model's head: confidence from pooled deep features.

@@ -163,7 +163,9 @@ def main():
     ap.add_argument("--data", required=True, nargs="+", help="one or more dataset folders")
     ap.add_argument("--val-data", help="held-out dataset (other seed) for the accuracy table")
     ap.add_argument("--out", required=True)
-    ap.add_argument("--arch", choices=["cornernet", "paper-vgg19"], default="cornernet")
+    ap.add_argument("--arch", choices=["cornernet", "cornernet-lean", "cornernet-slim", "paper-vgg19"], default="cornernet",
+                    help="cornernet-lean: the 40x30 fuse depthwise-separable (half the multiply-adds); "
+                    "cornernet-slim: every stride-1 3x3 depthwise-separable (a quarter)")
     ap.add_argument("--vgg-weights")
     ap.add_argument("--conf-weight", type=float, default=10.0, help="weight of the confidence loss")
     ap.add_argument("--conf-head", choices=["local", "pooled"], default="local",
@@ -188,8 +190,12 @@ def main():
     corners = np.concatenate([p[1] for p in parts])
     visible = np.concatenate([p[2] for p in parts])
     worlds = [w for p in parts for w in p[3]]
+    arch_name = args.arch
+    separable = {"cornernet-lean": "fuse", "cornernet-slim": "all"}.get(args.arch, "none")
+    if separable != "none":
+        args.arch = "cornernet"  # the same heads, losses and export
     if args.arch == "cornernet":
-        model = CornerNet(conf_head=args.conf_head)
+        model = CornerNet(conf_head=args.conf_head, separable=separable)
         batch, lr = args.batch, args.lr
     else:
         model = PaperVgg19Avg((pp.INPUT_HEIGHT, pp.INPUT_WIDTH))
@@ -239,7 +245,7 @@ def main():
             break
     train_minutes = (time.time() - start) / 60
     meta = {
-        "deep_ibvs.arch": args.arch,
+        "deep_ibvs.arch": arch_name,
         "deep_ibvs.input_width": pp.INPUT_WIDTH,
         "deep_ibvs.input_height": pp.INPUT_HEIGHT,
         "deep_ibvs.colour": "rgb",
