@@ -1891,28 +1891,23 @@ mod tests {
             let moved = truth.map(|p| p + nalgebra::Vector2::new(dx, 0.0));
             crate::ibvs::depth::homography_from_points(&aligner.print_corners(), &moved).unwrap()
         };
-        let mut cache = AroundCache::default();
-        let fresh = |h: &Matrix3<f64>| frame.sample_warped(0, h, &template.reach_q);
+        let fresh = |dx: f64| frame.sample_warped(0, &h_at(dx), &template.reach_q);
         let same =
             |a: &[f64], b: &[f64]| a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits());
-        let first = cache
-            .around(&frame, 0, &h_at(0.0), template, aligner.corners_of(&h_at(0.0)))
-            .to_vec();
-        assert!(same(&first, &fresh(&h_at(0.0))));
+        let mut cache = AroundCache::default();
+        let mut around_at = |dx: f64| {
+            let h = h_at(dx);
+            cache.around(&frame, 0, &h, template, aligner.corners_of(&h)).to_vec()
+        };
+        let first = around_at(0.0);
+        assert!(same(&first, &fresh(0.0)));
         // A tenth of a pixel: the samples kept.
-        let kept = cache
-            .around(&frame, 0, &h_at(0.1), template, aligner.corners_of(&h_at(0.1)))
-            .to_vec();
+        let kept = around_at(0.1);
         assert!(same(&kept, &first));
-        assert!(
-            !same(&kept, &fresh(&h_at(0.1))),
-            "a tenth of a pixel changes the samples"
-        );
+        assert!(!same(&kept, &fresh(0.1)), "a tenth of a pixel changes the samples");
         // Beyond AROUND_REUSE_PX of where they were taken: sampled again.
-        let again = cache
-            .around(&frame, 0, &h_at(0.3), template, aligner.corners_of(&h_at(0.3)))
-            .to_vec();
-        assert!(same(&again, &fresh(&h_at(0.3))));
+        let again = around_at(0.3);
+        assert!(same(&again, &fresh(0.3)));
     }
 
     #[test]
