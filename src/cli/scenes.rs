@@ -72,6 +72,9 @@ pub struct SceneRow {
     pub median_accepted_px: f64,
     /// Accepted frames with a mean corner error over 20 px.
     pub wrong_accepts: usize,
+    /// Accepted frames with one corner or more over 5 px off: a
+    /// misplaced corner, which the mean over four corners dilutes.
+    pub corner_over_5px: usize,
 }
 
 /// One category's row of the table of frames without the print.
@@ -84,7 +87,9 @@ pub struct AbsentRow {
 }
 
 /// Per category: the frames' mean corner errors (`None` = rejected).
-pub fn scene_rows(results: &[(String, Option<f64>)]) -> Vec<SceneRow> {
+/// Per frame: its category and, when accepted, the mean and the largest
+/// corner error, px.
+pub fn scene_rows(results: &[(String, Option<(f64, f64)>)]) -> Vec<SceneRow> {
     let mut names: Vec<String> = Vec::new();
     for (c, _) in results {
         if !names.contains(c) {
@@ -95,11 +100,13 @@ pub fn scene_rows(results: &[(String, Option<f64>)]) -> Vec<SceneRow> {
     names
         .into_iter()
         .map(|name| {
-            let sel: Vec<Option<f64>> = results
+            let frames_of: Vec<Option<(f64, f64)>> = results
                 .iter()
                 .filter(|(c, _)| name == "all" || *c == name)
                 .map(|(_, e)| *e)
                 .collect();
+            let corner_over_5px = frames_of.iter().flatten().filter(|(_, worst)| *worst > 5.0).count();
+            let sel: Vec<Option<f64>> = frames_of.iter().map(|e| e.map(|(mean, _)| mean)).collect();
             let mut accepted: Vec<f64> = sel.iter().flatten().copied().collect();
             accepted.sort_by(|a, b| a.total_cmp(b));
             let frames = sel.len();
@@ -120,6 +127,7 @@ pub fn scene_rows(results: &[(String, Option<f64>)]) -> Vec<SceneRow> {
                     accepted[accepted.len() / 2]
                 },
                 wrong_accepts: accepted.iter().filter(|e| **e > 20.0).count(),
+                corner_over_5px,
             }
         })
         .collect()
@@ -201,7 +209,11 @@ pub fn evaluate(
                 let text = super::reason_key(&e.to_string());
                 *reasons.entry((category.to_string(), text)).or_insert(0usize) += 1;
             }
-            results.push((category.to_string(), error));
+            let worst = got
+                .as_ref()
+                .ok()
+                .map(|d| (0..4).map(|k| (d.corners[k] - s.corners[k]).norm()).fold(0.0, f64::max));
+            results.push((category.to_string(), error.zip(worst)));
         }
     }
     let mut absent = Vec::new();
@@ -293,21 +305,22 @@ pub fn main(args: &EvalScenesArgs, stdout: &mut dyn Write) -> Result<(), String>
     .map_err(io)?;
     writeln!(
         stdout,
-        "| category | frames | accepted | mean px (rejected = 100) | over 10 px or rejected | median of accepted, px | accepted over 20 px |"
+        "| category | frames | accepted | mean px (rejected = 100) | over 10 px or rejected | median of accepted, px | accepted over 20 px | accepted with a corner over 5 px |"
     )
     .map_err(io)?;
-    writeln!(stdout, "|---|---|---|---|---|---|---|").map_err(io)?;
+    writeln!(stdout, "|---|---|---|---|---|---|---|---|").map_err(io)?;
     for r in &rows {
         writeln!(
             stdout,
-            "| {} | {} | {} | {:.2} | {:.1} % | {:.2} | {} |",
+            "| {} | {} | {} | {:.2} | {:.1} % | {:.2} | {} | {} |",
             r.category,
             r.frames,
             r.accepted,
             r.mean_px,
             100.0 * r.share_over_10px,
             r.median_accepted_px,
-            r.wrong_accepts
+            r.wrong_accepts,
+            r.corner_over_5px
         )
         .map_err(io)?;
     }
@@ -383,10 +396,10 @@ mod tests {
     #[test]
     fn rows_count_rejections_as_misses() {
         let results = vec![
-            ("plain_wall".to_string(), Some(0.5)),
+            ("plain_wall".to_string(), Some((0.5, 0.9))),
             ("plain_wall".to_string(), None),
-            ("dark".to_string(), Some(25.0)),
-            ("dark".to_string(), Some(1.0)),
+            ("dark".to_string(), Some((25.0, 30.0))),
+            ("dark".to_string(), Some((1.0, 6.0))),
         ];
         let rows = scene_rows(&results);
         let plain = &rows[0];
@@ -396,6 +409,7 @@ mod tests {
         assert_eq!(plain.median_accepted_px, 0.5);
         let dark = &rows[1];
         assert_eq!(dark.wrong_accepts, 1);
+        assert_eq!((dark.corner_over_5px, plain.corner_over_5px), (2, 0));
         assert_eq!(dark.share_over_10px, 0.5);
         let all = rows.last().unwrap();
         assert_eq!((all.category.as_str(), all.frames, all.accepted), ("all", 4, 3));

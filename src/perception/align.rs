@@ -60,6 +60,8 @@ pub enum AlignError {
     Collapsed,
     #[error("the aligned print matches poorly (median cell ZNCC {score:.2}, {inliers:.0} % of the print scored)")]
     PoorMatch { score: f64, inliers: f64 },
+    #[error("the aligned print's content sits off its corners in {displaced} of {judged} cells: a wrong fit")]
+    Misplaced { displaced: usize, judged: usize },
 }
 
 /// Errors of loading a template.
@@ -253,6 +255,12 @@ pub struct PrintAligner {
     /// Per level, the sharpness of the sharp print and of each variant in
     /// `blurred` (see [`crate::perception::verify::sharpness`]).
     sharpness: Vec<Vec<f64>>,
+    /// The print at the servo check's grid, in luma: an alignment whose
+    /// content the frame shows a few samples off its corners is a wrong
+    /// fit ([`crate::perception::verify::PrintTemplate::displaced_cells`]),
+    /// which the cell scores cannot see (a side of the print over a plain
+    /// wall reads as an occluder).
+    displacement: crate::perception::verify::PrintTemplate,
     config: AlignConfig,
 }
 
@@ -746,12 +754,21 @@ impl PrintAligner {
                 "the print is too plain to align (brightness spread under 10 grey levels)".into(),
             ));
         }
+        let displacement = crate::perception::verify::PrintTemplate::from_rgb_as(
+            width,
+            height,
+            rgb,
+            crate::perception::verify::VerifyConfig::default(),
+            luma,
+        )
+        .map_err(TemplateError::Invalid)?;
         Ok(Self {
             aspect,
             levels,
             blurred,
             blur_probes,
             sharpness,
+            displacement,
             config,
         })
     }
@@ -1077,6 +1094,15 @@ impl PrintAligner {
             }
             (score, inlier_share) = (occluded.score, occluded.share);
             occluded_path = true;
+        }
+        let displaced = self
+            .displacement
+            .displaced_cells_with(&corners, |x, y| frame.sample(0, x, y));
+        if displaced.misplaced() {
+            return Err(AlignError::Misplaced {
+                displaced: displaced.displaced,
+                judged: displaced.judged,
+            });
         }
         let moved_px = (0..4).map(|i| (corners[i] - start[i]).norm()).fold(0.0, f64::max);
         let hidden_share = hidden_share(&samples, &hidden, (cfg.dark_clip as f64, cfg.bright_clip as f64));

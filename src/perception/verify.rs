@@ -213,8 +213,24 @@ fn cell_footprint(homography: &Matrix3<f64>, c: &Cell, w: usize, h: usize) -> f6
 }
 
 impl PrintTemplate {
-    /// Resamples an RGB8 print (tightly packed) by area averaging.
+    /// Resamples an RGB8 print (tightly packed) by area averaging, in the
+    /// brightness the servo reads the driver's buffer with (the mean of
+    /// the colour channels).
     pub fn from_rgb(width: u32, height: u32, rgb: &[u8], config: VerifyConfig) -> Result<Self, String> {
+        Self::from_rgb_as(width, height, rgb, config, |p| {
+            (p[0] as f64 + p[1] as f64 + p[2] as f64) / 3.0
+        })
+    }
+
+    /// [`PrintTemplate::from_rgb`] with the brightness of a pixel as
+    /// `brightness` reads it (the aligner's frames are luma).
+    pub(crate) fn from_rgb_as(
+        width: u32,
+        height: u32,
+        rgb: &[u8],
+        config: VerifyConfig,
+        brightness: impl Fn(&[u8]) -> f64,
+    ) -> Result<Self, String> {
         if width < 8 || height < 8 || rgb.len() != width as usize * height as usize * 3 {
             return Err(format!("{width}x{height} print with {} bytes", rgb.len()));
         }
@@ -239,7 +255,7 @@ impl PrintTemplate {
                 for y in y0..y1.max(y0 + 1) {
                     for x in x0..x1.max(x0 + 1) {
                         let i = (y * width as usize + x) * 3;
-                        sum += (rgb[i] as f64 + rgb[i + 1] as f64 + rgb[i + 2] as f64) / 3.0;
+                        sum += brightness(&rgb[i..i + 3]);
                         n += 1.0;
                     }
                 }
@@ -536,14 +552,11 @@ fn robust_light(print: &[f64], frame: &[f64], groups: &[Vec<usize>]) -> (f64, f6
 }
 
 impl PrintTemplate {
-    /// The median ZNCC over the textured cells against the print's samples
-    /// `print`, with the samples a plain occluder hides
-    /// ([`crate::perception::align::hidden_by_flat`]) and the outermost
-    /// `ring` left out; a cell mostly hidden or outside the image is
-    /// skipped (no evidence either way), as is one flat in the frame.
-    /// Returns the score and the cells scored (0 and 0 for an unseen or
-    /// too small print).
-    fn occluded_cell_score(&self, print: &[f64], h: &Matrix3<f64>, frame: &[f64], ring: usize) -> (f64, usize) {
+    /// The samples of `frame` (at the template's grid) a plain occluder
+    /// hides from the print's samples `print`, under the frame's light
+    /// fitted robustly over the cells ([`robust_light`],
+    /// [`crate::perception::align::hidden_by_flat`]).
+    fn hidden_by_occluder(&self, print: &[f64], frame: &[f64]) -> Vec<bool> {
         let groups: Vec<Vec<usize>> = self
             .cells
             .iter()
@@ -554,7 +567,18 @@ impl PrintTemplate {
             })
             .collect();
         let light = robust_light(print, frame, &groups);
-        let hidden = crate::perception::align::hidden_by_flat(frame, print, self.width, light);
+        crate::perception::align::hidden_by_flat(frame, print, self.width, light)
+    }
+
+    /// The median ZNCC over the textured cells against the print's samples
+    /// `print`, with the samples a plain occluder hides
+    /// ([`crate::perception::align::hidden_by_flat`]) and the outermost
+    /// `ring` left out; a cell mostly hidden or outside the image is
+    /// skipped (no evidence either way), as is one flat in the frame.
+    /// Returns the score and the cells scored (0 and 0 for an unseen or
+    /// too small print).
+    fn occluded_cell_score(&self, print: &[f64], h: &Matrix3<f64>, frame: &[f64], ring: usize) -> (f64, usize) {
+        let hidden = self.hidden_by_occluder(print, frame);
         let inside = |x: usize, y: usize| x >= ring && y >= ring && x + ring < self.width && y + ring < self.height;
         let mut scores = Vec::new();
         for c in &self.cells {
@@ -639,6 +663,216 @@ impl PrintTemplate {
         )
     }
 }
+
+/// How far, in template samples, [`PrintTemplate::displaced_cells`]
+/// looks for a cell's content around where the corners put it.
+const DISPLACEMENT_REACH: usize = 6;
+/// A cell is displaced when, moved by [`DISPLACEMENT_MIN_SHIFT`] samples
+/// or more, it matches the frame at least this well ...
+const DISPLACED_MIN_ZNCC: f64 = 0.7;
+/// ... and by this much better than where the corners put it.
+const DISPLACED_MIN_GAIN: f64 = 0.3;
+/// A cell with less than this share of its samples seen (in the image,
+/// not hidden by a plain occluder) is not judged.
+const DISPLACEMENT_MIN_SEEN: f64 = 0.35;
+/// Moves of less than this many samples are the alignment's own
+/// imprecision (and a blurred frame's), not a displacement.
+const DISPLACEMENT_MIN_SHIFT: isize = 2;
+
+/// The corners are misplaced from this many displaced cells that agree
+/// with a neighbour ([`Displacement::coherent`]), or from one more
+/// displaced at all. On the independent scenes' true corners (280 frames,
+/// seed 7000, the 42 evaluation photographs) none is: at most 2 coherent
+/// cells (an occluder's edge) and 3 displaced (noise, the print's repeated
+/// bars). Of 4,007 quadrilaterals with one or two corners moved 5-12 px
+/// that the median checks pass on those scenes, 88 % are told (84-91 % per
+/// category).
+const MISPLACED_MIN_CELLS: usize = 3;
+
+/// The outcome of [`PrintTemplate::displaced_cells`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Displacement {
+    /// Cells whose content the frame shows clearly elsewhere.
+    pub displaced: usize,
+    /// Cells that could be judged (textured, seen over their reach).
+    pub judged: usize,
+    /// Displaced cells with a displaced neighbour moved alike.
+    pub coherent: usize,
+}
+
+impl Displacement {
+    /// Whether the frame shows enough of the print elsewhere than where
+    /// the corners put it to call them misplaced.
+    pub fn misplaced(&self) -> bool {
+        self.coherent >= MISPLACED_MIN_CELLS || self.displaced > MISPLACED_MIN_CELLS
+    }
+}
+
+impl PrintTemplate {
+    /// The frame at the template's grid points extended by `margin`
+    /// samples on each side (NaN outside the image), `None` as
+    /// [`PrintTemplate::sample`].
+    fn sample_extended(
+        &self,
+        corners: &Corners,
+        margin: usize,
+        brightness: impl Fn(f64, f64) -> Option<f64>,
+    ) -> Option<Vec<f64>> {
+        let area = crate::ibvs::features::signed_area(corners).abs();
+        if !crate::ibvs::features::is_convex(corners) || area < (self.width * self.height) as f64 {
+            return None;
+        }
+        let h = square_to_quad(corners)?;
+        let (w, ht) = (self.width + 2 * margin, self.height + 2 * margin);
+        let mut frame = vec![f64::NAN; w * ht];
+        let sub = [0.25, 0.75];
+        for ey in 0..ht {
+            for ex in 0..w {
+                let (mut sum, mut n) = (0.0, 0);
+                for dy in sub {
+                    for dx in sub {
+                        let u = (ex as f64 - margin as f64 + dx) / self.width as f64;
+                        let v = (ey as f64 - margin as f64 + dy) / self.height as f64;
+                        if let Some(b) = apply(&h, u, v).and_then(|p| brightness(p.x, p.y)) {
+                            sum += b;
+                            n += 1;
+                        }
+                    }
+                }
+                if n == 4 {
+                    frame[ey * w + ex] = sum / 4.0;
+                }
+            }
+        }
+        Some(frame)
+    }
+
+    /// Whether the print's content sits where `corners` put it, cell by
+    /// cell: a cell is displaced when the frame shows its content clearly
+    /// better a few samples away ([`DISPLACED_MIN_ZNCC`],
+    /// [`DISPLACED_MIN_GAIN`]) than where the corners put it. The median
+    /// of the cells, the other checks' measure, cannot see one or two
+    /// corners misplaced: the cells near the other corners still match
+    /// (one or two corners moved 5-12 px on the independent scenes'
+    /// prints passed 25-36 % of the time), and a side of the print put
+    /// over a plain wall reads as a plain occluder. An occluder does not
+    /// show the print a few samples away; a misplaced corner does.
+    pub fn displaced_cells(&self, raw: &RawImage<'_>, corners: &Corners) -> Displacement {
+        self.displaced_cells_with(corners, |x, y| brightness_at(raw, x, y))
+    }
+
+    /// [`PrintTemplate::displaced_cells`] in a frame whose brightness at a
+    /// pixel position `brightness` gives (`None` outside it).
+    pub(crate) fn displaced_cells_with(
+        &self,
+        corners: &Corners,
+        brightness: impl Fn(f64, f64) -> Option<f64>,
+    ) -> Displacement {
+        let m = DISPLACEMENT_REACH;
+        let Some(frame) = self.sample_extended(corners, m, brightness) else {
+            return Displacement {
+                displaced: 0,
+                judged: 0,
+                coherent: 0,
+            };
+        };
+        let ew = self.width + 2 * m;
+        // What a plain occluder hides where the corners put the print is
+        // no evidence either way, there or moved: its edge would otherwise
+        // pull the cells along it off it, all alike.
+        let core: Vec<f64> = (0..self.height)
+            .flat_map(|y| (0..self.width).map(move |x| (x, y)))
+            .map(|(x, y)| frame[(y + m) * ew + x + m])
+            .collect();
+        let hidden = self.hidden_by_occluder(&self.gray, &core);
+        let mut out = Displacement {
+            displaced: 0,
+            judged: 0,
+            coherent: 0,
+        };
+        let mut moved: Vec<(f64, f64, (isize, isize))> = Vec::new();
+        let (mut a, mut b, mut seen) = (Vec::new(), Vec::new(), Vec::new());
+        for c in &self.cells {
+            a.clear();
+            seen.clear();
+            for y in c.y0..c.y1 {
+                for x in c.x0..c.x1 {
+                    let k = y * self.width + x;
+                    if core[k].is_finite() && !hidden[k] {
+                        a.push(self.gray[k]);
+                        seen.push((x, y));
+                    }
+                }
+            }
+            let size = (c.x1 - c.x0) * (c.y1 - c.y0);
+            if (seen.len() as f64) < DISPLACEMENT_MIN_SEEN * size as f64 {
+                continue;
+            }
+            let at = |dx: isize, dy: isize, b: &mut Vec<f64>| -> bool {
+                b.clear();
+                for &(x, y) in &seen {
+                    let (ex, ey) = ((x + m) as isize + dx, (y + m) as isize + dy);
+                    let v = frame[ey as usize * ew + ex as usize];
+                    if !v.is_finite() {
+                        return false;
+                    }
+                    b.push(v);
+                }
+                true
+            };
+            if !at(0, 0, &mut b) {
+                continue;
+            }
+            let here = zncc(&a, &b).unwrap_or(0.0);
+            let reach = m as isize;
+            let mut best = f64::NEG_INFINITY;
+            let mut best_at = (0, 0);
+            for dy in -reach..=reach {
+                for dx in -reach..=reach {
+                    if dx.abs().max(dy.abs()) < DISPLACEMENT_MIN_SHIFT || !at(dx, dy, &mut b) {
+                        continue;
+                    }
+                    if let Some(z) = zncc(&a, &b) {
+                        if z > best {
+                            best = z;
+                            best_at = (dx, dy);
+                        }
+                    }
+                }
+            }
+            out.judged += 1;
+            if best >= DISPLACED_MIN_ZNCC && best >= here + DISPLACED_MIN_GAIN {
+                out.displaced += 1;
+                moved.push(((c.x0 + c.x1) as f64 / 2.0, (c.y0 + c.y1) as f64 / 2.0, best_at));
+            }
+        }
+        // A misplaced corner moves the cells around it alike; chance
+        // matches (the print's repeated bars, an occluder's texture) point
+        // anywhere.
+        let (cw, ch) = (
+            self.width as f64 / self.config.cells.0 as f64,
+            self.height as f64 / self.config.cells.1 as f64,
+        );
+        out.coherent = moved
+            .iter()
+            .enumerate()
+            .filter(|(k, (x, y, (dx, dy)))| {
+                moved.iter().enumerate().any(|(j, (x2, y2, (dx2, dy2)))| {
+                    j != *k
+                        && (x - x2).abs() <= 1.5 * cw
+                        && (y - y2).abs() <= 1.5 * ch
+                        && (dx - dx2).abs() <= COHERENT_SHIFT
+                        && (dy - dy2).abs() <= COHERENT_SHIFT
+                })
+            })
+            .count();
+        out
+    }
+}
+
+/// Two neighbouring displaced cells agree when their moves differ by at
+/// most this many samples along each axis.
+const COHERENT_SHIFT: isize = 2;
 
 /// The verdict on one frame's corners.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -1140,5 +1374,124 @@ mod tests {
             "{}",
             t.interior_score(&raw, &corners)
         );
+    }
+
+    /// The shipped print, about `across` px wide, on a plain dark wall of
+    /// noise, and its corners.
+    fn small_dark_print(across: f64) -> (crate::image::RgbImage, Corners) {
+        use rand::SeedableRng;
+        let img = image::open(default_template_path()).unwrap().to_rgb8();
+        let print = crate::image::RgbImage {
+            width: img.width(),
+            height: img.height(),
+            data: img.into_raw(),
+        };
+        let (cx, cy, half) = (300.0, 200.0, across / 2.0);
+        let corners = [
+            (cx - half, cy - half * 0.64),
+            (cx + half, cy - half * 0.70),
+            (cx + half * 1.02, cy + half * 0.66),
+            (cx - half * 0.97, cy + half * 0.68),
+        ]
+        .map(|(x, y)| Point2::new(x, y));
+        let mut frame = crate::image::RgbImage::new(640, 480);
+        for px in frame.data.chunks_exact_mut(3) {
+            px.copy_from_slice(&[40, 36, 30]);
+        }
+        crate::dataset::scenes::warp_onto(&mut frame, &print, &corners, 4, 1.0);
+        for v in frame.data.iter_mut() {
+            *v = (*v as f64 * 0.3) as u8;
+        }
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        crate::dataset::augment::gaussian_noise(&mut frame, 2.0, &mut rng);
+        (frame, corners)
+    }
+
+    /// The checks the servo applies to aligned corners, before the
+    /// displacement test.
+    fn median_checks_pass(t: &PrintTemplate, raw: &RawImage<'_>, c: &Corners) -> bool {
+        let (v, inside) = t.check_exact_and_interior(raw, c, 0.25);
+        (v.passes() && inside >= 0.25) || t.check_occluded(raw, c).0.passes()
+    }
+
+    #[test]
+    fn corners_misplaced_where_the_cells_median_cannot_see_it_are_told_by_the_displaced_content() {
+        use rand::{Rng, SeedableRng};
+        let t = shipped();
+        let (frame, truth) = small_dark_print(60.0);
+        let raw = RawImage::rgb8(640, 480, &frame.data);
+        assert!(median_checks_pass(t, &raw, &truth));
+        let d = t.displaced_cells(&raw, &truth);
+        assert!(!d.misplaced() && d.judged >= 20, "{d:?}");
+        // One or two neighbouring corners moved 6-10 px: the median of the
+        // cells passes some of them (the cells at the other corners still
+        // match); the displaced content tells most (60 of 69 when written).
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let (mut passed, mut told) = (0, 0);
+        for _ in 0..200 {
+            let mut c = truth;
+            let k = rng.gen_range(0..4usize);
+            let angle = rng.gen_range(0.0..std::f64::consts::TAU);
+            let shift = nalgebra::Vector2::new(angle.cos(), angle.sin()) * rng.gen_range(6.0..10.0);
+            c[k] += shift;
+            if rng.gen_bool(0.5) {
+                c[(k + 1) % 4] += shift;
+            }
+            if median_checks_pass(t, &raw, &c) {
+                passed += 1;
+                told += usize::from(t.displaced_cells(&raw, &c).misplaced());
+            }
+        }
+        assert!(
+            passed >= 10,
+            "the median passes only {passed} of 200: the frame no longer tests the gap"
+        );
+        assert!(told * 5 >= passed * 4, "{told} of {passed} misplaced corners told");
+        // The bottom side over the wall below the print: the wall is flat,
+        // so the median takes it for a plain occluder.
+        let mut low = truth;
+        low[2].y += 8.0;
+        low[3].y += 8.0;
+        assert!(
+            t.displaced_cells(&raw, &low).misplaced(),
+            "{:?}",
+            t.displaced_cells(&raw, &low)
+        );
+    }
+
+    #[test]
+    fn an_occluder_over_a_corner_is_not_taken_for_a_misplaced_corner() {
+        use rand::{Rng, SeedableRng};
+        let t = shipped();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        for across in [60.0, 120.0, 240.0] {
+            for corner in 0..4 {
+                let (mut frame, truth) = small_dark_print(across);
+                // A patch of coarse random texture (a photograph's
+                // stand-in), or a plain one, over a third of the print's
+                // width around the corner.
+                let r = (across / 3.0) as i64;
+                let textured = corner % 2 == 0;
+                let (px, py) = (truth[corner].x as i64, truth[corner].y as i64);
+                let cells: Vec<u8> = (0..64).map(|_| rng.gen()).collect();
+                for y in (py - r).max(0)..(py + r).min(480) {
+                    for x in (px - r).max(0)..(px + r).min(640) {
+                        let v = if textured {
+                            cells[(((y / 5) % 8) * 8 + (x / 5) % 8) as usize] / 3
+                        } else {
+                            50
+                        };
+                        let i = (y as usize * 640 + x as usize) * 3;
+                        frame.data[i..i + 3].copy_from_slice(&[v, v, v]);
+                    }
+                }
+                let raw = RawImage::rgb8(640, 480, &frame.data);
+                let d = t.displaced_cells(&raw, &truth);
+                assert!(
+                    !d.misplaced(),
+                    "{across} px, corner {corner}, textured {textured}: {d:?}"
+                );
+            }
+        }
     }
 }

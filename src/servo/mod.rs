@@ -852,6 +852,25 @@ impl ServoCore {
     /// flies on corners the frame verified, not on a corner the network
     /// misplaced (on brick, 25 px at times). Nothing confirmed: target lost.
     fn verify(&self, frame: &Frame<'_>, det: Detection) -> Result<Detection, DetectError> {
+        let det = self.verify_match(frame, det)?;
+        // Whatever confirmed the corners, the print's content must sit
+        // where they put it: the median of the cells is blind to one or
+        // two corners misplaced (PrintTemplate::displaced_cells).
+        if let (Some(template), Some(raw)) = (&self.template, &frame.image) {
+            let d = template.displaced_cells(raw, &det.corners);
+            if d.misplaced() {
+                return Err(DetectError::TargetLost(format!(
+                    "the print's content sits off the corners in {} of {} cells: corners misplaced",
+                    d.displaced, d.judged
+                )));
+            }
+        }
+        Ok(det)
+    }
+
+    /// The detection, with the corners the frame confirms (see
+    /// [`ServoCore::verify`]).
+    fn verify_match(&self, frame: &Frame<'_>, det: Detection) -> Result<Detection, DetectError> {
         let (Some(template), Some(raw)) = (&self.template, &frame.image) else {
             return Ok(det);
         };
