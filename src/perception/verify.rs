@@ -684,9 +684,11 @@ const DISPLACEMENT_MIN_SHIFT: isize = 2;
 /// displaced at all. On the independent scenes' true corners (280 frames,
 /// seed 7000, the 42 evaluation photographs) none is: at most 2 coherent
 /// cells (an occluder's edge) and 3 displaced (noise, the print's repeated
-/// bars). Of 4,007 quadrilaterals with one or two corners moved 5-12 px
-/// that the median checks pass on those scenes, 88 % are told (84-91 % per
-/// category).
+/// bars); nor 3 of the occlusion world's 265 held-out full views (its box's
+/// shaded faces). Of 4,049 quadrilaterals with one or two corners moved
+/// 5-12 px that the median checks pass on those scenes, 58 % are told
+/// (50-63 % per category; 88 % without the peak test of
+/// [`PEAK_MIN_DROP`], which then refused 33 of the 265 occlusion views).
 const MISPLACED_MIN_CELLS: usize = 3;
 
 /// The outcome of [`PrintTemplate::displaced_cells`].
@@ -768,7 +770,8 @@ impl PrintTemplate {
         corners: &Corners,
         brightness: impl Fn(f64, f64) -> Option<f64>,
     ) -> Displacement {
-        let m = DISPLACEMENT_REACH;
+        // The frame beyond the search, for the peak's flanks.
+        let m = DISPLACEMENT_REACH + PEAK_FLANK as usize;
         let Some(frame) = self.sample_extended(corners, m, brightness) else {
             return Displacement {
                 displaced: 0,
@@ -791,7 +794,7 @@ impl PrintTemplate {
             coherent: 0,
         };
         let mut moved: Vec<(f64, f64, (isize, isize))> = Vec::new();
-        let (mut a, mut b, mut seen) = (Vec::new(), Vec::new(), Vec::new());
+        let (mut a, mut seen) = (Vec::new(), Vec::new());
         for c in &self.cells {
             a.clear();
             seen.clear();
@@ -800,39 +803,50 @@ impl PrintTemplate {
                     let k = y * self.width + x;
                     if core[k].is_finite() && !hidden[k] {
                         a.push(self.gray[k]);
-                        seen.push((x, y));
+                        seen.push((y + m) * ew + x + m);
                     }
                 }
             }
             let size = (c.x1 - c.x0) * (c.y1 - c.y0);
-            if (seen.len() as f64) < DISPLACEMENT_MIN_SEEN * size as f64 {
+            if (seen.len() as f64) < DISPLACEMENT_MIN_SEEN * size as f64 || seen.len() < 8 {
                 continue;
             }
-            let at = |dx: isize, dy: isize, b: &mut Vec<f64>| -> bool {
-                b.clear();
-                for &(x, y) in &seen {
-                    let (ex, ey) = ((x + m) as isize + dx, (y + m) as isize + dy);
-                    let v = frame[ey as usize * ew + ex as usize];
-                    if !v.is_finite() {
-                        return false;
-                    }
-                    b.push(v);
+            // The print's samples centred once: each move then costs one
+            // pass of three sums over the frame's samples.
+            let n = a.len() as f64;
+            let mean = a.iter().sum::<f64>() / n;
+            a.iter_mut().for_each(|v| *v -= mean);
+            let saa: f64 = a.iter().map(|v| v * v).sum();
+            if saa < 1e-9 {
+                continue;
+            }
+            // `None` where the moved cell leaves the image; `Some(None)`
+            // where the frame is flat there.
+            let zncc_at = |dx: isize, dy: isize| -> Option<Option<f64>> {
+                let offset = dy * ew as isize + dx;
+                let (mut sb, mut sbb, mut sab) = (0.0, 0.0, 0.0);
+                for (k, ta) in seen.iter().zip(&a) {
+                    let v = frame[(*k as isize + offset) as usize];
+                    sb += v;
+                    sbb += v * v;
+                    sab += ta * v;
                 }
-                true
+                // NaN (outside the image) spreads to the sums.
+                let var = sbb - sb * sb / n;
+                var.is_finite()
+                    .then(|| (var >= n * FLAT_STD * FLAT_STD).then(|| sab / (saa * var).sqrt()))
             };
-            if !at(0, 0, &mut b) {
-                continue;
-            }
-            let here = zncc(&a, &b).unwrap_or(0.0);
-            let reach = m as isize;
+            let Some(here) = zncc_at(0, 0) else { continue };
+            let here = here.unwrap_or(0.0);
+            let reach = DISPLACEMENT_REACH as isize;
             let mut best = f64::NEG_INFINITY;
             let mut best_at = (0, 0);
             for dy in -reach..=reach {
                 for dx in -reach..=reach {
-                    if dx.abs().max(dy.abs()) < DISPLACEMENT_MIN_SHIFT || !at(dx, dy, &mut b) {
+                    if dx.abs().max(dy.abs()) < DISPLACEMENT_MIN_SHIFT {
                         continue;
                     }
-                    if let Some(z) = zncc(&a, &b) {
+                    if let Some(Some(z)) = zncc_at(dx, dy) {
                         if z > best {
                             best = z;
                             best_at = (dx, dy);
@@ -841,7 +855,16 @@ impl PrintTemplate {
                 }
             }
             out.judged += 1;
-            if best >= DISPLACED_MIN_ZNCC && best >= here + DISPLACED_MIN_GAIN {
+            // Content that pins the move (the print's corners, bars, the
+            // leaf) matches at a peak; an edge (an occluder's outline, a
+            // straight border) matches along a ridge, wherever it lies.
+            let f = PEAK_FLANK;
+            let peaked = [(f, 0), (-f, 0), (0, f), (0, -f)].iter().all(|(ex, ey)| {
+                zncc_at(best_at.0 + ex, best_at.1 + ey)
+                    .flatten()
+                    .map_or(true, |z| z <= best - PEAK_MIN_DROP)
+            });
+            if best >= DISPLACED_MIN_ZNCC && best >= here + DISPLACED_MIN_GAIN && peaked {
                 out.displaced += 1;
                 moved.push(((c.x0 + c.x1) as f64 / 2.0, (c.y0 + c.y1) as f64 / 2.0, best_at));
             }
@@ -869,6 +892,11 @@ impl PrintTemplate {
         out
     }
 }
+
+/// A displaced cell's match must fall by [`PEAK_MIN_DROP`] this many
+/// samples away from its best move, along both axes.
+const PEAK_FLANK: isize = 2;
+const PEAK_MIN_DROP: f64 = 0.1;
 
 /// Two neighbouring displaced cells agree when their moves differ by at
 /// most this many samples along each axis.
@@ -1425,7 +1453,7 @@ mod tests {
         assert!(!d.misplaced() && d.judged >= 20, "{d:?}");
         // One or two neighbouring corners moved 6-10 px: the median of the
         // cells passes some of them (the cells at the other corners still
-        // match); the displaced content tells most (60 of 69 when written).
+        // match); the displaced content tells most (44 of 69 when written).
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
         let (mut passed, mut told) = (0, 0);
         for _ in 0..200 {
@@ -1446,7 +1474,7 @@ mod tests {
             passed >= 10,
             "the median passes only {passed} of 200: the frame no longer tests the gap"
         );
-        assert!(told * 5 >= passed * 4, "{told} of {passed} misplaced corners told");
+        assert!(told * 2 >= passed, "{told} of {passed} misplaced corners told");
         // The bottom side over the wall below the print: the wall is flat,
         // so the median takes it for a plain occluder.
         let mut low = truth;
