@@ -315,6 +315,52 @@ fn aligned_corners_fly_only_where_the_print_is_and_a_failed_alignment_never_flie
     );
 }
 
+#[test]
+fn corners_the_median_checks_pass_but_that_misplace_the_print_never_fly() {
+    use crate::perception::verify::{default_template_path, PrintTemplate, VerifyConfig};
+    use crate::perception::CornerSource;
+    use rand::{Rng, SeedableRng};
+    let img = rendered(Pose4::paper_goal());
+    let truth = goal_truth().corners;
+    let raw = RawImage::rgb8(640, 480, &img.data);
+    let template = PrintTemplate::load(&default_template_path(), VerifyConfig::default()).unwrap();
+    let aligned = CornerSource::Aligned {
+        score: 0.9,
+        inlier_share: 0.9,
+        occluded: false,
+    };
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
+    let mut tested = 0;
+    for k in 0..120 {
+        // One or two neighbouring corners moved 10-25 px.
+        let mut c = truth;
+        let i = rng.gen_range(0..4usize);
+        let angle = rng.gen_range(0.0..std::f64::consts::TAU);
+        let shift = nalgebra::Vector2::new(angle.cos(), angle.sin()) * rng.gen_range(10.0..25.0);
+        c[i] += shift;
+        if rng.gen_bool(0.5) {
+            c[(i + 1) % 4] += shift;
+        }
+        let (v, inside) = template.check_exact_and_interior(&raw, &c, INTERIOR_MIN_SCORE);
+        if !(v.passes() && inside >= INTERIOR_MIN_SCORE) || !template.displaced_cells(&raw, &c).misplaced() {
+            continue;
+        }
+        tested += 1;
+        let mut servo = ServoCore::with_detector(ServoConfig::paper(), Box::new(FixedFrom(c, aligned))).unwrap();
+        let step = step_on(&mut servo, &img, 1.0 + k as f64);
+        assert_eq!(
+            (step.status, step.command),
+            (ServoStatus::TargetLost, [0.0; 4]),
+            "{c:?}"
+        );
+        assert!(step.status_text.contains("corners misplaced"), "{}", step.status_text);
+    }
+    assert!(
+        tested >= 3,
+        "only {tested} misplaced quadrilaterals pass the median checks: the test no longer tests the gate"
+    );
+}
+
 /// A white card with anti-aliased edges on a blue wall, where the print
 /// would be at the goal: the poster the independent scenes found passing.
 fn blank_card(corners: &Corners) -> RgbImage {
