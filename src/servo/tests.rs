@@ -342,7 +342,8 @@ fn corners_the_median_checks_pass_but_that_misplace_the_print_never_fly() {
             c[(i + 1) % 4] += shift;
         }
         let (v, inside) = template.check_exact_and_interior(&raw, &c, INTERIOR_MIN_SCORE);
-        if !(v.passes() && inside >= INTERIOR_MIN_SCORE) || !template.displaced_cells(&raw, &c).misplaced() {
+        let median_passes = v.passes() && inside >= INTERIOR_MIN_SCORE;
+        if !(median_passes && template.displaced_cells(&raw, &c).misplaced()) {
             continue;
         }
         tested += 1;
