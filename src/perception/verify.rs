@@ -8,8 +8,13 @@
 //! over the cells ignores a corner hidden by an occluder or washed out by a
 //! light spot.
 //!
+//! The median cannot see one or two corners misplaced (the cells at the
+//! other corners still match): [`PrintTemplate::displaced_cells`] looks
+//! for each cell's content a few samples around where the corners put it.
+//!
 //! Pure Rust over the driver's buffer (any encoding): about 6,000 bilinear
-//! samples a frame, no copy of the image.
+//! samples a frame for the match and as many for the displacement test,
+//! no copy of the image.
 
 use std::path::{Path, PathBuf};
 
