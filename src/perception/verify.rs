@@ -381,30 +381,45 @@ impl PrintTemplate {
     /// is not convex, or too small to give each sample a pixel of its own
     /// (a few pixels of anything correlate with anything).
     fn sample(&self, raw: &RawImage<'_>, corners: &Corners, sub: &[f64]) -> Option<(Matrix3<f64>, Vec<f64>)> {
+        self.sample_grid(corners, 0, sub, |x, y| brightness_at(raw, x, y))
+    }
+
+    /// [`PrintTemplate::sample`] on the template's grid extended by
+    /// `margin` samples on each side (beyond the print), in a frame whose
+    /// brightness at a pixel position `brightness` gives (`None` outside
+    /// it).
+    fn sample_grid(
+        &self,
+        corners: &Corners,
+        margin: usize,
+        sub: &[f64],
+        brightness: impl Fn(f64, f64) -> Option<f64>,
+    ) -> Option<(Matrix3<f64>, Vec<f64>)> {
         let area = crate::ibvs::features::signed_area(corners).abs();
         if !crate::ibvs::features::is_convex(corners) || area < (self.width * self.height) as f64 {
             return None;
         }
         let h = square_to_quad(corners)?;
-        let mut frame = vec![f64::NAN; self.width * self.height];
+        let (w, ht) = (self.width + 2 * margin, self.height + 2 * margin);
+        let mut frame = vec![f64::NAN; w * ht];
         let full = (sub.len() * sub.len()) as f64;
-        for ty in 0..self.height {
-            for tx in 0..self.width {
+        for ey in 0..ht {
+            for ex in 0..w {
                 let (mut sum, mut n) = (0.0, 0.0);
                 for &dy in sub {
                     for &dx in sub {
                         let (u, v) = (
-                            (tx as f64 + dx) / self.width as f64,
-                            (ty as f64 + dy) / self.height as f64,
+                            (ex as f64 - margin as f64 + dx) / self.width as f64,
+                            (ey as f64 - margin as f64 + dy) / self.height as f64,
                         );
-                        if let Some(b) = apply(&h, u, v).and_then(|p| brightness_at(raw, p.x, p.y)) {
+                        if let Some(b) = apply(&h, u, v).and_then(|p| brightness(p.x, p.y)) {
                             sum += b;
                             n += 1.0;
                         }
                     }
                 }
                 if n == full {
-                    frame[ty * self.width + tx] = sum / n;
+                    frame[ey * w + ex] = sum / n;
                 }
             }
         }
@@ -716,44 +731,6 @@ impl Displacement {
 }
 
 impl PrintTemplate {
-    /// The frame at the template's grid points extended by `margin`
-    /// samples on each side (NaN outside the image), `None` as
-    /// [`PrintTemplate::sample`].
-    fn sample_extended(
-        &self,
-        corners: &Corners,
-        margin: usize,
-        brightness: impl Fn(f64, f64) -> Option<f64>,
-    ) -> Option<Vec<f64>> {
-        let area = crate::ibvs::features::signed_area(corners).abs();
-        if !crate::ibvs::features::is_convex(corners) || area < (self.width * self.height) as f64 {
-            return None;
-        }
-        let h = square_to_quad(corners)?;
-        let (w, ht) = (self.width + 2 * margin, self.height + 2 * margin);
-        let mut frame = vec![f64::NAN; w * ht];
-        let sub = [0.25, 0.75];
-        for ey in 0..ht {
-            for ex in 0..w {
-                let (mut sum, mut n) = (0.0, 0);
-                for dy in sub {
-                    for dx in sub {
-                        let u = (ex as f64 - margin as f64 + dx) / self.width as f64;
-                        let v = (ey as f64 - margin as f64 + dy) / self.height as f64;
-                        if let Some(b) = apply(&h, u, v).and_then(|p| brightness(p.x, p.y)) {
-                            sum += b;
-                            n += 1;
-                        }
-                    }
-                }
-                if n == 4 {
-                    frame[ey * w + ex] = sum / 4.0;
-                }
-            }
-        }
-        Some(frame)
-    }
-
     /// Whether the print's content sits where `corners` put it, cell by
     /// cell: a cell is displaced when the frame shows its content clearly
     /// better a few samples away ([`DISPLACED_MIN_ZNCC`],
@@ -777,7 +754,7 @@ impl PrintTemplate {
     ) -> Displacement {
         // The frame beyond the search, for the peak's flanks.
         let m = DISPLACEMENT_REACH + PEAK_FLANK as usize;
-        let Some(frame) = self.sample_extended(corners, m, brightness) else {
+        let Some((_, frame)) = self.sample_grid(corners, m, &[0.25, 0.75], brightness) else {
             return Displacement {
                 displaced: 0,
                 judged: 0,
@@ -1413,12 +1390,7 @@ mod tests {
     /// noise, and its corners.
     fn small_dark_print(across: f64) -> (crate::image::RgbImage, Corners) {
         use rand::SeedableRng;
-        let img = image::open(default_template_path()).unwrap().to_rgb8();
-        let print = crate::image::RgbImage {
-            width: img.width(),
-            height: img.height(),
-            data: img.into_raw(),
-        };
+        let print = crate::cli::detect::load_rgb(&default_template_path()).unwrap();
         let (cx, cy, half) = (300.0, 200.0, across / 2.0);
         let corners = [
             (cx - half, cy - half * 0.64),
