@@ -2,7 +2,10 @@
 //! flight): the print aligned from the last frame's alignment on the next
 //! frame, the camera 1 cm and 0.3 degrees of yaw further, in the ideal and
 //! occlusion worlds, at the paper's start (print about 60 px wide) and goal
-//! (about 200 px). Prints the median and best of 200 runs per case, ms.
+//! (about 200 px). Prints the median and best of 200 runs per case, ms,
+//! and beside it the servo's test of the print's content sitting where the
+//! aligned corners put it (`PrintTemplate::displaced_cells`, which the
+//! aligner and the servo each run on every aligned frame).
 //!
 //! `cargo bench --bench track`
 
@@ -13,7 +16,9 @@ use std::time::Instant;
 use deep_ibvs::ibvs::camera::{CameraMount, PinholeCamera};
 use deep_ibvs::image::RgbImage;
 use deep_ibvs::perception::align::{AlignConfig, GrayPyramid, PrintAligner};
+use deep_ibvs::perception::preprocess::RawImage;
 use deep_ibvs::perception::refine::GrayView;
+use deep_ibvs::perception::verify::{PrintTemplate, VerifyConfig};
 use deep_ibvs::plant::{render, QuadState, World, WorldKind};
 use nalgebra::{Isometry3, Point2, Translation3, Vector3};
 
@@ -41,6 +46,8 @@ fn main() {
     let camera = PinholeCamera::paper();
     let aligner = PrintAligner::load(std::path::Path::new("models/target_print.png"), AlignConfig::default())
         .unwrap_or_else(|e| panic!("{e}"));
+    let template = PrintTemplate::load(std::path::Path::new("models/target_print.png"), VerifyConfig::default())
+        .unwrap_or_else(|e| panic!("{e}"));
     // `cargo bench` passes --bench; `cargo test --all-targets` runs this
     // binary too, where three runs check that it works.
     let runs = if std::env::args().any(|a| a == "--bench") {
@@ -48,7 +55,7 @@ fn main() {
     } else {
         3
     };
-    println!("tracked alignment of one 640x480 frame, median (best) of {runs} runs, ms:");
+    println!("tracked alignment of one 640x480 frame, median (best) of {runs} runs, ms; the displacement test:");
     for kind in [WorldKind::Ideal, WorldKind::Occlusion] {
         let world = World::new(kind);
         for (name, at) in [
@@ -83,15 +90,30 @@ fn main() {
                 .collect();
             times.sort_by(f64::total_cmp);
             let result = aligner.track(&pyramid, &last);
+            let raw = RawImage::rgb8(camera.width, camera.height, &frames[1].data);
+            let corners = result.as_ref().map_or(last.corners, |a| a.corners);
+            let mut test: Vec<f64> = (0..runs)
+                .map(|_| {
+                    let t = Instant::now();
+                    black_box(template.displaced_cells(black_box(&raw), &corners));
+                    t.elapsed().as_secs_f64() * 1e3
+                })
+                .collect();
+            test.sort_by(f64::total_cmp);
+            let displacement = template.displaced_cells(&raw, &corners);
             println!(
-                "{:<16} {:>6.3} ({:.3})  {}",
+                "{:<16} {:>6.3} ({:.3})  {}; displacement test {:.3} ({:.3}), {} of {} cells displaced",
                 format!("{kind}_{name}"),
                 times[runs / 2],
                 times[0],
                 match result {
                     Ok(a) => format!("{} iterations", a.iterations),
                     Err(e) => format!("fails: {e}"),
-                }
+                },
+                test[runs / 2],
+                test[0],
+                displacement.displaced,
+                displacement.judged
             );
         }
     }

@@ -16,7 +16,7 @@ use deep_ibvs::perception::cnn::{CnnConfig, CnnDetector};
 use deep_ibvs::perception::CornerSource;
 use deep_ibvs::plant::world::WorldKind;
 use deep_ibvs::servo::ServoConfig;
-use deep_ibvs::sim::{run, SimConfig, SimSummary};
+use deep_ibvs::sim::{run, FrameStatus, SimConfig, SimSummary};
 
 mod common;
 
@@ -113,6 +113,41 @@ fn the_predictive_servo_converges_by_eight_seconds_with_the_box_crossing_the_pri
         .filter(|r| matches!(r.source, Some(CornerSource::Aligned { occluded: true, .. })))
         .count();
     assert!(unpinned >= 10, "{unpinned} frames flown on a similarity alone");
+}
+
+/// The same flight as `sim --world occlusion --gain predictive
+/// --processing-ms P` (33.3 ms delay), for the servo times whose runs once
+/// lost one frame at 19.13 s: the box's edge crossing the print dipped the
+/// tracked print's occluded score under the fresh alignment's bar (0.5996
+/// against 0.6) for one frame, which the strict convergence time does not
+/// forgive. Every frame after convergence is flown on.
+#[test]
+fn the_box_crossing_the_print_late_in_the_run_costs_no_frame() {
+    for processing in [0.006, 0.013] {
+        let config = SimConfig {
+            world: WorldKind::Occlusion,
+            duration: 20.0,
+            measured_delay: true,
+            fixed_processing: Some(processing),
+            perception_delay: 0.0333,
+            servo: common::predictive_servo(0.0333),
+            ..SimConfig::default()
+        };
+        let cnn = CnnDetector::load(CnnConfig::default()).unwrap();
+        let result = run(&config, Box::new(cnn)).unwrap();
+        let s = &result.summary;
+        let t = s.convergence_time_s.unwrap_or(f64::INFINITY);
+        let lost: Vec<f64> = result
+            .records
+            .iter()
+            .filter(|r| r.time > t && r.status != FrameStatus::Ok)
+            .map(|r| r.time)
+            .collect();
+        assert!(
+            t <= 8.0 && lost.is_empty(),
+            "{processing} s: converged at {t} s, frames not flown after it at {lost:?}"
+        );
+    }
 }
 
 /// With a fixed servo time the closed loop through the CNN is a function of

@@ -1086,7 +1086,12 @@ impl PrintAligner {
             // A plain occluder over up to about half of the print: scored
             // without what it hides, on finer cells, with higher bars.
             let occluded = self.occluded_score(&samples, template, &hidden);
-            if !occluded.passes() {
+            let passes = if tracking {
+                occluded.passes_with(OCCLUDED_TRACKED_MIN_ZNCC)
+            } else {
+                occluded.passes()
+            };
+            if !passes {
                 return Err(AlignError::PoorMatch {
                     score,
                     inliers: inlier_share * 100.0,
@@ -1586,6 +1591,16 @@ const OCCLUDED_MIN_CELL_SEEN: f64 = 0.7;
 /// outer ring (a card's outline matches the print's border, not its
 /// inside), how many must be scored and their median.
 const OCCLUDED_MIN_ZNCC: f64 = 0.6;
+/// The occluded score's median cell ZNCC bar where the print is tracked
+/// from the last frame's, within a pixel or so. As an occluder's edge
+/// crosses the print's features the cells along it dip: in the occlusion
+/// world's 20 s runs at 33 ms (the box over 55-60 % of the print near the
+/// end) the tracked score fell from 0.85 to 0.70 over a dozen frames and
+/// then to 0.5996 for one, the lone refused frame of 5 runs in 24. A
+/// print verified on the last frame is not replaced by a look-alike at
+/// the same place between two frames, and the servo still verifies every
+/// frame on its own bars (`PrintTemplate::check_occluded`, 0.7).
+const OCCLUDED_TRACKED_MIN_ZNCC: f64 = 0.5;
 const OCCLUDED_MIN_SHARE: f64 = 0.3;
 const OCCLUDED_MIN_INNER_CELLS: usize = 2;
 const OCCLUDED_MIN_INNER_ZNCC: f64 = 0.4;
@@ -1602,7 +1617,14 @@ pub(crate) struct OccludedScore {
 
 impl OccludedScore {
     pub fn passes(&self) -> bool {
-        self.score >= OCCLUDED_MIN_ZNCC
+        self.passes_with(OCCLUDED_MIN_ZNCC)
+    }
+
+    /// [`OccludedScore::passes`] with the median cell ZNCC's bar
+    /// `min_zncc` (lower where the print is tracked, see
+    /// [`OCCLUDED_TRACKED_MIN_ZNCC`]).
+    pub fn passes_with(&self, min_zncc: f64) -> bool {
+        self.score >= min_zncc
             && self.share >= OCCLUDED_MIN_SHARE
             && self.inner_cells >= OCCLUDED_MIN_INNER_CELLS
             && self.inner_score >= OCCLUDED_MIN_INNER_ZNCC
