@@ -87,10 +87,14 @@ fn the_latency_benchmark_measures_ibvs_node_and_the_rospy_baseline() {
     );
 }
 
-/// The pairing of cmd_vel arrivals with answers, on a recorded sequence:
+/// The pairing of cmd_vel arrivals with answers, on recorded sequences:
 /// a watchdog hover whose cmd_vel came before the measurement began and
 /// whose answer after it must not shift the frames' pairs by one (which
-/// read as a one-frame hold of every command at 30 Hz).
+/// read as a one-frame hold of every command at 30 Hz); nor may a frame's
+/// cmd_vel taken before the measurement when every frame answers the
+/// same command (the benchmark plays one frame over and over: this is
+/// how the full suite, run beside another test, once read 36.6 ms at the
+/// median with one answer left without a cmd_vel).
 #[test]
 fn the_benchmark_pairs_each_answer_with_the_cmd_vel_of_the_same_command() {
     let repo = common::repo();
@@ -103,7 +107,15 @@ hover = (0.0, 0.0, 0.0, 0.0)
 a, b = (0.1, 0.2, 0.0, 0.01), (0.1, 0.2, 0.0, 0.02)
 # The hover's cmd_vel was taken before; its answer came after.
 cmds = [(10.0035, a), (10.037, b), (10.08, hover)]
-answers = [(None, None, 5, hover), (10.0, {}, 0, a), (10.0333, {}, 0, b), (None, None, 5, hover)]
+answers = [(None, None, 5, hover, 10.0001), (10.0, {}, 0, a, 10.0036), (10.0333, {}, 0, b, 10.0372), (None, None, 5, hover, 10.0801)]
+print(pair(cmds, answers))
+# One command for every frame; the first frame's cmd_vel was taken before.
+cmds = [(10.0370, a), (10.0703, a), (10.1036, a)]
+answers = [(10.0, {}, 0, a, 10.0040), (10.0333, {}, 0, a, 10.0372), (10.0667, {}, 0, a, 10.0704), (10.1, {}, 0, a, 10.1038)]
+print(pair(cmds, answers))
+# A cmd_vel that arrives just after its answer (separate connections).
+cmds = [(10.0041, a), (10.0375, a)]
+answers = [(10.0, {}, 0, a, 10.0040), (10.0333, {}, 0, a, 10.0374)]
 print(pair(cmds, answers))
 "#;
     let out = Command::new(&python)
@@ -117,5 +129,14 @@ print(pair(cmds, answers))
         "{stdout}\n{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    assert_eq!(stdout.trim(), "[10.08, 10.0035, 10.037, None]");
+    let lines: Vec<&str> = stdout.lines().collect();
+    assert_eq!(
+        lines,
+        [
+            "[None, 10.0035, 10.037, 10.08]",
+            "[None, 10.037, 10.0703, 10.1036]",
+            "[10.0041, 10.0375]"
+        ],
+        "{stdout}"
+    );
 }

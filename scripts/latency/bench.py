@@ -104,6 +104,7 @@ class Answers:
             self.cmds.append((t, twist_key(msg)))
 
     def on_answer(self, raw):
+        arrival = time.time()
         if self.cls is None:
             header = raw._connection_header
             if self.kind == "baseline":
@@ -131,7 +132,7 @@ class Answers:
             self.desired = list(msg.desired_corners)
             command = twist_key(msg.command)
         with self.lock:
-            self.answers.append((stamp, stages, status, command))
+            self.answers.append((stamp, stages, status, command, arrival))
 
     def paired(self):
         """Whether both a cmd_vel and an answer have come since the last take."""
@@ -154,21 +155,39 @@ def twist_key(t):
     return (t.linear.x, t.linear.y, t.linear.z, t.angular.z)
 
 
+# How much later than its answer a cmd_vel may still arrive here: the two
+# topics come over separate connections, so their order at this
+# subscriber is not the node's.
+REORDER_S = 0.005
+
+
 def pair(cmds, answers):
     """The cmd_vel arrival time of each answer, None where none matches.
 
-    A cmd_vel is paired with the answer that carries the same command, the
-    earliest unpaired one of that value: not by position, because a
-    watchdog hover whose cmd_vel came before the measurement began and
-    whose answer after it would shift every later pair by one frame (at
-    30 Hz, a one-frame "hold" of 33 ms that no message ever had).
+    An answer's cmd_vel carries the same command and arrived after the
+    image was stamped and before the answer did (or up to REORDER_S
+    after: separate connections): of those, the last before the answer,
+    else the first after it. Not by position, nor by value alone: the
+    benchmark plays one frame over and over, so that every answer carries
+    the same command, and a cmd_vel taken before the measurement began
+    (whose answer came after it) would shift every later pair by one
+    frame (at 30 Hz, a one-frame "hold" of 33 ms that no message ever
+    had). A watchdog hover (no stamp) takes the last unpaired hover that
+    arrived before it.
     """
-    by_value = {}
-    for t, key in cmds:
-        by_value.setdefault(key, []).append(t)
-    for times in by_value.values():
-        times.reverse()  # pop() gives the earliest
-    return [by_value[a[3]].pop() if by_value.get(a[3]) else None for a in answers]
+    used = [False] * len(cmds)
+    out = []
+    for stamp, _, _, key, arrival in answers:
+        lo = float("-inf") if stamp is None else stamp
+        window = [
+            i for i, (t, k) in enumerate(cmds) if not used[i] and k == key and lo <= t <= arrival + REORDER_S
+        ]
+        before = [i for i in window if cmds[i][0] <= arrival]
+        pick = before[-1] if before else (window[0] if window else None)
+        if pick is not None:
+            used[pick] = True
+        out.append(None if pick is None else cmds[pick][0])
+    return out
 
 
 def publish(pub, frame, rate, count):
@@ -194,11 +213,15 @@ def measure(pub, frame, answers, pid, rate, frames):
     time.sleep(0.5)
     answers.take()
     cpu0, wall0 = cpu_seconds(pid), time.time()
+    begun = wall0
     publish(pub, frame, rate, frames)
     time.sleep(1.0 / rate)
     cpu = (cpu_seconds(pid) - cpu0) / (time.time() - wall0)
     time.sleep(0.5)
     cmds, got = answers.take()
+    # An answer to a warm-up frame that came after the take is not a frame
+    # of the measurement.
+    got = [g for g in got if g[0] is None or g[0] >= begun]
     arrivals = pair(cmds, got)
     end_to_end = [t - g[0] for t, g in zip(arrivals, got) if g[0] is not None and t is not None]
     unpaired = sum(1 for t, g in zip(arrivals, got) if g[0] is not None and t is None)
