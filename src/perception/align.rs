@@ -1100,14 +1100,23 @@ impl PrintAligner {
             (score, inlier_share) = (occluded.score, occluded.share);
             occluded_path = true;
         }
-        let displaced = self
-            .displacement
-            .displaced_cells_with(&corners, |x, y| frame.sample(0, x, y));
-        if displaced.misplaced() {
-            return Err(AlignError::Misplaced {
-                displaced: displaced.displaced,
-                judged: displaced.judged,
-            });
+        // A fresh fit that misplaces the print still has other starts to
+        // try here (the rebuilt ones, the second look, the edges). A
+        // tracked one is judged by the servo's own displacement test,
+        // which it runs on every frame it would fly on and after which it
+        // looks afresh on the same frame (`ServoCore::step`): run here
+        // too, the test cost a tracked frame in ibvs_node about a sixth of
+        // its time (`perf` of `make latency`).
+        if !tracking {
+            let displaced = self
+                .displacement
+                .displaced_cells_with(&corners, |x, y| frame.sample(0, x, y));
+            if displaced.misplaced() {
+                return Err(AlignError::Misplaced {
+                    displaced: displaced.displaced,
+                    judged: displaced.judged,
+                });
+            }
         }
         let moved_px = (0..4).map(|i| (corners[i] - start[i]).norm()).fold(0.0, f64::max);
         let hidden_share = hidden_share(&samples, &hidden, (cfg.dark_clip as f64, cfg.bright_clip as f64));

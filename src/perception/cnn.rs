@@ -734,6 +734,10 @@ impl CornerDetector for CnnDetector {
         self.prior = None;
     }
 
+    fn tracked(&self) -> bool {
+        self.times.tracked
+    }
+
     fn times(&self) -> DetectTimes {
         let t = &self.times;
         DetectTimes {

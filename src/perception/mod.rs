@@ -178,4 +178,11 @@ pub trait CornerDetector {
     /// CNN's tracked print): the servo calls it on every frame it did not
     /// fly on, so a rejected detection is never the start of the next.
     fn forget(&mut self) {}
+    /// Whether the last `detect` followed the print from the last frame
+    /// (the CNN's tracked alignment) instead of finding it afresh: the
+    /// servo looks afresh on the same frame when it refuses such a
+    /// detection.
+    fn tracked(&self) -> bool {
+        false
+    }
 }

@@ -740,9 +740,27 @@ impl ServoCore {
             }
         }
         let mut latency = StageLatency::default();
+        let track_before = self.tracker.clone();
         let detection = self.detect(frame, &mut latency);
-        let checked =
+        let followed = self.detector.tracked();
+        let mut checked =
             CornerTracker::check(self.tracker.as_mut(), frame.stamp, detection).and_then(|det| self.verify(frame, det));
+        if checked.is_err() && followed {
+            // The print followed from the last frame and refused here is
+            // looked for afresh on the same frame (the network's start and
+            // the rebuilt ones), before hovering: the aligner leaves the
+            // displacement test of a tracked fit to this verification.
+            self.detector.forget();
+            self.tracker = track_before;
+            let mut again = StageLatency::default();
+            let detection = self.detect(frame, &mut again);
+            latency.convert += again.convert;
+            latency.preprocess += again.preprocess;
+            latency.infer += again.infer;
+            latency.decode += again.decode;
+            checked = CornerTracker::check(self.tracker.as_mut(), frame.stamp, detection)
+                .and_then(|det| self.verify(frame, det));
+        }
         let horizon = self.horizon(measured, start);
         let mut step = match checked {
             Ok(det) => {

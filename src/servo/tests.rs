@@ -537,6 +537,94 @@ fn a_frame_not_flown_on_is_never_the_start_of_the_next() {
     assert_eq!(forgotten.load(Ordering::SeqCst), 2);
 }
 
+/// Aligned corners, fresh or followed from the last frame: followed, it
+/// returns `followed` (where the frame does not show the print), fresh
+/// the print's corners; counts its detections.
+struct FollowsWrongly {
+    fresh: Corners,
+    followed: Corners,
+    has_prior: bool,
+    last_followed: bool,
+    detections: std::sync::Arc<std::sync::atomic::AtomicUsize>,
+}
+
+impl CornerDetector for FollowsWrongly {
+    fn name(&self) -> &str {
+        "follows-wrongly"
+    }
+    fn detect(&mut self, _: &Frame<'_>) -> Result<Detection, DetectError> {
+        self.detections.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+        self.last_followed = self.has_prior;
+        self.has_prior = true;
+        Ok(Detection {
+            corners: if self.last_followed { self.followed } else { self.fresh },
+            confidence: [1.0; 4],
+            source: crate::perception::CornerSource::Aligned {
+                score: 0.97,
+                inlier_share: 0.9,
+                occluded: false,
+            },
+        })
+    }
+    fn forget(&mut self) {
+        self.has_prior = false;
+    }
+    fn tracked(&self) -> bool {
+        self.last_followed
+    }
+}
+
+/// A print followed from the last frame that the servo refuses (here the
+/// print moved 12 px off its corners: what the aligner's tracked path no
+/// longer tests itself) is looked for afresh on the same frame, and that
+/// frame is flown on; a fresh detection refused is not retried.
+#[test]
+fn a_followed_print_the_servo_refuses_is_looked_for_afresh_on_the_same_frame() {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    let truth = goal_truth().corners;
+    let detections = std::sync::Arc::new(AtomicUsize::new(0));
+    let detector = FollowsWrongly {
+        fresh: truth,
+        followed: truth.map(|p| p + nalgebra::Vector2::new(12.0, 0.0)),
+        has_prior: false,
+        last_followed: false,
+        detections: detections.clone(),
+    };
+    let mut servo = ServoCore::with_detector(ServoConfig::paper(), Box::new(detector)).unwrap();
+    let img = rendered(Pose4::paper_goal());
+    let first = step_on(&mut servo, &img, 1.0);
+    assert!(first.status.is_servoing(), "{}", first.status_text);
+    // Followed, refused, then fresh: flown on.
+    let second = step_on(&mut servo, &img, 1.1);
+    assert!(second.status.is_servoing(), "{}", second.status_text);
+    assert_eq!(detections.load(Ordering::SeqCst), 3);
+    // A fresh detection where the print is not: refused once, no retry.
+    let wall = RgbImage {
+        width: 640,
+        height: 480,
+        data: (0..640usize * 480 * 3).map(|i| ((i * 7919) % 251) as u8).collect(),
+    };
+    let mut servo = ServoCore::with_detector(
+        ServoConfig::paper(),
+        Box::new(FollowsWrongly {
+            fresh: truth,
+            followed: truth,
+            has_prior: false,
+            last_followed: false,
+            detections: detections.clone(),
+        }),
+    )
+    .unwrap();
+    detections.store(0, Ordering::SeqCst);
+    assert_eq!(step_on(&mut servo, &wall, 1.0).status, ServoStatus::TargetLost);
+    assert_eq!(step_on(&mut servo, &wall, 1.1).status, ServoStatus::TargetLost);
+    assert_eq!(
+        detections.load(Ordering::SeqCst),
+        2,
+        "a fresh detection refused is not retried"
+    );
+}
+
 /// The paper's servo with the predictive law, verification off (the
 /// truth corners come without pixels) and the frame-to-frame check off
 /// (it would leave a jumping corner out for 15 frames first).
