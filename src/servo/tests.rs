@@ -29,6 +29,15 @@ fn rendered(pose: Pose4) -> RgbImage {
     img
 }
 
+/// A 640x480 frame of fine pseudo-random texture without the print.
+fn patterned_wall() -> RgbImage {
+    RgbImage {
+        width: 640,
+        height: 480,
+        data: (0..640usize * 480 * 3).map(|i| ((i * 7919) % 251) as u8).collect(),
+    }
+}
+
 fn step_on(servo: &mut ServoCore, img: &RgbImage, stamp: f64) -> ServoStep {
     servo.step(&Frame::rgb(stamp, img), &Measured::default())
 }
@@ -293,11 +302,7 @@ fn aligned_corners_fly_only_where_the_print_is_and_a_failed_alignment_never_flie
         "aligned corners are kept as they are"
     );
     // The same "aligned" corners where the print is not: target lost.
-    let wall = RgbImage {
-        width: 640,
-        height: 480,
-        data: (0..640usize * 480 * 3).map(|i| ((i * 7919) % 251) as u8).collect(),
-    };
+    let wall = patterned_wall();
     let step = step_on(&mut servo, &wall, 2.0);
     assert_eq!((step.status, step.command), (ServoStatus::TargetLost, [0.0; 4]));
     // The detector's alignment failed: the edges' corners fly only if the
@@ -525,11 +530,7 @@ fn a_frame_not_flown_on_is_never_the_start_of_the_next() {
     assert!(step_on(&mut servo, &img, 2.0).status.is_servoing());
     assert_eq!(forgotten.load(Ordering::SeqCst), 0, "verified frames keep the track");
     // The same corners where the print is not: not flown on, forgotten.
-    let wall = RgbImage {
-        width: 640,
-        height: 480,
-        data: (0..640usize * 480 * 3).map(|i| ((i * 7919) % 251) as u8).collect(),
-    };
+    let wall = patterned_wall();
     assert_eq!(step_on(&mut servo, &wall, 3.0).status, ServoStatus::TargetLost);
     assert_eq!(forgotten.load(Ordering::SeqCst), 1);
     // A bag played again (the stamp goes back) starts afresh.
@@ -599,11 +600,7 @@ fn a_followed_print_the_servo_refuses_is_looked_for_afresh_on_the_same_frame() {
     assert!(second.status.is_servoing(), "{}", second.status_text);
     assert_eq!(detections.load(Ordering::SeqCst), 3);
     // A fresh detection where the print is not: refused once, no retry.
-    let wall = RgbImage {
-        width: 640,
-        height: 480,
-        data: (0..640usize * 480 * 3).map(|i| ((i * 7919) % 251) as u8).collect(),
-    };
+    let wall = patterned_wall();
     let mut servo = ServoCore::with_detector(
         ServoConfig::paper(),
         Box::new(FollowsWrongly {
