@@ -116,21 +116,29 @@ fn brightness_at(raw: &RawImage<'_>, x: f64, y: f64) -> Option<f64> {
     }
     let channels = raw.encoding.channels();
     let colour = channels.min(3);
-    let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+    // Truncation is the floor here (both are at least 0), and inline:
+    // `f64::floor` is a call on the baseline x86-64 target.
+    let (x0, y0) = (x as usize, y as usize);
     let (x1, y1) = (
         (x0 + 1).min(raw.width as usize - 1),
         (y0 + 1).min(raw.height as usize - 1),
     );
     let (fx, fy) = (x - x0 as f64, y - y0 as f64);
+    // The channels' sum, an exact integer, divided once at the end: the
+    // verification reads some 12,000 of these per frame, and a division
+    // per pixel (and a loop over its channels) was most of their cost
+    // (`perf annotate`).
     let px = |xx: usize, yy: usize| -> f64 {
         let i = yy * raw.step + xx * channels;
-        raw.data
-            .get(i..i + colour)
-            .map_or(0.0, |p| p.iter().map(|c| *c as f64).sum::<f64>() / colour as f64)
+        match raw.data.get(i..i + colour) {
+            Some(&[r, g, b]) => f64::from(u16::from(r) + u16::from(g) + u16::from(b)),
+            Some(p) => f64::from(p.iter().map(|c| u32::from(*c)).sum::<u32>()),
+            None => 0.0,
+        }
     };
     let top = px(x0, y0) * (1.0 - fx) + px(x1, y0) * fx;
     let bottom = px(x0, y1) * (1.0 - fx) + px(x1, y1) * fx;
-    Some(top * (1.0 - fy) + bottom * fy)
+    Some((top * (1.0 - fy) + bottom * fy) / colour as f64)
 }
 
 /// Gaussian blurs, in the template's samples, of the print's variants.
