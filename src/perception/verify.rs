@@ -719,8 +719,13 @@ const DISPLACEMENT_MIN_SHIFT: isize = 2;
 /// [`PEAK_MIN_DROP`], which then refused 33 of the 265 occlusion views).
 const MISPLACED_MIN_CELLS: usize = 3;
 
-/// The outcome of [`PrintTemplate::displaced_cells`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// The frame beyond the displacement test's search, for the peak's
+/// flanks: the margin of its sampled grid, in template samples.
+const DISPLACEMENT_MARGIN: usize = DISPLACEMENT_REACH + PEAK_FLANK as usize;
+
+/// The outcome of [`PrintTemplate::displaced_cells`] (nothing judged: the
+/// default).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct Displacement {
     /// Cells whose content the frame shows clearly elsewhere.
     pub displaced: usize,
@@ -760,29 +765,29 @@ impl PrintTemplate {
         corners: &Corners,
         brightness: impl Fn(f64, f64) -> Option<f64>,
     ) -> Displacement {
-        // The frame beyond the search, for the peak's flanks.
-        let m = DISPLACEMENT_REACH + PEAK_FLANK as usize;
+        let m = DISPLACEMENT_MARGIN;
         let Some((_, frame)) = self.sample_grid(corners, m, &[0.25, 0.75], brightness) else {
-            return Displacement {
-                displaced: 0,
-                judged: 0,
-                coherent: 0,
-            };
+            return Displacement::default();
         };
         let ew = self.width + 2 * m;
-        // What a plain occluder hides where the corners put the print is
-        // no evidence either way, there or moved: its edge would otherwise
-        // pull the cells along it off it, all alike.
         let core: Vec<f64> = (0..self.height)
             .flat_map(|y| (0..self.width).map(move |x| (x, y)))
             .map(|(x, y)| frame[(y + m) * ew + x + m])
             .collect();
-        let hidden = self.hidden_by_occluder(&self.gray, &core);
-        let mut out = Displacement {
-            displaced: 0,
-            judged: 0,
-            coherent: 0,
-        };
+        self.displaced_in(&frame, &core)
+    }
+
+    /// [`PrintTemplate::displaced_cells`] on the frame sampled at the
+    /// template's grid extended by [`DISPLACEMENT_MARGIN`] (`frame`) and
+    /// at the grid itself (`core`, the same samples).
+    fn displaced_in(&self, frame: &[f64], core: &[f64]) -> Displacement {
+        let m = DISPLACEMENT_MARGIN;
+        let ew = self.width + 2 * m;
+        // What a plain occluder hides where the corners put the print is
+        // no evidence either way, there or moved: its edge would otherwise
+        // pull the cells along it off it, all alike.
+        let hidden = self.hidden_by_occluder(&self.gray, core);
+        let mut out = Displacement::default();
         let mut moved: Vec<(f64, f64, (isize, isize))> = Vec::new();
         let (mut a, mut seen) = (Vec::new(), Vec::new());
         for c in &self.cells {
@@ -949,15 +954,81 @@ impl PrintTemplate {
     /// score of at least `min_interior` (the caller's bar), else the
     /// blurred one's when it clears the bars above, else the sharp one's.
     pub fn check_exact_and_interior(&self, raw: &RawImage<'_>, corners: &Corners, min_interior: f64) -> (Verdict, f64) {
-        let Some((h, frame)) = self.sample(raw, corners, &[0.25, 0.75]) else {
+        let sampled = self.sample(raw, corners, &[0.25, 0.75]);
+        self.check_exact_and_interior_from(
+            raw,
+            corners,
+            sampled.as_ref().map(|(h, f)| (h, f.as_slice())),
+            min_interior,
+        )
+    }
+
+    /// [`PrintTemplate::check_exact_and_interior`] and
+    /// [`PrintTemplate::displaced_cells`] of one aligned quadrilateral from
+    /// one sampling of the frame (the displacement test's grid holds the
+    /// check's): what the servo runs on every aligned frame.
+    pub fn check_aligned(
+        &self,
+        raw: &RawImage<'_>,
+        corners: &Corners,
+        min_interior: f64,
+    ) -> (Verdict, f64, Displacement) {
+        let Some((h, extended, core)) = self.sample_extended(raw, corners) else {
+            let (verdict, interior) = self.check_exact_and_interior_from(raw, corners, None, min_interior);
+            return (verdict, interior, Displacement::default());
+        };
+        let (verdict, interior) = self.check_exact_and_interior_from(raw, corners, Some((&h, &core)), min_interior);
+        (verdict, interior, self.displaced_in(&extended, &core))
+    }
+
+    /// [`PrintTemplate::check`] and, where the corners' own score passes
+    /// (no search needed), [`PrintTemplate::displaced_cells`] from the same
+    /// sampling of the frame: what the servo runs on a detection it may fly
+    /// on as it is.
+    pub fn check_with_displacement(&self, raw: &RawImage<'_>, corners: &Corners) -> (Verdict, Option<Displacement>) {
+        if let Some((h, extended, core)) = self.sample_extended(raw, corners) {
+            let first = self.median_cell_score(&h, &core);
+            if first >= self.config.min_score {
+                return (
+                    self.verdict(raw, corners, first),
+                    Some(self.displaced_in(&extended, &core)),
+                );
+            }
+        }
+        (self.check(raw, corners), None)
+    }
+
+    /// The frame at the template's grid extended by
+    /// [`DISPLACEMENT_MARGIN`], and the grid's own samples cut from it.
+    fn sample_extended(&self, raw: &RawImage<'_>, corners: &Corners) -> Option<(Matrix3<f64>, Vec<f64>, Vec<f64>)> {
+        let m = DISPLACEMENT_MARGIN;
+        let (h, extended) = self.sample_grid(corners, m, &[0.25, 0.75], |x, y| brightness_at(raw, x, y))?;
+        let ew = self.width + 2 * m;
+        let core: Vec<f64> = (0..self.height)
+            .flat_map(|y| (0..self.width).map(move |x| (x, y)))
+            .map(|(x, y)| extended[(y + m) * ew + x + m])
+            .collect();
+        Some((h, extended, core))
+    }
+
+    /// [`PrintTemplate::check_exact_and_interior`] on the frame sampled at
+    /// the template's grid (`None`: the quadrilateral cannot be sampled).
+    fn check_exact_and_interior_from(
+        &self,
+        raw: &RawImage<'_>,
+        corners: &Corners,
+        sampled: Option<(&Matrix3<f64>, &[f64])>,
+        min_interior: f64,
+    ) -> (Verdict, f64) {
+        let Some((h, frame)) = sampled else {
             return (self.verdict(raw, corners, 0.0), 0.0);
         };
-        let sharp = self.verdict(raw, corners, self.cell_score(&h, &frame, 0));
-        let sharp_interior = self.cell_score(&h, &frame, 1);
+        let sharp = self.verdict(raw, corners, self.cell_score(h, frame, 0));
+        let sharp_interior = self.cell_score(h, frame, 1);
         if sharp.passes() && sharp_interior >= min_interior {
             return (sharp, sharp_interior);
         }
-        let seen = sharpness(&frame, self.width);
+        let seen = sharpness(frame, self.width);
         let mut nearest = (0, f64::INFINITY);
         for (k, s) in self.sharpness.iter().enumerate() {
             let distance = (s / seen).ln().abs();
@@ -968,8 +1039,8 @@ impl PrintTemplate {
         let Some(print) = nearest.0.checked_sub(1).and_then(|k| self.blurred.get(k)) else {
             return (sharp, sharp_interior);
         };
-        let blurred = self.verdict_against(print, raw, corners, self.cell_score_against(print, &h, &frame, 0));
-        let interior = self.cell_score_against(print, &h, &frame, 1);
+        let blurred = self.verdict_against(print, raw, corners, self.cell_score_against(print, h, frame, 0));
+        let interior = self.cell_score_against(print, h, frame, 1);
         if blurred.passes()
             && interior >= BLURRED_MIN_INTERIOR.max(min_interior)
             && blurred.score >= blurred.turned + BLURRED_MIN_LEAD
@@ -1425,6 +1496,53 @@ mod tests {
     fn median_checks_pass(t: &PrintTemplate, raw: &RawImage<'_>, c: &Corners) -> bool {
         let (v, inside) = t.check_exact_and_interior(raw, c, 0.25);
         (v.passes() && inside >= 0.25) || t.check_occluded(raw, c).0.passes()
+    }
+
+    /// The servo's one sampling for an aligned frame gives what the check
+    /// and the displacement test give on their own, to the bit: the
+    /// displacement test's grid holds the check's samples.
+    #[test]
+    fn one_sampling_for_the_check_and_the_displacement_test_changes_neither() {
+        use rand::{Rng, SeedableRng};
+        let t = shipped();
+        let (frame, truth) = small_dark_print(60.0);
+        let raw = RawImage::rgb8(640, 480, &frame.data);
+        let bits = |v: &Verdict, i: f64| {
+            [
+                v.score.to_bits(),
+                v.turned.to_bits(),
+                v.min_score.to_bits(),
+                i.to_bits(),
+            ]
+        };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let mut judged = 0;
+        for n in 0..60 {
+            let mut c = truth;
+            if n > 0 {
+                for p in c.iter_mut() {
+                    *p += nalgebra::Vector2::new(rng.gen_range(-8.0..8.0), rng.gen_range(-8.0..8.0));
+                }
+            }
+            // Off the image's edge, and too small to sample, too.
+            if n == 1 {
+                c = c.map(|p| p - nalgebra::Vector2::new(330.0, 0.0));
+            }
+            if n == 2 {
+                c = c.map(|p| truth[0] + (p - truth[0]) * 0.05);
+            }
+            let (v, i) = t.check_exact_and_interior(&raw, &c, 0.5);
+            let d = t.displaced_cells(&raw, &c);
+            let (va, ia, da) = t.check_aligned(&raw, &c, 0.5);
+            assert_eq!(bits(&v, i), bits(&va, ia), "{n}: {v:?} {i} vs {va:?} {ia}");
+            assert_eq!(d, da, "{n}");
+            let (vc, dc) = t.check_with_displacement(&raw, &c);
+            let vp = t.check(&raw, &c);
+            assert_eq!(bits(&vp, 0.0), bits(&vc, 0.0), "{n}: {vp:?} vs {vc:?}");
+            assert!(dc.is_none_or(|dc| dc == d), "{n}");
+            judged += usize::from(d.judged > 0);
+        }
+        assert!(judged >= 50, "{judged} of 60 quadrilaterals judged");
     }
 
     #[test]

@@ -35,7 +35,7 @@ use crate::perception::complete::{is_rectangle_image, rectangle_corners, Complet
 use crate::perception::preprocess::brightness_spread;
 use crate::perception::track::{CornerTracker, TrackerConfig};
 use crate::perception::undistort::Lens;
-use crate::perception::verify::{PrintTemplate, VerifyConfig};
+use crate::perception::verify::{Displacement, PrintTemplate, VerifyConfig};
 use crate::perception::{CornerDetector, CornerSource, DetectError, Detection, Frame};
 
 pub use calibration::CameraCalibration;
@@ -870,12 +870,12 @@ impl ServoCore {
     /// flies on corners the frame verified, not on a corner the network
     /// misplaced (on brick, 25 px at times). Nothing confirmed: target lost.
     fn verify(&self, frame: &Frame<'_>, det: Detection) -> Result<Detection, DetectError> {
-        let det = self.verify_match(frame, det)?;
+        let (det, displacement) = self.verify_match(frame, det)?;
         // Whatever confirmed the corners, the print's content must sit
         // where they put it: the median of the cells is blind to one or
         // two corners misplaced (PrintTemplate::displaced_cells).
         if let (Some(template), Some(raw)) = (&self.template, &frame.image) {
-            let d = template.displaced_cells(raw, &det.corners);
+            let d = displacement.unwrap_or_else(|| template.displaced_cells(raw, &det.corners));
             if d.misplaced() {
                 return Err(DetectError::TargetLost(format!(
                     "the print's content sits off the corners in {} of {} cells: corners misplaced",
@@ -887,10 +887,15 @@ impl ServoCore {
     }
 
     /// The detection, with the corners the frame confirms (see
-    /// [`ServoCore::verify`]).
-    fn verify_match(&self, frame: &Frame<'_>, det: Detection) -> Result<Detection, DetectError> {
+    /// [`ServoCore::verify`]), and for aligned corners their displacement
+    /// test, from the same sampling of the frame.
+    fn verify_match(
+        &self,
+        frame: &Frame<'_>,
+        det: Detection,
+    ) -> Result<(Detection, Option<Displacement>), DetectError> {
         let (Some(template), Some(raw)) = (&self.template, &frame.image) else {
-            return Ok(det);
+            return Ok((det, None));
         };
         // A detector that aligns the print and could not: the edge-refined
         // corners must match clearly better than the plain check asks (a
@@ -905,7 +910,7 @@ impl ServoCore {
         // Corners from the print's aligned homography are its best
         // explanation of the frame: they pass as they are, or not at all.
         if let CornerSource::Aligned { .. } = det.source {
-            let (verdict, interior) = template.check_exact_and_interior(raw, &det.corners, INTERIOR_MIN_SCORE);
+            let (verdict, interior, displacement) = template.check_aligned(raw, &det.corners, INTERIOR_MIN_SCORE);
             // A plain occluder over up to about half of the print: judged
             // again without what it hides, with higher bars.
             let (verdict, interior) = if verdict.passes() && interior >= INTERIOR_MIN_SCORE {
@@ -917,7 +922,7 @@ impl ServoCore {
                 }
             };
             return if verdict.passes() && interior >= INTERIOR_MIN_SCORE {
-                Ok(det)
+                Ok((det, Some(displacement)))
             } else if verdict.passes() {
                 Err(DetectError::TargetLost(format!(
                     "the aligned print's inside does not match the frame (score {interior:.2} without its border, needs {INTERIOR_MIN_SCORE:.2}): an outline, not the print"
@@ -931,7 +936,7 @@ impl ServoCore {
         }
         let camera = &self.lens.camera;
         let aspect = self.config.target.width / self.config.target.height;
-        let verdict = template.check(raw, &det.corners);
+        let (verdict, displacement) = template.check_with_displacement(raw, &det.corners);
         let completion = CompletionConfig::default();
         let consistent = is_rectangle_image(
             camera,
@@ -943,7 +948,7 @@ impl ServoCore {
         // True corners score 0.94 or more (README, *Safety*); a pass below
         // that may hide one misplaced corner, which the median cannot see.
         if passes(&verdict) && consistent && verdict.score >= CONFIDENT_SCORE {
-            return Ok(det);
+            return Ok((det, displacement));
         }
         // An alignment or a rebuild must explain the frame clearly better
         // than corners that already pass.
@@ -984,7 +989,7 @@ impl ServoCore {
             }
         }
         match best {
-            Some((_, corners)) => Ok(Detection { corners, ..det }),
+            Some((_, corners)) => Ok((Detection { corners, ..det }, None)),
             None => Err(DetectError::TargetLost(match strict {
                 Some(reason) => format!(
                     "the print could not be aligned ({reason}) and the edges' quadrilateral does not show it clearly (score {:.2}, turned {:.2}, needs {UNALIGNED_MIN_SCORE:.2} and more than turned)",
