@@ -765,16 +765,10 @@ impl PrintTemplate {
         corners: &Corners,
         brightness: impl Fn(f64, f64) -> Option<f64>,
     ) -> Displacement {
-        let m = DISPLACEMENT_MARGIN;
-        let Some((_, frame)) = self.sample_grid(corners, m, &[0.25, 0.75], brightness) else {
-            return Displacement::default();
-        };
-        let ew = self.width + 2 * m;
-        let core: Vec<f64> = (0..self.height)
-            .flat_map(|y| (0..self.width).map(move |x| (x, y)))
-            .map(|(x, y)| frame[(y + m) * ew + x + m])
-            .collect();
-        self.displaced_in(&frame, &core)
+        match self.sample_extended(corners, brightness) {
+            Some((_, extended, core)) => self.displaced_in(&extended, &core),
+            None => Displacement::default(),
+        }
     }
 
     /// [`PrintTemplate::displaced_cells`] on the frame sampled at the
@@ -973,7 +967,7 @@ impl PrintTemplate {
         corners: &Corners,
         min_interior: f64,
     ) -> (Verdict, f64, Displacement) {
-        let Some((h, extended, core)) = self.sample_extended(raw, corners) else {
+        let Some((h, extended, core)) = self.sample_extended(corners, |x, y| brightness_at(raw, x, y)) else {
             let (verdict, interior) = self.check_exact_and_interior_from(raw, corners, None, min_interior);
             return (verdict, interior, Displacement::default());
         };
@@ -986,7 +980,7 @@ impl PrintTemplate {
     /// sampling of the frame: what the servo runs on a detection it may fly
     /// on as it is.
     pub fn check_with_displacement(&self, raw: &RawImage<'_>, corners: &Corners) -> (Verdict, Option<Displacement>) {
-        if let Some((h, extended, core)) = self.sample_extended(raw, corners) {
+        if let Some((h, extended, core)) = self.sample_extended(corners, |x, y| brightness_at(raw, x, y)) {
             let first = self.median_cell_score(&h, &core);
             if first >= self.config.min_score {
                 return (
@@ -1000,9 +994,14 @@ impl PrintTemplate {
 
     /// The frame at the template's grid extended by
     /// [`DISPLACEMENT_MARGIN`], and the grid's own samples cut from it.
-    fn sample_extended(&self, raw: &RawImage<'_>, corners: &Corners) -> Option<(Matrix3<f64>, Vec<f64>, Vec<f64>)> {
+    /// In a frame whose brightness at a pixel position `brightness` gives.
+    fn sample_extended(
+        &self,
+        corners: &Corners,
+        brightness: impl Fn(f64, f64) -> Option<f64>,
+    ) -> Option<(Matrix3<f64>, Vec<f64>, Vec<f64>)> {
         let m = DISPLACEMENT_MARGIN;
-        let (h, extended) = self.sample_grid(corners, m, &[0.25, 0.75], |x, y| brightness_at(raw, x, y))?;
+        let (h, extended) = self.sample_grid(corners, m, &[0.25, 0.75], brightness)?;
         let ew = self.width + 2 * m;
         let core: Vec<f64> = (0..self.height)
             .flat_map(|y| (0..self.width).map(move |x| (x, y)))

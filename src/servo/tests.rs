@@ -496,6 +496,19 @@ mod untrusted {
     }
 }
 
+/// A detection of corners the print was aligned to, as the CNN reports it.
+fn aligned_at(corners: Corners) -> Detection {
+    Detection {
+        corners,
+        confidence: [1.0; 4],
+        source: crate::perception::CornerSource::Aligned {
+            score: 0.97,
+            inlier_share: 0.9,
+            occluded: false,
+        },
+    }
+}
+
 /// Fixed aligned corners, counting the servo's calls to `forget`.
 struct Forgetful(Corners, std::sync::Arc<std::sync::atomic::AtomicUsize>);
 
@@ -504,15 +517,7 @@ impl CornerDetector for Forgetful {
         "forgetful"
     }
     fn detect(&mut self, _: &Frame<'_>) -> Result<Detection, DetectError> {
-        Ok(Detection {
-            corners: self.0,
-            confidence: [1.0; 4],
-            source: crate::perception::CornerSource::Aligned {
-                score: 0.97,
-                inlier_share: 0.9,
-                occluded: false,
-            },
-        })
+        Ok(aligned_at(self.0))
     }
     fn forget(&mut self) {
         self.1.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
@@ -557,15 +562,7 @@ impl CornerDetector for FollowsWrongly {
         self.detections.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
         self.last_followed = self.has_prior;
         self.has_prior = true;
-        Ok(Detection {
-            corners: if self.last_followed { self.followed } else { self.fresh },
-            confidence: [1.0; 4],
-            source: crate::perception::CornerSource::Aligned {
-                score: 0.97,
-                inlier_share: 0.9,
-                occluded: false,
-            },
-        })
+        Ok(aligned_at(if self.last_followed { self.followed } else { self.fresh }))
     }
     fn forget(&mut self) {
         self.has_prior = false;
