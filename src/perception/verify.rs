@@ -85,6 +85,9 @@ pub struct PrintTemplate {
     config: VerifyConfig,
     /// Cells whose print has texture enough to correlate.
     cells: Vec<Cell>,
+    /// Each of [`PrintTemplate::cells`]' sample indices (the groups of
+    /// [`robust_light`]).
+    cell_samples: Vec<Vec<usize>>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -108,7 +111,9 @@ fn apply(h: &Matrix3<f64>, u: f64, v: f64) -> Option<Point2<f64>> {
 }
 
 /// Bilinear brightness (mean of the colour channels) at a pixel position;
-/// `None` outside the image.
+/// `None` outside the image. Inlined: the verification reads some 10,000
+/// a frame, and a call each (with its spills) was a third of their cost.
+#[inline(always)]
 fn brightness_at(raw: &RawImage<'_>, x: f64, y: f64) -> Option<f64> {
     let (w, h) = (raw.width as f64, raw.height as f64);
     if !(x >= 0.0 && y >= 0.0 && x <= w - 1.0 && y <= h - 1.0) {
@@ -128,6 +133,21 @@ fn brightness_at(raw: &RawImage<'_>, x: f64, y: f64) -> Option<f64> {
     // verification reads some 12,000 of these per frame, and a division
     // per pixel (and a loop over its channels) was most of their cost
     // (`perf annotate`).
+    // Three channels inside the image (the common case): the four pixels
+    // as two runs of six bytes, two bounds checks instead of four.
+    if colour == 3 && channels == 3 && x1 == x0 + 1 && y1 == y0 + 1 {
+        let i = y0 * raw.step + x0 * 3;
+        if let (Some(&[r0, g0, b0, r1, g1, b1]), Some(&[r2, g2, b2, r3, g3, b3])) =
+            (raw.data.get(i..i + 6), raw.data.get(i + raw.step..i + raw.step + 6))
+        {
+            let sum = |r: u8, g: u8, b: u8| f64::from(u16::from(r) + u16::from(g) + u16::from(b));
+            let top = sum(r0, g0, b0) * (1.0 - fx) + sum(r1, g1, b1) * fx;
+            let bottom = sum(r2, g2, b2) * (1.0 - fx) + sum(r3, g3, b3) * fx;
+            // A product, not a division: a division's latency was most of
+            // the read's time (`perf annotate`).
+            return Some((top * (1.0 - fy) + bottom * fy) * (1.0 / 3.0));
+        }
+    }
     let px = |xx: usize, yy: usize| -> f64 {
         let i = yy * raw.step + xx * channels;
         match raw.data.get(i..i + colour) {
@@ -291,8 +311,18 @@ impl PrintTemplate {
             sharpness,
             config,
             cells: Vec::new(),
+            cell_samples: Vec::new(),
         };
         template.cells = template.textured_cells();
+        template.cell_samples = template
+            .cells
+            .iter()
+            .map(|c| {
+                (c.y0..c.y1)
+                    .flat_map(|y| (c.x0..c.x1).map(move |x| y * tw + x))
+                    .collect()
+            })
+            .collect();
         if template.cells.len() < MIN_SEEN_CELLS {
             return Err(format!(
                 "the print has {} textured cells, fewer than {MIN_SEEN_CELLS}: too plain to verify against",
@@ -411,16 +441,36 @@ impl PrintTemplate {
         let (w, ht) = (self.width + 2 * margin, self.height + 2 * margin);
         let mut frame = vec![f64::NAN; w * ht];
         let full = (sub.len() * sub.len()) as f64;
+        // The print's u of every column's sub-samples, and per row the part
+        // of the homography's image that depends on v alone: a sub-sample
+        // then costs three products and one division, not a 3x3 product
+        // and three divisions (the verification maps some 10,000 a frame).
+        let (inv_w, inv_h) = (1.0 / self.width as f64, 1.0 / self.height as f64);
+        let us: Vec<f64> = (0..w)
+            .flat_map(|ex| sub.iter().map(move |dx| (ex as f64 - margin as f64 + dx) * inv_w))
+            .collect();
+        let mut rows: Vec<[f64; 3]> = Vec::with_capacity(sub.len());
         for ey in 0..ht {
+            rows.clear();
+            rows.extend(sub.iter().map(|dy| {
+                let v = (ey as f64 - margin as f64 + dy) * inv_h;
+                [
+                    h[(0, 1)] * v + h[(0, 2)],
+                    h[(1, 1)] * v + h[(1, 2)],
+                    h[(2, 1)] * v + h[(2, 2)],
+                ]
+            }));
             for ex in 0..w {
                 let (mut sum, mut n) = (0.0, 0.0);
-                for &dy in sub {
-                    for &dx in sub {
-                        let (u, v) = (
-                            (ex as f64 - margin as f64 + dx) / self.width as f64,
-                            (ey as f64 - margin as f64 + dy) / self.height as f64,
-                        );
-                        if let Some(b) = apply(&h, u, v).and_then(|p| brightness(p.x, p.y)) {
+                for row in &rows {
+                    for &u in &us[ex * sub.len()..(ex + 1) * sub.len()] {
+                        let z = h[(2, 0)] * u + row[2];
+                        if z.abs() <= 1e-12 {
+                            continue;
+                        }
+                        let iz = 1.0 / z;
+                        let (x, y) = ((h[(0, 0)] * u + row[0]) * iz, (h[(1, 0)] * u + row[1]) * iz);
+                        if let Some(b) = brightness(x, y) {
                             sum += b;
                             n += 1.0;
                         }
@@ -512,6 +562,28 @@ const OCCLUDED_MIN_CELLS: usize = 6;
 /// A cell with less than this share of its samples seen is left out.
 const OCCLUDED_MIN_CELL_SEEN: f64 = 0.7;
 
+/// The residuals' 30 % quantile, as a normal spread: 1 / 0.385.
+const QUANTILE_TO_SCALE: f64 = 1.0 / 0.385;
+
+/// [`robust_light`]'s cost of the light `(gain, bias)`: the residuals'
+/// `quantile`-th smallest (of `|frame / gain - bias / gain - print|`) as a
+/// spread; infinite without samples. `buffer` is scratch.
+fn lower_quantile(
+    frame: &[f64],
+    print: &[f64],
+    (gain, bias): (f64, f64),
+    quantile: usize,
+    buffer: &mut Vec<f64>,
+) -> f64 {
+    let (ig, bg) = (1.0 / gain, bias / gain);
+    buffer.clear();
+    buffer.extend(frame.iter().zip(print).map(|(f, p)| (f * ig - bg - p).abs()));
+    if buffer.is_empty() {
+        return f64::INFINITY;
+    }
+    *buffer.select_nth_unstable_by(quantile, |a, b| a.total_cmp(b)).1 * QUANTILE_TO_SCALE
+}
+
 /// The light `(gain, bias)` of `frame = gain * print + bias` over the
 /// finite pairs, robust to a plain occluder over half of them: the best of
 /// a plain fit over all and over each of `groups` (by the residuals'
@@ -535,15 +607,12 @@ fn robust_light(print: &[f64], frame: &[f64], groups: &[Vec<usize>]) -> (f64, f6
         (g, (i - g * t) / w)
     };
     let seen: Vec<usize> = (0..frame.len()).filter(|k| frame[*k].is_finite()).collect();
-    let abs_res =
-        |(g, b): (f64, f64)| -> Vec<f64> { seen.iter().map(|&k| ((frame[k] - b) / g - print[k]).abs()).collect() };
-    let lower = |mut r: Vec<f64>| -> f64 {
-        if r.is_empty() {
-            return f64::INFINITY;
-        }
-        let k = r.len() * 3 / 10;
-        *r.select_nth_unstable_by(k, |a, b| a.total_cmp(b)).1 / 0.385
-    };
+    // The seen pairs side by side, so that the residual passes (26 to 28
+    // of them over every seen sample) run in vectors, with a product by
+    // 1 / gain in place of a division per sample.
+    let (ps, fs): (Vec<f64>, Vec<f64>) = seen.iter().map(|&k| (print[k], frame[k])).unzip();
+    let quantile = seen.len() * 3 / 10;
+    let mut buffer = Vec::with_capacity(seen.len());
     let mut best = (f64::INFINITY, (f64::NAN, f64::NAN));
     let candidates = std::iter::once(fit(&mut seen.iter().map(|&k| (k, 1.0)))).chain(
         groups
@@ -554,7 +623,22 @@ fn robust_light(print: &[f64], frame: &[f64], groups: &[Vec<usize>]) -> (f64, f6
         if !(light.0.is_finite() && light.0 > 0.0) {
             continue;
         }
-        let cost = lower(abs_res(light));
+        // A light whose residuals' lower quantile cannot beat the best
+        // one's: fewer than `quantile + 1` of them under it (each scaled
+        // as the quantile is, so the test is exact). Skipped without the
+        // selection: most of the 25 lights are.
+        if best.0.is_finite() {
+            let (ig, bg) = (1.0 / light.0, light.1 / light.0);
+            let under = fs
+                .iter()
+                .zip(&ps)
+                .filter(|(f, p)| (*f * ig - bg - *p).abs() * QUANTILE_TO_SCALE < best.0)
+                .count();
+            if under <= quantile {
+                continue;
+            }
+        }
+        let cost = lower_quantile(&fs, &ps, light, quantile, &mut buffer);
         if cost < best.0 {
             best = (cost, light);
         }
@@ -564,11 +648,11 @@ fn robust_light(print: &[f64], frame: &[f64], groups: &[Vec<usize>]) -> (f64, f6
         if !(light.0.is_finite() && light.0 > 0.0) {
             break;
         }
-        let scale = lower(abs_res(light)).max(2.0);
-        let c = 4.685 * scale;
-        let (g, b) = light;
-        let next = fit(&mut seen.iter().filter_map(|&k| {
-            let u = ((frame[k] - b) / g - print[k]) / c;
+        let scale = lower_quantile(&fs, &ps, light, quantile, &mut buffer).max(2.0);
+        let (ig, bg) = (1.0 / light.0, light.1 / light.0);
+        let ic = 1.0 / (4.685 * scale);
+        let next = fit(&mut seen.iter().zip(fs.iter().zip(&ps)).filter_map(|(&k, (f, p))| {
+            let u = (f * ig - bg - p) * ic;
             (u.abs() < 1.0).then_some((k, (1.0 - u * u) * (1.0 - u * u)))
         }));
         if !(next.0.is_finite() && next.0 > 0.0) {
@@ -585,16 +669,7 @@ impl PrintTemplate {
     /// fitted robustly over the cells ([`robust_light`],
     /// [`crate::perception::align::hidden_by_flat`]).
     fn hidden_by_occluder(&self, print: &[f64], frame: &[f64]) -> Vec<bool> {
-        let groups: Vec<Vec<usize>> = self
-            .cells
-            .iter()
-            .map(|c| {
-                (c.y0..c.y1)
-                    .flat_map(|y| (c.x0..c.x1).map(move |x| y * self.width + x))
-                    .collect()
-            })
-            .collect();
-        let light = robust_light(print, frame, &groups);
+        let light = robust_light(print, frame, &self.cell_samples);
         crate::perception::align::hidden_by_flat(frame, print, self.width, light)
     }
 
@@ -781,51 +856,19 @@ impl PrintTemplate {
         // no evidence either way, there or moved: its edge would otherwise
         // pull the cells along it off it, all alike.
         let hidden = self.hidden_by_occluder(&self.gray, core);
-        let mut out = Displacement::default();
         let mut moved: Vec<(f64, f64, (isize, isize))> = Vec::new();
         let (mut a, mut seen) = (Vec::new(), Vec::new());
+        let mut judged = 0;
         for c in &self.cells {
-            a.clear();
-            seen.clear();
-            for y in c.y0..c.y1 {
-                for x in c.x0..c.x1 {
-                    let k = y * self.width + x;
-                    if core[k].is_finite() && !hidden[k] {
-                        a.push(self.gray[k]);
-                        seen.push((y + m) * ew + x + m);
-                    }
-                }
-            }
-            let size = (c.x1 - c.x0) * (c.y1 - c.y0);
-            if (seen.len() as f64) < DISPLACEMENT_MIN_SEEN * size as f64 || seen.len() < 8 {
+            if !self.centred_cell(c, core, &hidden, &mut a, &mut seen) {
                 continue;
             }
-            // The print's samples centred once: each move then costs one
-            // pass of three sums over the frame's samples.
-            let n = a.len() as f64;
-            let mean = a.iter().sum::<f64>() / n;
-            a.iter_mut().for_each(|v| *v -= mean);
             let saa: f64 = a.iter().map(|v| v * v).sum();
             if saa < 1e-9 {
                 continue;
             }
-            // `None` where the moved cell leaves the image; `Some(None)`
-            // where the frame is flat there.
-            let zncc_at = |dx: isize, dy: isize| -> Option<Option<f64>> {
-                let offset = dy * ew as isize + dx;
-                let (mut sb, mut sbb, mut sab) = (0.0, 0.0, 0.0);
-                for (k, ta) in seen.iter().zip(&a) {
-                    let v = frame[(*k as isize + offset) as usize];
-                    sb += v;
-                    sbb += v * v;
-                    sab += ta * v;
-                }
-                // NaN (outside the image) spreads to the sums.
-                let var = sbb - sb * sb / n;
-                var.is_finite()
-                    .then(|| (var >= n * FLAT_STD * FLAT_STD).then(|| sab / (saa * var).sqrt()))
-            };
-            let Some(here) = zncc_at(0, 0) else { continue };
+            let matches = CellMatches::new(frame, ew, &seen, &a, saa);
+            let Some(here) = matches.at(0, 0) else { continue };
             let here = here.unwrap_or(0.0);
             let reach = DISPLACEMENT_REACH as isize;
             let mut best = f64::NEG_INFINITY;
@@ -835,7 +878,7 @@ impl PrintTemplate {
                     if dx.abs().max(dy.abs()) < DISPLACEMENT_MIN_SHIFT {
                         continue;
                     }
-                    if let Some(Some(z)) = zncc_at(dx, dy) {
+                    if let Some(Some(z)) = matches.at(dx, dy) {
                         if z > best {
                             best = z;
                             best_at = (dx, dy);
@@ -843,21 +886,56 @@ impl PrintTemplate {
                     }
                 }
             }
-            out.judged += 1;
+            judged += 1;
             // Content that pins the move (the print's corners, bars, the
             // leaf) matches at a peak; an edge (an occluder's outline, a
             // straight border) matches along a ridge, wherever it lies.
             let f = PEAK_FLANK;
             let peaked = [(f, 0), (-f, 0), (0, f), (0, -f)].iter().all(|(ex, ey)| {
-                zncc_at(best_at.0 + ex, best_at.1 + ey)
+                matches
+                    .at(best_at.0 + ex, best_at.1 + ey)
                     .flatten()
                     .map_or(true, |z| z <= best - PEAK_MIN_DROP)
             });
             if best >= DISPLACED_MIN_ZNCC && best >= here + DISPLACED_MIN_GAIN && peaked {
-                out.displaced += 1;
                 moved.push(((c.x0 + c.x1) as f64 / 2.0, (c.y0 + c.y1) as f64 / 2.0, best_at));
             }
         }
+        self.displacement_of(judged, &moved)
+    }
+
+    /// The print's samples of cell `c` that the frame shows (`core` finite,
+    /// not `hidden`), centred, into `a`, and their indices in the extended
+    /// grid into `seen`; false when too few are seen to judge the cell.
+    fn centred_cell(&self, c: &Cell, core: &[f64], hidden: &[bool], a: &mut Vec<f64>, seen: &mut Vec<usize>) -> bool {
+        let m = DISPLACEMENT_MARGIN;
+        let ew = self.width + 2 * m;
+        a.clear();
+        seen.clear();
+        for y in c.y0..c.y1 {
+            for x in c.x0..c.x1 {
+                let k = y * self.width + x;
+                if core[k].is_finite() && !hidden[k] {
+                    a.push(self.gray[k]);
+                    seen.push((y + m) * ew + x + m);
+                }
+            }
+        }
+        let size = (c.x1 - c.x0) * (c.y1 - c.y0);
+        if (seen.len() as f64) < DISPLACEMENT_MIN_SEEN * size as f64 || seen.len() < 8 {
+            return false;
+        }
+        // The print's samples centred once: each move then costs one
+        // pass of three sums over the frame's samples.
+        let n = a.len() as f64;
+        let mean = a.iter().sum::<f64>() / n;
+        a.iter_mut().for_each(|v| *v -= mean);
+        true
+    }
+
+    /// The outcome from the cells judged and the moves of the displaced
+    /// ones (at their centres, in template samples).
+    fn displacement_of(&self, judged: usize, moved: &[(f64, f64, (isize, isize))]) -> Displacement {
         // A misplaced corner moves the cells around it alike; chance
         // matches (the print's repeated bars, an occluder's texture) point
         // anywhere.
@@ -865,7 +943,7 @@ impl PrintTemplate {
             self.width as f64 / self.config.cells.0 as f64,
             self.height as f64 / self.config.cells.1 as f64,
         );
-        out.coherent = moved
+        let coherent = moved
             .iter()
             .enumerate()
             .filter(|(k, (x, y, (dx, dy)))| {
@@ -878,8 +956,128 @@ impl PrintTemplate {
                 })
             })
             .count();
-        out
+        Displacement {
+            displaced: moved.len(),
+            judged,
+            coherent,
+        }
     }
+}
+
+/// Moves of the search, along each axis, and the lanes they are summed in
+/// (one more: an even count, for two-wide vectors; the extra lane, a move
+/// of `reach + 1`, lies inside the grid's margin and is not read).
+const SHIFTS: usize = 2 * DISPLACEMENT_REACH + 1;
+const SHIFT_LANES: usize = SHIFTS + 1;
+
+/// One cell's ZNCC against the frame at every move of the displacement
+/// test's search, summed for all horizontal moves of a row at once: each
+/// of the cell's samples reads one contiguous run of the frame's row (13
+/// sums a vector each instead of 13 scattered reads). Each move's sums
+/// run over the cell's samples in the same order as a move summed alone,
+/// so every ZNCC is the same number, bit for bit.
+struct CellMatches<'a> {
+    frame: &'a [f64],
+    width: usize,
+    seen: &'a [usize],
+    a: &'a [f64],
+    saa: f64,
+    /// By vertical, then horizontal move, `-reach..=reach`.
+    table: [[Option<Option<f64>>; SHIFTS]; SHIFTS],
+}
+
+impl<'a> CellMatches<'a> {
+    /// `frame`: the extended grid, `width` samples wide; `seen`: the
+    /// cell's samples' indices in it; `a`: the print's samples there,
+    /// centred; `saa`: their sum of squares.
+    fn new(frame: &'a [f64], width: usize, seen: &'a [usize], a: &'a [f64], saa: f64) -> Self {
+        let reach = DISPLACEMENT_REACH as isize;
+        let mut table = [[None; SHIFTS]; SHIFTS];
+        let n = a.len() as f64;
+        for (row, dy) in (-reach..=reach).enumerate() {
+            // Two passes of 8 and 6 lanes: three sums of each fit the
+            // vector registers (all 14 at once spill).
+            let first = dy * width as isize - reach;
+            let (sb, sbb, sab) = lane_sums::<8>(frame, seen, a, first);
+            let (sb2, sbb2, sab2) = lane_sums::<{ SHIFT_LANES - 8 }>(frame, seen, a, first + 8);
+            for (col, entry) in table[row].iter_mut().enumerate() {
+                *entry = if col < 8 {
+                    zncc_of_sums(n, saa, sb[col], sbb[col], sab[col])
+                } else {
+                    zncc_of_sums(n, saa, sb2[col - 8], sbb2[col - 8], sab2[col - 8])
+                };
+            }
+        }
+        Self {
+            frame,
+            width,
+            seen,
+            a,
+            saa,
+            table,
+        }
+    }
+
+    /// The ZNCC of the cell moved by (dx, dy): `None` where the moved cell
+    /// leaves the image, `Some(None)` where the frame is flat there.
+    fn at(&self, dx: isize, dy: isize) -> Option<Option<f64>> {
+        let reach = DISPLACEMENT_REACH as isize;
+        if dx.abs() <= reach && dy.abs() <= reach {
+            return self.table[(dy + reach) as usize][(dx + reach) as usize];
+        }
+        // A peak's flank beyond the search: summed alone.
+        let offset = dy * self.width as isize + dx;
+        let (mut sb, mut sbb, mut sab) = (0.0, 0.0, 0.0);
+        for (k, ta) in self.seen.iter().zip(self.a) {
+            let v = usize::try_from(*k as isize + offset)
+                .ok()
+                .and_then(|i| self.frame.get(i))
+                .copied()
+                .unwrap_or(f64::NAN);
+            sb += v;
+            sbb += v * v;
+            sab += ta * v;
+        }
+        zncc_of_sums(self.a.len() as f64, self.saa, sb, sbb, sab)
+    }
+}
+
+/// The sums of the frame's samples, their squares and their products with
+/// `a`, over the samples `seen`, moved by `offset + j` for each lane `j`;
+/// NaN where a move reads outside `frame` (never, by the grid's margin).
+#[inline(always)]
+fn lane_sums<const L: usize>(
+    frame: &[f64],
+    seen: &[usize],
+    a: &[f64],
+    offset: isize,
+) -> ([f64; L], [f64; L], [f64; L]) {
+    let (mut sb, mut sbb, mut sab) = ([0.0f64; L], [0.0f64; L], [0.0f64; L]);
+    for (k, ta) in seen.iter().zip(a) {
+        let run = usize::try_from(*k as isize + offset)
+            .ok()
+            .and_then(|s| frame.get(s..s + L))
+            .and_then(|r| <&[f64; L]>::try_from(r).ok());
+        let run = run.unwrap_or(&[f64::NAN; L]);
+        for j in 0..L {
+            let v = run[j];
+            sb[j] += v;
+            sbb[j] += v * v;
+            sab[j] += ta * v;
+        }
+    }
+    (sb, sbb, sab)
+}
+
+/// The ZNCC of `n` centred print samples (sum of squares `saa`) with frame
+/// samples of sum `sb` and sum of squares `sbb`, their products summing to
+/// `sab`: `None` for a NaN among the frame's (outside the image),
+/// `Some(None)` where the frame is flat.
+fn zncc_of_sums(n: f64, saa: f64, sb: f64, sbb: f64, sab: f64) -> Option<Option<f64>> {
+    // NaN (outside the image) spreads to the sums.
+    let var = sbb - sb * sb / n;
+    var.is_finite()
+        .then(|| (var >= n * FLAT_STD * FLAT_STD).then(|| sab / (saa * var).sqrt()))
 }
 
 /// A displaced cell's match must fall by [`PEAK_MIN_DROP`] this many
@@ -1545,6 +1743,65 @@ mod tests {
     }
 
     #[test]
+    fn the_moves_summed_a_row_at_a_time_are_each_move_summed_alone_bit_for_bit() {
+        use rand::{Rng, SeedableRng};
+        let t = shipped();
+        let (frame, truth) = small_dark_print(60.0);
+        let raw = RawImage::rgb8(640, 480, &frame.data);
+        let ew = t.width + 2 * DISPLACEMENT_MARGIN;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let (mut compared, mut off_image, mut flat) = (0, 0, 0);
+        for n in 0..12 {
+            let mut c = truth;
+            for p in c.iter_mut() {
+                *p += nalgebra::Vector2::new(rng.gen_range(-6.0..6.0), rng.gen_range(-6.0..6.0));
+            }
+            // Partly off the image's left edge: moves that read NaN.
+            if n == 1 {
+                c = c.map(|p| p - nalgebra::Vector2::new(truth[0].x + 20.0, 0.0));
+            }
+            let Some((_, extended, core)) = t.sample_extended(&c, |x, y| brightness_at(&raw, x, y)) else {
+                continue;
+            };
+            let hidden = vec![false; core.len()];
+            let (mut a, mut seen) = (Vec::new(), Vec::new());
+            for cell in &t.cells {
+                if !t.centred_cell(cell, &core, &hidden, &mut a, &mut seen) {
+                    continue;
+                }
+                let saa: f64 = a.iter().map(|v| v * v).sum();
+                let matches = CellMatches::new(&extended, ew, &seen, &a, saa);
+                let reach = DISPLACEMENT_MARGIN as isize;
+                for dy in -reach..=reach {
+                    for dx in -reach..=reach {
+                        let offset = dy * ew as isize + dx;
+                        let (mut sb, mut sbb, mut sab) = (0.0f64, 0.0f64, 0.0f64);
+                        for (k, ta) in seen.iter().zip(&a) {
+                            let v = extended[(*k as isize + offset) as usize];
+                            sb += v;
+                            sbb += v * v;
+                            sab += ta * v;
+                        }
+                        let var = sbb - sb * sb / a.len() as f64;
+                        let alone = var
+                            .is_finite()
+                            .then(|| (var >= a.len() as f64).then(|| sab / (saa * var).sqrt()));
+                        let bits = |z: Option<Option<f64>>| z.map(|z| z.map(f64::to_bits));
+                        assert_eq!(bits(matches.at(dx, dy)), bits(alone), "quad {n}, move ({dx}, {dy})");
+                        compared += 1;
+                        off_image += usize::from(alone.is_none());
+                        flat += usize::from(alone == Some(None));
+                    }
+                }
+            }
+        }
+        assert!(
+            compared > 10_000 && off_image > 0,
+            "{compared} moves, {off_image} off the image, {flat} flat"
+        );
+    }
+
+    #[test]
     fn corners_misplaced_where_the_cells_median_cannot_see_it_are_told_by_the_displaced_content() {
         use rand::{Rng, SeedableRng};
         let t = shipped();
@@ -1587,6 +1844,33 @@ mod tests {
             "{:?}",
             t.displaced_cells(&raw, &low)
         );
+    }
+
+    #[test]
+    fn the_light_is_fitted_on_what_a_plain_occluder_leaves_seen() {
+        let t = shipped();
+        let (gain, bias) = (0.6, 20.0);
+        let mut frame: Vec<f64> = t.gray.iter().map(|p| gain * p + bias).collect();
+        // A plain box over the left 45 % of the print, and a few samples
+        // off the image.
+        for (k, v) in frame.iter_mut().enumerate() {
+            if (k % t.width) * 100 < 45 * t.width {
+                *v = 200.0;
+            }
+        }
+        frame[t.width * 3 + 30] = f64::NAN;
+        let (g, b) = robust_light(&t.gray, &frame, &t.cell_samples);
+        assert!((g - gain).abs() < 1e-6 && (b - bias).abs() < 1e-4, "light ({g}, {b})");
+        // The plain fit over every sample is far off: the occluder decides it.
+        let n = frame.iter().filter(|v| v.is_finite()).count() as f64;
+        let pairs = || t.gray.iter().zip(&frame).filter(|(_, f)| f.is_finite());
+        let (mp, mf) = (
+            pairs().map(|(p, _)| p).sum::<f64>() / n,
+            pairs().map(|(_, f)| f).sum::<f64>() / n,
+        );
+        let cov: f64 = pairs().map(|(p, f)| (p - mp) * (f - mf)).sum();
+        let var: f64 = pairs().map(|(p, _)| (p - mp) * (p - mp)).sum();
+        assert!((cov / var - gain).abs() > 0.1, "plain gain {}", cov / var);
     }
 
     #[test]

@@ -203,8 +203,23 @@ impl Renderer {
     }
 }
 
-/// Splits the image's rows into `threads` bands and shades each on its own
-/// thread (rows are independent); one band runs on the caller's thread.
+/// Rows per band of [`shade_in_parallel`]: small enough that the threads
+/// share a frame whose parts differ in cost (the print, an occluder, a
+/// light spot in one half), large enough to keep each thread's rows
+/// together in cache. Dealing bands in turn instead of one block of rows
+/// per thread took the occlusion, illumination and markers worlds' frames
+/// from 1.5-2.4 ms to 1.0-1.3 ms on 2 threads.
+const BAND_ROWS: usize = 16;
+
+/// The shading threads' stack: shading needs a few kB, and a thread with
+/// less stack to map starts and ends faster (with std's 2 MiB default the
+/// start and end of the thread were 5-8 % of the simulator's time).
+const SHADING_STACK: usize = 256 * 1024;
+
+/// Shades the image's rows on `threads` threads (rows are independent),
+/// one of them the caller's: bands of [`BAND_ROWS`] dealt out in turn, so
+/// that each thread gets rows from the whole frame. Rows a thread could
+/// not be started for are shaded by the caller.
 fn shade_in_parallel(
     data: &mut [u8],
     width: usize,
@@ -212,29 +227,57 @@ fn shade_in_parallel(
     threads: usize,
     shade: impl Fn(usize, &mut [u8]) + Sync,
 ) {
-    if threads <= 1 {
+    if threads <= 1 || height <= BAND_ROWS {
         shade(0, data);
         return;
     }
-    let rows_per_chunk = height.div_ceil(threads);
-    let shade = &shade;
+    type Hand<'d> = Vec<(usize, &'d mut [u8])>;
+    let mut dealt: Vec<Hand<'_>> = (0..threads).map(|_| Vec::new()).collect();
+    for (k, rows) in data.chunks_mut(BAND_ROWS * width * 3).enumerate() {
+        dealt[k % threads].push((k * BAND_ROWS, rows));
+    }
+    let shade_hand = |hand: Hand<'_>| {
+        for (first, rows) in hand {
+            shade(first, rows);
+        }
+    };
+    let mut hands = dealt.into_iter();
+    let own = hands.next().unwrap_or_default();
+    // Each other hand waits in its slot for its thread, which takes it;
+    // one whose thread was refused is still there after the scope.
+    let slots: Vec<std::sync::Mutex<Option<Hand<'_>>>> = hands.map(|h| std::sync::Mutex::new(Some(h))).collect();
     std::thread::scope(|scope| {
-        let mut chunks = data.chunks_mut(rows_per_chunk * width * 3).enumerate();
-        let first = chunks.next();
-        for (k, chunk) in chunks {
-            scope.spawn(move || shade(k * rows_per_chunk, chunk));
+        for slot in &slots {
+            let shade_hand = &shade_hand;
+            let _ = std::thread::Builder::new()
+                .stack_size(SHADING_STACK)
+                .spawn_scoped(scope, move || {
+                    if let Some(hand) = slot.lock().ok().and_then(|mut s| s.take()) {
+                        shade_hand(hand);
+                    }
+                });
         }
-        if let Some((_, chunk)) = first {
-            shade(0, chunk);
-        }
+        shade_hand(own);
     });
+    for slot in slots {
+        if let Some(hand) = slot.into_inner().ok().flatten() {
+            shade_hand(hand);
+        }
+    }
+}
+
+/// The cores available, asked once: the answer reads the process's
+/// cgroup files, a cost per frame otherwise.
+fn available_cores() -> usize {
+    static CORES: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    *CORES.get_or_init(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
 }
 
 /// How many threads to shade with: the cores available (overridable with
 /// `DEEP_IBVS_RENDER_THREADS`, e.g. 1 when sweeps already use every core),
 /// at most one per 32 rows.
 pub fn render_threads(rows: usize) -> usize {
-    let available = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let available = available_cores();
     let wanted = std::env::var("DEEP_IBVS_RENDER_THREADS")
         .ok()
         .and_then(|v| v.parse::<usize>().ok())
@@ -645,6 +688,33 @@ mod tests {
             between_ref == 0,
             "the reference was not expected to anti-alias: {reference:?}"
         );
+    }
+
+    #[test]
+    fn every_row_is_shaded_once_at_its_own_index_on_any_number_of_threads() {
+        let (width, height) = (3usize, 4 * BAND_ROWS + 5);
+        for threads in 1..=5 {
+            let mut data = vec![0u8; width * height * 3];
+            let calls = std::sync::atomic::AtomicUsize::new(0);
+            shade_in_parallel(&mut data, width, height, threads, |first, lines| {
+                calls.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                for (i, row) in lines.chunks_exact_mut(width * 3).enumerate() {
+                    for px in row.iter_mut() {
+                        // Each row marks itself; a second visit shows.
+                        *px = px.wrapping_add((first + i) as u8 + 1);
+                    }
+                }
+            });
+            for (row, bytes) in data.chunks_exact(width * 3).enumerate() {
+                assert!(
+                    bytes.iter().all(|&b| b == row as u8 + 1),
+                    "{threads} threads, row {row}: {bytes:?}"
+                );
+            }
+            let bands = height.div_ceil(BAND_ROWS);
+            let expected = if threads == 1 { 1 } else { bands };
+            assert_eq!(calls.into_inner(), expected, "{threads} threads");
+        }
     }
 
     #[test]
