@@ -211,15 +211,13 @@ impl Renderer {
 /// from 1.5-2.4 ms to 1.0-1.3 ms on 2 threads.
 const BAND_ROWS: usize = 16;
 
-/// The shading threads' stack: shading needs a few kB, and a thread with
-/// less stack to map starts and ends faster (with std's 2 MiB default the
-/// start and end of the thread were 5-8 % of the simulator's time).
-const SHADING_STACK: usize = 256 * 1024;
-
 /// Shades the image's rows on `threads` threads (rows are independent),
 /// one of them the caller's: bands of [`BAND_ROWS`] dealt out in turn, so
-/// that each thread gets rows from the whole frame. Rows a thread could
-/// not be started for are shaded by the caller.
+/// that each thread gets rows from the whole frame. The other threads are
+/// a pool kept across frames ([`shading_crew`]): a thread started and
+/// ended per frame, even on a small stack, cost the simulator 7 % of its
+/// time. Without a pool (the system refused its threads) the caller
+/// shades every row.
 fn shade_in_parallel(
     data: &mut [u8],
     width: usize,
@@ -243,27 +241,38 @@ fn shade_in_parallel(
     };
     let mut hands = dealt.into_iter();
     let own = hands.next().unwrap_or_default();
-    // Each other hand waits in its slot for its thread, which takes it;
-    // one whose thread was refused is still there after the scope.
-    let slots: Vec<std::sync::Mutex<Option<Hand<'_>>>> = hands.map(|h| std::sync::Mutex::new(Some(h))).collect();
-    std::thread::scope(|scope| {
-        for slot in &slots {
-            let shade_hand = &shade_hand;
-            let _ = std::thread::Builder::new()
-                .stack_size(SHADING_STACK)
-                .spawn_scoped(scope, move || {
-                    if let Some(hand) = slot.lock().ok().and_then(|mut s| s.take()) {
-                        shade_hand(hand);
-                    }
-                });
+    let Some(crew) = shading_crew(threads - 1) else {
+        hands.chain(std::iter::once(own)).for_each(shade_hand);
+        return;
+    };
+    let shade_hand = &shade_hand;
+    crew.in_place_scope(|scope| {
+        for hand in hands {
+            scope.spawn(move |_| shade_hand(hand));
         }
         shade_hand(own);
     });
-    for slot in slots {
-        if let Some(hand) = slot.into_inner().ok().flatten() {
-            shade_hand(hand);
-        }
+}
+
+/// The pool of `helpers` shading threads beside the caller's, built on
+/// first use and kept for the process (one per count asked for); `None`
+/// when the system refuses the threads.
+fn shading_crew(helpers: usize) -> Option<std::sync::Arc<rayon::ThreadPool>> {
+    use std::sync::{Arc, Mutex, OnceLock};
+    type Crews = Mutex<Vec<(usize, Arc<rayon::ThreadPool>)>>;
+    static CREWS: OnceLock<Crews> = OnceLock::new();
+    let mut crews = CREWS.get_or_init(|| Mutex::new(Vec::new())).lock().ok()?;
+    if let Some((_, crew)) = crews.iter().find(|(n, _)| *n == helpers) {
+        return Some(crew.clone());
     }
+    let crew = rayon::ThreadPoolBuilder::new()
+        .num_threads(helpers)
+        .thread_name(|k| format!("shade-{k}"))
+        .build()
+        .ok()
+        .map(Arc::new)?;
+    crews.push((helpers, crew.clone()));
+    Some(crew)
 }
 
 /// The cores available, asked once: the answer reads the process's

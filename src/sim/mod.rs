@@ -24,9 +24,9 @@ use crate::perception::preprocess::RawImage;
 use crate::perception::{CornerSource, Frame, GroundTruth};
 use crate::plant::controller::{BodyCommand, CommandConvention, OnboardLimits};
 use crate::plant::dynamics::{QuadParams, QuadState};
-use crate::plant::render::render;
 use crate::plant::world::{World, WorldKind};
 use crate::plant::{Plant, StepOutcome};
+use crate::plant::{RenderConfig, Renderer};
 use crate::servo::{BoxedDetector, DesiredView, Measured, ServoConfig, ServoCore, ServoStatus, ServoStep};
 
 #[derive(Debug, Error)]
@@ -94,6 +94,10 @@ pub struct SimConfig {
     pub stop_after_converged_s: Option<f64>,
     /// Render every frame even when the detector does not need images.
     pub always_render: bool,
+    /// Threads to render each frame on (`None`: every core, or
+    /// `DEEP_IBVS_RENDER_THREADS`). A sweep that already flies a run per
+    /// core renders each run's frames on its own thread.
+    pub render_threads: Option<usize>,
 }
 
 impl Default for SimConfig {
@@ -121,6 +125,7 @@ impl Default for SimConfig {
             onboard: OnboardLimits::default(),
             stop_after_converged_s: None,
             always_render: false,
+            render_threads: None,
         }
     }
 }
@@ -415,7 +420,17 @@ impl FrameLoop {
         let w_t_c = plant.camera_pose_world();
         let gt = ground_truth(&self.world, &camera, &w_t_c, now);
         if self.needs_image {
-            render(&self.world, &camera, &w_t_c, now, &mut self.image).map_err(|e| SimError::Render(e.to_string()))?;
+            let renderer = Renderer::new(RenderConfig {
+                camera,
+                ..RenderConfig::default()
+            });
+            let renderer = match config.render_threads {
+                Some(threads) => renderer.with_threads(threads),
+                None => renderer,
+            };
+            renderer
+                .render(&self.world, &w_t_c, now, &mut self.image)
+                .map_err(|e| SimError::Render(e.to_string()))?;
         }
         let frame = Frame {
             stamp: now,

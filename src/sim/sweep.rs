@@ -170,11 +170,13 @@ fn one_run(
     dist: &StartDistribution,
     seed: u64,
     make_detector: &(dyn Fn(u64) -> Result<BoxedDetector, SimError> + Sync),
+    render_threads: Option<usize>,
 ) -> Result<SweepRun, SimError> {
     let start = random_start(base, dist, seed)?;
     let config = SimConfig {
         start,
         channel_seed: base.channel_seed ^ seed.wrapping_mul(0x9E37_79B9_7F4A_7C15),
+        render_threads: render_threads.or(base.render_threads),
         ..base.clone()
     };
     let detector = make_detector(seed)?;
@@ -216,6 +218,8 @@ pub fn sweep_worlds(
     let next = AtomicUsize::new(0);
     let slots: Vec<Mutex<Option<Result<SweepRun, SimError>>>> = tasks.iter().map(|_| Mutex::new(None)).collect();
     let threads = jobs.max(1).min(tasks.len().max(1));
+    // Runs on several threads keep the cores busy: each renders alone.
+    let render_threads = (threads > 1).then_some(1);
     std::thread::scope(|scope| {
         for _ in 0..threads {
             scope.spawn(|| loop {
@@ -223,7 +227,7 @@ pub fn sweep_worlds(
                 let Some(&(w, s)) = tasks.get(i) else {
                     break;
                 };
-                let result = one_run(&bases[w], dist, s, make_detector);
+                let result = one_run(&bases[w], dist, s, make_detector, render_threads);
                 if let Ok(mut slot) = slots[i].lock() {
                     *slot = Some(result);
                 }
