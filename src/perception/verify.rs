@@ -565,19 +565,21 @@ const OCCLUDED_MIN_CELL_SEEN: f64 = 0.7;
 /// The residuals' 30 % quantile, as a normal spread: 1 / 0.385.
 const QUANTILE_TO_SCALE: f64 = 1.0 / 0.385;
 
-/// [`robust_light`]'s cost of the light `(gain, bias)`: the residuals'
-/// `quantile`-th smallest (of `|frame / gain - bias / gain - print|`) as a
-/// spread; infinite without samples. `buffer` is scratch.
-fn lower_quantile(
-    frame: &[f64],
-    print: &[f64],
-    (gain, bias): (f64, f64),
-    quantile: usize,
-    buffer: &mut Vec<f64>,
-) -> f64 {
+/// The residual of a frame sample `f` against its print sample `p` under
+/// the light `(gain, bias)`, in the print's grey levels: `f / gain - bias /
+/// gain - p`, with a product by 1 / gain in place of a division per sample.
+fn residual_under((gain, bias): (f64, f64)) -> impl Fn(f64, f64) -> f64 {
     let (ig, bg) = (1.0 / gain, bias / gain);
+    move |f, p| f * ig - bg - p
+}
+
+/// [`robust_light`]'s cost of the light `(gain, bias)`: the residuals'
+/// ([`residual_under`]) `quantile`-th smallest magnitude as a spread;
+/// infinite without samples. `buffer` is scratch.
+fn lower_quantile(frame: &[f64], print: &[f64], light: (f64, f64), quantile: usize, buffer: &mut Vec<f64>) -> f64 {
+    let residual = residual_under(light);
     buffer.clear();
-    buffer.extend(frame.iter().zip(print).map(|(f, p)| (f * ig - bg - p).abs()));
+    buffer.extend(frame.iter().zip(print).map(|(f, p)| residual(*f, *p).abs()));
     if buffer.is_empty() {
         return f64::INFINITY;
     }
@@ -628,11 +630,11 @@ fn robust_light(print: &[f64], frame: &[f64], groups: &[Vec<usize>]) -> (f64, f6
         // as the quantile is, so the test is exact). Skipped without the
         // selection: most of the 25 lights are.
         if best.0.is_finite() {
-            let (ig, bg) = (1.0 / light.0, light.1 / light.0);
+            let residual = residual_under(light);
             let under = fs
                 .iter()
                 .zip(&ps)
-                .filter(|(f, p)| (*f * ig - bg - *p).abs() * QUANTILE_TO_SCALE < best.0)
+                .filter(|(f, p)| residual(**f, **p).abs() * QUANTILE_TO_SCALE < best.0)
                 .count();
             if under <= quantile {
                 continue;
@@ -649,10 +651,10 @@ fn robust_light(print: &[f64], frame: &[f64], groups: &[Vec<usize>]) -> (f64, f6
             break;
         }
         let scale = lower_quantile(&fs, &ps, light, quantile, &mut buffer).max(2.0);
-        let (ig, bg) = (1.0 / light.0, light.1 / light.0);
+        let residual = residual_under(light);
         let ic = 1.0 / (4.685 * scale);
         let next = fit(&mut seen.iter().zip(fs.iter().zip(&ps)).filter_map(|(&k, (f, p))| {
-            let u = (f * ig - bg - p) * ic;
+            let u = residual(*f, *p) * ic;
             (u.abs() < 1.0).then_some((k, (1.0 - u * u) * (1.0 - u * u)))
         }));
         if !(next.0.is_finite() && next.0 > 0.0) {
@@ -1025,19 +1027,8 @@ impl<'a> CellMatches<'a> {
         if dx.abs() <= reach && dy.abs() <= reach {
             return self.table[(dy + reach) as usize][(dx + reach) as usize];
         }
-        // A peak's flank beyond the search: summed alone.
-        let offset = dy * self.width as isize + dx;
-        let (mut sb, mut sbb, mut sab) = (0.0, 0.0, 0.0);
-        for (k, ta) in self.seen.iter().zip(self.a) {
-            let v = usize::try_from(*k as isize + offset)
-                .ok()
-                .and_then(|i| self.frame.get(i))
-                .copied()
-                .unwrap_or(f64::NAN);
-            sb += v;
-            sbb += v * v;
-            sab += ta * v;
-        }
+        // A peak's flank beyond the search: summed alone (one lane).
+        let ([sb], [sbb], [sab]) = lane_sums::<1>(self.frame, self.seen, self.a, dy * self.width as isize + dx);
         zncc_of_sums(self.a.len() as f64, self.saa, sb, sbb, sab)
     }
 }

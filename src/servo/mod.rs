@@ -752,12 +752,7 @@ impl ServoCore {
             // displacement test of a tracked fit to this verification.
             self.detector.forget();
             self.tracker = track_before;
-            let mut again = StageLatency::default();
-            let detection = self.detect(frame, &mut again);
-            latency.convert += again.convert;
-            latency.preprocess += again.preprocess;
-            latency.infer += again.infer;
-            latency.decode += again.decode;
+            let detection = self.detect(frame, &mut latency);
             checked = CornerTracker::check(self.tracker.as_mut(), frame.stamp, detection)
                 .and_then(|det| self.verify(frame, det));
         }
@@ -850,11 +845,13 @@ impl ServoCore {
             }
         }
         let result = self.detector.detect(frame);
+        // Added, not set: a frame looked at twice (a refused tracked print
+        // looked for afresh) pays for both looks.
         let t = self.detector.times();
-        latency.convert = t.convert;
-        latency.preprocess = t.preprocess;
-        latency.infer = t.infer;
-        latency.decode = t.decode;
+        latency.convert += t.convert;
+        latency.preprocess += t.preprocess;
+        latency.infer += t.infer;
+        latency.decode += t.decode;
         result
     }
 

@@ -391,6 +391,8 @@ fn validate(config: &SimConfig) -> Result<(), SimError> {
 struct FrameLoop {
     world: World,
     servo: ServoCore,
+    /// The servo's camera, on [`SimConfig::render_threads`].
+    renderer: Renderer,
     image: RgbImage,
     needs_image: bool,
     pending: VecDeque<(f64, BodyCommand)>,
@@ -420,15 +422,7 @@ impl FrameLoop {
         let w_t_c = plant.camera_pose_world();
         let gt = ground_truth(&self.world, &camera, &w_t_c, now);
         if self.needs_image {
-            let renderer = Renderer::new(RenderConfig {
-                camera,
-                ..RenderConfig::default()
-            });
-            let renderer = match config.render_threads {
-                Some(threads) => renderer.with_threads(threads),
-                None => renderer,
-            };
-            renderer
+            self.renderer
                 .render(&self.world, &w_t_c, now, &mut self.image)
                 .map_err(|e| SimError::Render(e.to_string()))?;
         }
@@ -525,6 +519,15 @@ pub fn run(config: &SimConfig, detector: BoxedDetector) -> Result<SimResult, Sim
         .with_camera_mount(config.servo.law.camera_mount);
     let camera = config.servo.camera;
     let desired = normalize_corners(&camera, servo.desired_pixels());
+    // The frames are rendered through the servo's own camera.
+    let renderer = Renderer::new(RenderConfig {
+        camera: *servo.camera(),
+        ..RenderConfig::default()
+    });
+    let renderer = match config.render_threads {
+        Some(threads) => renderer.with_threads(threads),
+        None => renderer,
+    };
     let mut frames = FrameLoop {
         channel: ChaCha8Rng::seed_from_u64(config.channel_seed),
         last_act: f64::NEG_INFINITY,
@@ -534,6 +537,7 @@ pub fn run(config: &SimConfig, detector: BoxedDetector) -> Result<SimResult, Sim
         needs_image: servo.detector_needs_image() || config.always_render,
         world,
         servo,
+        renderer,
         image: RgbImage::new(camera.width, camera.height),
         pending: VecDeque::new(),
         records: Vec::new(),

@@ -176,7 +176,7 @@ fn one_run(
     let config = SimConfig {
         start,
         channel_seed: base.channel_seed ^ seed.wrapping_mul(0x9E37_79B9_7F4A_7C15),
-        render_threads: render_threads.or(base.render_threads),
+        render_threads: base.render_threads.or(render_threads),
         ..base.clone()
     };
     let detector = make_detector(seed)?;
@@ -218,7 +218,8 @@ pub fn sweep_worlds(
     let next = AtomicUsize::new(0);
     let slots: Vec<Mutex<Option<Result<SweepRun, SimError>>>> = tasks.iter().map(|_| Mutex::new(None)).collect();
     let threads = jobs.max(1).min(tasks.len().max(1));
-    // Runs on several threads keep the cores busy: each renders alone.
+    // Runs on several threads keep the cores busy: each renders alone
+    // (unless its configuration says otherwise).
     let render_threads = (threads > 1).then_some(1);
     std::thread::scope(|scope| {
         for _ in 0..threads {
