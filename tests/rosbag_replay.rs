@@ -91,14 +91,23 @@ fn a_missing_or_corrupt_bag_is_a_clear_error() {
 /// run without that check; the golden files above pin the default.
 #[test]
 fn rosbag_play_through_a_real_master_matches_the_in_process_replay() {
+    // Nothing carried from frame to frame (neither the corner tracker nor
+    // the print followed from the last frame): a frame the node skips
+    // under load (queue 1, newest wins) then changes no later answer. With
+    // the print tracked, one skipped frame beside a parallel build moved
+    // the next frames' commands by 0.01.
     let params = ServoParams {
         track_corners: false,
+        track_print: false,
         ..ServoParams::default()
     };
     for world in WORLDS {
         let want = replay(&bag(world), &params, "/bebop/image_raw", "/bebop/camera_info").unwrap();
         let master = Master::start(&format!("play_{world}"));
-        master.spawn("ibvs_node", master.ibvs_node(&[("track_corners", "false")]));
+        master.spawn(
+            "ibvs_node",
+            master.ibvs_node(&[("track_corners", "false"), ("track_print", "false")]),
+        );
         master.wait_for_publisher("/bebop/cmd_vel", std::time::Duration::from_secs(20));
         let echo = Echo::start(&master, 6.0, &["/ibvs_node/state"]);
         let play = master
