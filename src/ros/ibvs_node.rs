@@ -24,8 +24,9 @@ use rosrust_msg::nav_msgs::Odometry;
 use rosrust_msg::sensor_msgs::{CameraInfo, CompressedImage, Image};
 use rosrust_msg::std_msgs::Header;
 
+use super::image_subscriber::{ImageSubscriber, Received, SubscribeError};
 use super::shell::{Outputs, ServoShell};
-use super::{calibration_from_info, debug_image, private_params, raw_image, secs, servo_state, twist};
+use super::{calibration_from_info, debug_image, private_params, raw_image_view, secs, servo_state, twist};
 use crate::perception::compressed::decode_compressed;
 use crate::perception::Frame;
 use crate::servo::params::{ImageTransport, NodeTiming};
@@ -83,24 +84,46 @@ fn log_step(step: &ServoStep) {
     }
 }
 
-fn on_image(shell: &ServoShell, pubs: &Publishers, msg: &Image) {
-    let age = secs(&rosrust::now()) - secs(&msg.header.stamp);
-    let frame = raw_image(msg).map(|raw| Frame {
-        stamp: secs(&msg.header.stamp),
+fn on_image(shell: &ServoShell, pubs: &Publishers, received: Received<'_>) {
+    let now = rosrust::now();
+    let msg = match received {
+        Ok(msg) => msg,
+        Err(e) => {
+            // Bytes that are no sensor_msgs/Image: hover, saying why.
+            let outputs = FrameOutputs {
+                pubs,
+                header: Header {
+                    stamp: now,
+                    ..Header::default()
+                },
+            };
+            shell.on_frame(Err(e.to_string()), f64::NAN, &outputs);
+            return;
+        }
+    };
+    let stamp = rosrust::Time {
+        sec: msg.stamp_sec,
+        nsec: msg.stamp_nsec,
+    };
+    let age = secs(&now) - secs(&stamp);
+    let frame = raw_image_view(&msg).map(|raw| Frame {
+        stamp: secs(&stamp),
         image: Some(raw),
         ground_truth: None,
     });
-    let outputs = FrameOutputs {
-        pubs,
-        header: msg.header.clone(),
+    let header = Header {
+        seq: msg.seq,
+        stamp,
+        frame_id: msg.frame_id.to_owned(),
     };
+    let outputs = FrameOutputs { pubs, header };
     let step = shell.on_frame(frame.map_err(|e| e.to_string()), age, &outputs);
     // Only a frame the servo accepted is worth converting for rviz: a
     // rejected one may lie about its size (up to gigabytes).
     if let (Some(debug), true) = (&pubs.debug, step.status.is_servoing()) {
         if debug.subscriber_count() > 0 {
-            if let Ok(raw) = raw_image(msg) {
-                publish_debug(debug, &msg.header, &raw, &step);
+            if let Ok(raw) = raw_image_view(&msg) {
+                publish_debug(debug, &outputs.header, &raw, &step);
             }
         }
     }
@@ -232,39 +255,65 @@ fn advertise(params: &ServoParams) -> Result<Publishers, rosrust::error::Error> 
     })
 }
 
+/// The node's subscriptions; dropping them stops image processing (the
+/// raw image subscriber waits for a frame being answered).
+struct Subscriptions {
+    /// The raw image stream, read by [`ImageSubscriber`] (not rosrust).
+    image: Option<ImageSubscriber>,
+    ros: Vec<rosrust::Subscriber>,
+}
+
+#[derive(Debug, thiserror::Error)]
+enum SubscriptionError {
+    #[error(transparent)]
+    Rosrust(#[from] rosrust::error::Error),
+    #[error(transparent)]
+    Image(#[from] SubscribeError),
+}
+
 /// Subscriptions live as long as the returned handles.
 fn subscribe(
     params: &ServoParams,
     shell: &Arc<ServoShell>,
     pubs: &Arc<Publishers>,
-) -> Result<Vec<rosrust::Subscriber>, rosrust::error::Error> {
-    let mut subs = Vec::new();
+) -> Result<Subscriptions, SubscriptionError> {
+    let mut subs = Subscriptions {
+        image: None,
+        ros: Vec::new(),
+    };
     let guard_hover = |pubs: &Publishers, what: &str| {
         let _ = pubs.cmd.send(twist(&[0.0; 4]));
         rosrust::ros_err!("{what} callback panicked: hover published");
     };
     let (s, p) = (shell.clone(), pubs.clone());
-    subs.push(match params.image_transport {
-        ImageTransport::Raw => rosrust::subscribe("bebop/image_raw", 1, move |msg: Image| {
-            if catch_unwind(AssertUnwindSafe(|| on_image(&s, &p, &msg))).is_err() {
-                guard_hover(&p, "image");
-            }
-        })?,
-        ImageTransport::Compressed => {
-            rosrust::subscribe("bebop/image_raw/compressed", 1, move |msg: CompressedImage| {
+    match params.image_transport {
+        ImageTransport::Raw => {
+            let image = ImageSubscriber::subscribe("bebop/image_raw", move |received| {
+                if catch_unwind(AssertUnwindSafe(|| on_image(&s, &p, received))).is_err() {
+                    guard_hover(&p, "image");
+                }
+            })?;
+            rosrust::ros_info!("images from {} (read by the node's own subscriber)", image.topic());
+            subs.image = Some(image);
+        }
+        ImageTransport::Compressed => subs.ros.push(rosrust::subscribe(
+            "bebop/image_raw/compressed",
+            1,
+            move |msg: CompressedImage| {
                 if catch_unwind(AssertUnwindSafe(|| on_compressed(&s, &p, &msg))).is_err() {
                     guard_hover(&p, "compressed image");
                 }
-            })?
-        }
-    });
+            },
+        )?),
+    }
     let (s, rectified) = (shell.clone(), params.rectified);
-    subs.push(rosrust::subscribe("bebop/camera_info", 1, move |msg: CameraInfo| {
-        let _ = catch_unwind(AssertUnwindSafe(|| on_camera_info(&s, rectified, &msg)));
-    })?);
+    subs.ros
+        .push(rosrust::subscribe("bebop/camera_info", 1, move |msg: CameraInfo| {
+            let _ = catch_unwind(AssertUnwindSafe(|| on_camera_info(&s, rectified, &msg)));
+        })?);
     if params.use_odom {
         let s = shell.clone();
-        subs.push(rosrust::subscribe("bebop/odom", 1, move |msg: Odometry| {
+        subs.ros.push(rosrust::subscribe("bebop/odom", 1, move |msg: Odometry| {
             let _ = catch_unwind(AssertUnwindSafe(|| on_odom(&s, &msg)));
         })?);
     }
@@ -347,7 +396,8 @@ pub fn main() -> i32 {
         }
     }
     // Stop image processing first, so no late command follows the hover.
-    drop(subs);
+    drop(subs.image);
+    drop(subs.ros);
     for _ in 0..3 {
         let _ = pubs.cmd.send(twist(&[0.0; 4]));
         std::thread::sleep(Duration::from_millis(20));

@@ -8,9 +8,11 @@
 
 pub mod bag;
 pub mod ibvs_node;
+pub mod image_subscriber;
 pub mod nodelay;
 pub mod plant_node;
 pub mod shell;
+pub mod tcpros;
 
 use std::time::{SystemTime, UNIX_EPOCH};
 
@@ -53,6 +55,17 @@ pub fn raw_image(msg: &Image) -> Result<RawImage<'_>, PreprocessError> {
         step: msg.step as usize,
         encoding: Encoding::parse(&msg.encoding)?,
         data: &msg.data,
+    })
+}
+
+/// [`raw_image`] for an Image parsed in place off the wire.
+pub fn raw_image_view<'a>(msg: &tcpros::ImageMessage<'a>) -> Result<RawImage<'a>, PreprocessError> {
+    Ok(RawImage {
+        width: msg.width,
+        height: msg.height,
+        step: msg.step as usize,
+        encoding: Encoding::parse(msg.encoding)?,
+        data: msg.data,
     })
 }
 

@@ -1,0 +1,415 @@
+//! A sensor_msgs/Image subscriber of the node's own, for the one topic
+//! whose messages are large: each publisher's frames are read by one
+//! thread into one reused buffer, parsed in place and answered by that
+//! same thread (see [`crate::ros::tcpros`] for why not rosrust's).
+//!
+//! It lives beside rosrust's node, not instead of it:
+//! - it registers with the master under rosrust's slave URI and the node's
+//!   name, so `rostopic info` and `rosnode info` show one node (a second
+//!   URI for the same caller id would make the master shut the node down);
+//! - the master's publisherUpdate calls go to rosrust's slave, which
+//!   ignores topics it does not subscribe itself; so this subscriber asks
+//!   the master for the topic's publishers again every [`POLL_PERIOD`]
+//!   (registerSubscriber is idempotent and answers with the current list);
+//! - it resolves its topic with the node's namespace and the command
+//!   line's remappings as rosrust does its own.
+
+use std::collections::HashMap;
+use std::io;
+use std::net::{Shutdown, TcpStream, ToSocketAddrs};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use rosrust::Message;
+use rosrust_msg::sensor_msgs::Image;
+use xml_rpc::{Url, Value};
+
+use super::tcpros::{self, HeaderError, ImageMessage, MessageError, MessageReader, NameError};
+
+/// How often the master is asked for the topic's publishers.
+pub const POLL_PERIOD: Duration = Duration::from_millis(250);
+/// Connecting to a publisher and exchanging headers must end within this.
+const CONNECT_TIMEOUT: Duration = Duration::from_secs(3);
+/// How long dropping the subscriber waits for a frame being answered.
+const JOIN_TIMEOUT: Duration = Duration::from_secs(2);
+
+#[derive(Debug, thiserror::Error)]
+pub enum SubscribeError {
+    #[error("topic name: {0}")]
+    Name(#[from] NameError),
+    #[error("master at {uri}: {reason}")]
+    Master { uri: String, reason: String },
+    #[error("publisher {uri}: {reason}")]
+    Publisher { uri: String, reason: String },
+    #[error("publisher {uri}: {source}")]
+    Header {
+        uri: String,
+        #[source]
+        source: HeaderError,
+    },
+    #[error("publisher {uri}: {source}")]
+    Io {
+        uri: String,
+        #[source]
+        source: io::Error,
+    },
+}
+
+/// What a connection hands the callback: a parsed frame, or why the bytes
+/// it received are not one (the node answers that with hover).
+pub type Received<'a> = Result<ImageMessage<'a>, MessageError>;
+
+type Callback = dyn Fn(Received<'_>) + Send + Sync;
+
+struct Connection {
+    id: u64,
+    /// A handle on the socket, to wake a blocked read when stopping.
+    stream: Option<TcpStream>,
+    thread: Option<JoinHandle<()>>,
+}
+
+struct Shared {
+    stop: AtomicBool,
+    topic: String,
+    caller_id: String,
+    caller_api: String,
+    master: Url,
+    callback: Box<Callback>,
+    connections: Mutex<HashMap<String, Connection>>,
+    next_id: AtomicU64,
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
+/// Subscribed while it lives; dropping it closes the connections, waits
+/// for a frame being answered, and unregisters from the master. No
+/// callback starts after the drop has begun.
+pub struct ImageSubscriber {
+    shared: Arc<Shared>,
+    discovery: Option<JoinHandle<()>>,
+}
+
+impl ImageSubscriber {
+    /// Subscribes to `name` (resolved against the node's name and
+    /// remappings) on the node that rosrust has started. Fails if the
+    /// master cannot be reached or refuses the registration; publishers
+    /// that cannot be reached are retried at the next poll.
+    pub fn subscribe<F>(name: &str, callback: F) -> Result<Self, SubscribeError>
+    where
+        F: Fn(Received<'_>) + Send + Sync + 'static,
+    {
+        let caller_id = rosrust::name();
+        let topic = tcpros::resolve_name(name, &caller_id, &tcpros::command_line_remaps())?;
+        let master_uri = rosrust::api::resolve::master();
+        let master = master_uri.parse::<Url>().map_err(|e| SubscribeError::Master {
+            uri: master_uri.clone(),
+            reason: format!("not a URI: {e}"),
+        })?;
+        let shared = Arc::new(Shared {
+            stop: AtomicBool::new(false),
+            topic,
+            caller_id,
+            caller_api: rosrust::uri(),
+            master,
+            callback: Box::new(callback),
+            connections: Mutex::new(HashMap::new()),
+            next_id: AtomicU64::new(1),
+        });
+        let publishers = register(&shared)?;
+        connect_new(&shared, publishers);
+        let discovery = {
+            let shared = shared.clone();
+            std::thread::Builder::new()
+                .name("image_discovery".into())
+                .spawn(move || discover(&shared))
+                .map_err(|source| SubscribeError::Io {
+                    uri: master_uri.clone(),
+                    source,
+                })?
+        };
+        Ok(Self {
+            shared,
+            discovery: Some(discovery),
+        })
+    }
+
+    /// The resolved topic.
+    pub fn topic(&self) -> &str {
+        &self.shared.topic
+    }
+
+    /// Publishers with an open connection (or one being opened).
+    pub fn publisher_count(&self) -> usize {
+        lock(&self.shared.connections).len()
+    }
+}
+
+impl Drop for ImageSubscriber {
+    fn drop(&mut self) {
+        self.shared.stop.store(true, Ordering::SeqCst);
+        if let Some(discovery) = self.discovery.take() {
+            let _ = discovery.join();
+        }
+        let connections = std::mem::take(&mut *lock(&self.shared.connections));
+        for connection in connections.values() {
+            if let Some(stream) = &connection.stream {
+                let _ = stream.shutdown(Shutdown::Both);
+            }
+        }
+        let deadline = Instant::now() + JOIN_TIMEOUT;
+        for (uri, mut connection) in connections {
+            let Some(thread) = connection.thread.take() else {
+                continue;
+            };
+            while !thread.is_finished() && Instant::now() < deadline {
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            if thread.is_finished() {
+                let _ = thread.join();
+            } else {
+                // Stuck connecting (a publisher that accepts and never
+                // answers): it checks the stop flag before any callback.
+                rosrust::ros_warn!("image subscriber: connection to {uri} still open at shutdown; left behind");
+            }
+        }
+        let s = &self.shared;
+        if let Err(e) = call(
+            &s.master,
+            "unregisterSubscriber",
+            vec![
+                Value::String(s.caller_id.clone()),
+                Value::String(s.topic.clone()),
+                Value::String(s.caller_api.clone()),
+            ],
+        ) {
+            rosrust::ros_warn!("image subscriber: cannot unregister {} from the master: {e}", s.topic);
+        }
+    }
+}
+
+/// An XML-RPC call to a ROS API: `[code, status message, value]` with
+/// code 1 for success; returns the value.
+fn call(uri: &Url, method: &str, params: Vec<Value>) -> Result<Value, String> {
+    let response = xml_rpc::call_value(uri, method, params).map_err(|e| e.to_string())?;
+    let mut params = response.map_err(|fault| format!("fault {}: {}", fault.code, fault.message))?;
+    // The triple comes as one array parameter; some servers send three.
+    let triple = match (params.len(), params.pop()) {
+        (1, Some(Value::Array(triple))) => triple,
+        (_, Some(last)) => {
+            params.push(last);
+            params
+        }
+        (_, None) => Vec::new(),
+    };
+    match <[Value; 3]>::try_from(triple) {
+        Ok([Value::Int(1), _, value]) => Ok(value),
+        Ok([Value::Int(code), Value::String(message), _]) => Err(format!("{method}: code {code}: {message}")),
+        _ => Err(format!("{method}: not a [code, message, value] reply")),
+    }
+}
+
+fn strings(value: Value) -> Vec<String> {
+    match value {
+        Value::Array(items) => items
+            .into_iter()
+            .filter_map(|v| match v {
+                Value::String(s) => Some(s),
+                _ => None,
+            })
+            .collect(),
+        _ => Vec::new(),
+    }
+}
+
+/// Registers (again) and returns the topic's publishers' slave URIs.
+fn register(s: &Shared) -> Result<Vec<String>, SubscribeError> {
+    call(
+        &s.master,
+        "registerSubscriber",
+        vec![
+            Value::String(s.caller_id.clone()),
+            Value::String(s.topic.clone()),
+            Value::String(Image::msg_type()),
+            Value::String(s.caller_api.clone()),
+        ],
+    )
+    .map(strings)
+    .map_err(|reason| SubscribeError::Master {
+        uri: s.master.to_string(),
+        reason,
+    })
+}
+
+fn discover(shared: &Arc<Shared>) {
+    let mut last_poll = Instant::now();
+    while !shared.stop.load(Ordering::SeqCst) {
+        std::thread::sleep(Duration::from_millis(20));
+        if last_poll.elapsed() < POLL_PERIOD {
+            continue;
+        }
+        last_poll = Instant::now();
+        match register(shared) {
+            Ok(publishers) => connect_new(shared, publishers),
+            Err(e) => {
+                rosrust::ros_warn_throttle!(5.0, "image subscriber: {e}");
+            }
+        }
+    }
+}
+
+/// Starts a connection to each publisher that has none.
+fn connect_new(shared: &Arc<Shared>, publishers: Vec<String>) {
+    let mut connections = lock(&shared.connections);
+    for uri in publishers {
+        if connections.contains_key(&uri) || shared.stop.load(Ordering::SeqCst) {
+            continue;
+        }
+        let id = shared.next_id.fetch_add(1, Ordering::SeqCst);
+        let thread = {
+            let (shared, uri) = (shared.clone(), uri.clone());
+            std::thread::Builder::new()
+                .name("image_connection".into())
+                .spawn(move || run_connection(&shared, &uri, id))
+        };
+        match thread {
+            Ok(thread) => {
+                connections.insert(
+                    uri,
+                    Connection {
+                        id,
+                        stream: None,
+                        thread: Some(thread),
+                    },
+                );
+            }
+            Err(e) => {
+                rosrust::ros_err_throttle!(5.0, "image subscriber: no thread for {uri}: {e}");
+            }
+        }
+    }
+}
+
+fn run_connection(shared: &Arc<Shared>, uri: &str, id: u64) {
+    match connect(shared, uri, id) {
+        Ok(mut reader) => {
+            let ended = receive(shared, &mut reader);
+            if !shared.stop.load(Ordering::SeqCst) {
+                rosrust::ros_info!(
+                    "image subscriber: connection to {uri} ended ({ended}); {} frames were overtaken by newer ones",
+                    reader.skipped()
+                );
+            }
+        }
+        Err(e) => {
+            rosrust::ros_warn_throttle!(5.0, "image subscriber: {e}");
+        }
+    }
+    // Forget this connection so the next poll can open a new one; by id,
+    // since a newer connection to the same publisher may exist by now.
+    let mut connections = lock(&shared.connections);
+    if connections.get(uri).is_some_and(|c| c.id == id) {
+        connections.remove(uri);
+    }
+}
+
+/// requestTopic, the TCP connection and the header exchange.
+fn connect(shared: &Shared, uri: &str, id: u64) -> Result<MessageReader, SubscribeError> {
+    let publisher_error = |reason: String| SubscribeError::Publisher {
+        uri: uri.into(),
+        reason,
+    };
+    let io_error = |source: io::Error| SubscribeError::Io {
+        uri: uri.into(),
+        source,
+    };
+    let slave = uri
+        .parse::<Url>()
+        .map_err(|e| publisher_error(format!("not a URI: {e}")))?;
+    let protocols = Value::Array(vec![Value::Array(vec![Value::String("TCPROS".into())])]);
+    let reply = call(
+        &slave,
+        "requestTopic",
+        vec![
+            Value::String(shared.caller_id.clone()),
+            Value::String(shared.topic.clone()),
+            protocols,
+        ],
+    )
+    .map_err(publisher_error)?;
+    let (host, port) = match reply {
+        Value::Array(p) => match p.as_slice() {
+            [Value::String(protocol), Value::String(host), Value::Int(port)] if protocol == "TCPROS" => {
+                (host.clone(), *port)
+            }
+            _ => return Err(publisher_error(format!("requestTopic: no TCPROS endpoint in {p:?}"))),
+        },
+        other => return Err(publisher_error(format!("requestTopic: unexpected reply {other:?}"))),
+    };
+    let port = u16::try_from(port).map_err(|_| publisher_error(format!("requestTopic: port {port}")))?;
+    let address = (host.as_str(), port)
+        .to_socket_addrs()
+        .map_err(io_error)?
+        .next()
+        .ok_or_else(|| publisher_error(format!("no address for {host}")))?;
+    let mut stream = TcpStream::connect_timeout(&address, CONNECT_TIMEOUT).map_err(io_error)?;
+    stream.set_nodelay(true).map_err(io_error)?;
+    stream.set_read_timeout(Some(CONNECT_TIMEOUT)).map_err(io_error)?;
+    stream.set_write_timeout(Some(CONNECT_TIMEOUT)).map_err(io_error)?;
+    let (definition, md5sum, msg_type) = (Image::msg_definition(), Image::md5sum(), Image::msg_type());
+    tcpros::write_header(
+        &mut stream,
+        &[
+            ("message_definition", &definition),
+            ("callerid", &shared.caller_id),
+            ("topic", &shared.topic),
+            ("md5sum", &md5sum),
+            ("type", &msg_type),
+            ("tcp_nodelay", "1"),
+        ],
+    )
+    .map_err(io_error)?;
+    let header = tcpros::read_header(&mut stream).map_err(|source| SubscribeError::Header {
+        uri: uri.into(),
+        source,
+    })?;
+    if let Some(error) = header.get("error") {
+        return Err(publisher_error(format!("refused the connection: {error}")));
+    }
+    match header.get("md5sum").map(String::as_str) {
+        Some(theirs) if theirs == md5sum || theirs == "*" => {}
+        theirs => {
+            return Err(publisher_error(format!(
+                "publishes md5sum {theirs:?}, not sensor_msgs/Image's {md5sum}"
+            )))
+        }
+    }
+    stream.set_read_timeout(None).map_err(io_error)?;
+    let handle = stream.try_clone().map_err(io_error)?;
+    if let Some(connection) = lock(&shared.connections).get_mut(uri).filter(|c| c.id == id) {
+        connection.stream = Some(handle);
+    }
+    Ok(MessageReader::new(stream))
+}
+
+/// Answers frames until the connection ends or the subscriber stops;
+/// returns why it ended.
+fn receive(shared: &Shared, reader: &mut MessageReader) -> String {
+    loop {
+        if shared.stop.load(Ordering::SeqCst) {
+            return "stopped".into();
+        }
+        let bytes = match reader.newest() {
+            Ok(bytes) => bytes,
+            Err(e) if e.kind() == io::ErrorKind::UnexpectedEof => return "closed by the publisher".into(),
+            Err(e) => return e.to_string(),
+        };
+        if shared.stop.load(Ordering::SeqCst) {
+            return "stopped".into();
+        }
+        (shared.callback)(ImageMessage::parse(bytes));
+    }
+}
