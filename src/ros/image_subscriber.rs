@@ -9,8 +9,10 @@
 //!   URI for the same caller id would make the master shut the node down);
 //! - the master's publisherUpdate calls go to rosrust's slave, which
 //!   ignores topics it does not subscribe itself; so this subscriber asks
-//!   the master for the topic's publishers again every [`POLL_PERIOD`]
-//!   (registerSubscriber is idempotent and answers with the current list);
+//!   the master for the topic's publishers again, every [`POLL_PERIOD`]
+//!   while it has none and every [`POLL_PERIOD_CONNECTED`] once it has one
+//!   (registerSubscriber is idempotent and answers with the current list;
+//!   the master is a Python process on the same cores as the servo);
 //! - it resolves its topic with the node's namespace and the command
 //!   line's remappings as rosrust does its own.
 
@@ -28,8 +30,13 @@ use xml_rpc::{Url, Value};
 
 use super::tcpros::{self, HeaderError, ImageMessage, MessageError, MessageReader, NameError};
 
-/// How often the master is asked for the topic's publishers.
+/// How often the master is asked for the topic's publishers while none is
+/// connected: a camera driver started after the node is followed within
+/// this.
 pub const POLL_PERIOD: Duration = Duration::from_millis(250);
+/// The same once a publisher is connected (a second camera publisher on
+/// the same topic is rare; a lost one drops to [`POLL_PERIOD`] at once).
+pub const POLL_PERIOD_CONNECTED: Duration = Duration::from_secs(2);
 /// Connecting to a publisher and exchanging headers must end within this.
 const CONNECT_TIMEOUT: Duration = Duration::from_secs(3);
 /// How long dropping the subscriber waits for a frame being answered.
@@ -152,6 +159,7 @@ impl Drop for ImageSubscriber {
     fn drop(&mut self) {
         self.shared.stop.store(true, Ordering::SeqCst);
         if let Some(discovery) = self.discovery.take() {
+            discovery.thread().unpark();
             let _ = discovery.join();
         }
         let connections = std::mem::take(&mut *lock(&self.shared.connections));
@@ -247,8 +255,15 @@ fn register(s: &Shared) -> Result<Vec<String>, SubscribeError> {
 fn discover(shared: &Arc<Shared>) {
     let mut last_poll = Instant::now();
     while !shared.stop.load(Ordering::SeqCst) {
-        std::thread::sleep(Duration::from_millis(20));
-        if last_poll.elapsed() < POLL_PERIOD {
+        let period = if lock(&shared.connections).is_empty() {
+            POLL_PERIOD
+        } else {
+            POLL_PERIOD_CONNECTED
+        };
+        let due = period.saturating_sub(last_poll.elapsed());
+        if !due.is_zero() {
+            // Woken early by a lost connection or by the drop.
+            std::thread::park_timeout(due.min(POLL_PERIOD));
             continue;
         }
         last_poll = Instant::now();
