@@ -12,7 +12,7 @@ the image stamp to the cmd_vel's arrival here. Per stage: ibvs_node's
 latency_* fields; the baseline's own timings. CPU: the node's user + system
 time over the frames' wall time, from /proc.
 
-    bench.py [--frames 300] [--rates 30 60] [--json] [--bin DIR] [--python PY]
+    bench.py [--frames 300] [--rates 30 60] [--json] [--bin DIR] [--python PY] [--per-frame FILE]
 """
 import argparse
 import json
@@ -224,6 +224,11 @@ def measure(pub, frame, answers, pid, rate, frames):
     got = [g for g in got if g[0] is None or g[0] >= begun]
     arrivals = pair(cmds, got)
     end_to_end = [t - g[0] for t, g in zip(arrivals, got) if g[0] is not None and t is not None]
+    per_frame = [
+        {"stamp": g[0], "end_to_end_ms": (t - g[0]) * 1e3, "stages_ms": {k: v * 1e3 for k, v in g[1].items()}}
+        for t, g in zip(arrivals, got)
+        if g[0] is not None and t is not None
+    ]
     unpaired = sum(1 for t, g in zip(arrivals, got) if g[0] is not None and t is None)
     watchdog = sum(1 for g in got if g[0] is None)
     got = [g for g in got if g[0] is not None]
@@ -238,6 +243,7 @@ def measure(pub, frame, answers, pid, rate, frames):
         "watchdog_hovers": watchdog,
         "answers_without_cmd_vel": unpaired,
         "statuses": sorted({g[2] for g in got}),
+        "per_frame": per_frame,
     }
 
 
@@ -300,6 +306,10 @@ def main():
     parser.add_argument("--json", action="store_true", help="print the figures as JSON after the table")
     parser.add_argument("--python", default=sys.executable, help="the interpreter of the baseline node")
     parser.add_argument("--bin", default=os.path.join(REPO, "bin"), help="where ibvs_node and plant_node are")
+    parser.add_argument(
+        "--per-frame", metavar="FILE",
+        help="write one JSON line per answered frame (node, rate, stamp, end to end and stages, ms): what makes the p99",
+    )
     args = parser.parse_args()
 
     home = tempfile.mkdtemp(prefix="deep_ibvs_latency_")
@@ -343,6 +353,15 @@ def main():
         results["rospy baseline"] = rows
     finally:
         procs.stop_all()
+    if args.per_frame:
+        with open(args.per_frame, "w") as out:
+            for name, rows in results.items():
+                for r in rows:
+                    for f in r["per_frame"]:
+                        out.write(json.dumps(dict(node=name, rate_hz=r["rate_hz"], **f)) + "\n")
+    for rows in results.values():
+        for r in rows:
+            del r["per_frame"]
     print(table(results))
     if args.json:
         print(json.dumps(results))

@@ -488,14 +488,27 @@ fn warped<T: Copy + Into<f64>>(
     m: &Matrix3<f64>,
     qs: &[[f64; 2]],
 ) -> Vec<f64> {
+    // The matrix's entries read once, not through nalgebra's checked
+    // indexing at every point (the same products in the same order).
+    let [m00, m01, m02, m10, m11, m12, m20, m21, m22] = [
+        m[(0, 0)],
+        m[(0, 1)],
+        m[(0, 2)],
+        m[(1, 0)],
+        m[(1, 1)],
+        m[(1, 2)],
+        m[(2, 0)],
+        m[(2, 1)],
+        m[(2, 2)],
+    ];
     qs.iter()
         .map(|q| {
-            let z = m[(2, 0)] * q[0] + m[(2, 1)] * q[1] + m[(2, 2)];
+            let z = m20 * q[0] + m21 * q[1] + m22;
             if z.abs() <= 1e-9 {
                 return f64::NAN;
             }
-            let x = (m[(0, 0)] * q[0] + m[(0, 1)] * q[1] + m[(0, 2)]) / z - origin.0;
-            let y = (m[(1, 0)] * q[0] + m[(1, 1)] * q[1] + m[(1, 2)]) / z - origin.1;
+            let x = (m00 * q[0] + m01 * q[1] + m02) / z - origin.0;
+            let y = (m10 * q[0] + m11 * q[1] + m12) / z - origin.1;
             bilinear(data, w, h, x, y)
         })
         .collect()
@@ -509,12 +522,22 @@ fn bilinear<T: Copy + Into<f64>>(data: &[T], w: usize, h: usize, x: f64, y: f64)
     if !(x >= 0.0 && y >= 0.0 && x <= wmax && y <= hmax) {
         return f64::NAN;
     }
-    let at = |x: usize, y: usize| -> f64 { data.get(y * w + x).map_or(f64::NAN, |v| (*v).into()) };
     let (x0, y0) = (x as usize, y as usize);
     let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+    let (r0, r1) = (y0 * w, y1 * w);
+    // A buffer shorter than w x h (never built so) reads as unseen.
+    let (Some(&a), Some(&b), Some(&c), Some(&d)) = (
+        data.get(r0 + x0),
+        data.get(r0 + x1),
+        data.get(r1 + x0),
+        data.get(r1 + x1),
+    ) else {
+        return f64::NAN;
+    };
+    let (a, b, c, d): (f64, f64, f64, f64) = (a.into(), b.into(), c.into(), d.into());
     let (fx, fy) = (x - x0 as f64, y - y0 as f64);
-    let top = at(x0, y0) + (at(x1, y0) - at(x0, y0)) * fx;
-    let bottom = at(x0, y1) + (at(x1, y1) - at(x0, y1)) * fx;
+    let top = a + (b - a) * fx;
+    let bottom = c + (d - c) * fx;
     top + (bottom - top) * fy
 }
 
