@@ -44,6 +44,8 @@ const JOIN_TIMEOUT: Duration = Duration::from_secs(2);
 
 #[derive(Debug, thiserror::Error)]
 pub enum SubscribeError {
+    #[error("rosrust is not initialized (the subscriber registers under its node)")]
+    NotInitialized,
     #[error("topic name: {0}")]
     Name(#[from] NameError),
     #[error("master at {uri}: {reason}")]
@@ -109,6 +111,9 @@ impl ImageSubscriber {
     where
         F: Fn(Received<'_>) + Send + Sync + 'static,
     {
+        if !rosrust::is_initialized() {
+            return Err(SubscribeError::NotInitialized);
+        }
         let caller_id = rosrust::name();
         let topic = tcpros::resolve_name(name, &caller_id, &tcpros::command_line_remaps())?;
         let master_uri = rosrust::api::resolve::master();
@@ -255,14 +260,14 @@ fn register(s: &Shared) -> Result<Vec<String>, SubscribeError> {
 fn discover(shared: &Arc<Shared>) {
     let mut last_poll = Instant::now();
     while !shared.stop.load(Ordering::SeqCst) {
-        let period = if lock(&shared.connections).is_empty() {
-            POLL_PERIOD
-        } else {
-            POLL_PERIOD_CONNECTED
-        };
+        let connected = lock(&shared.connections)
+            .values()
+            .any(|c| c.thread.as_ref().is_some_and(|t| !t.is_finished()));
+        let period = if connected { POLL_PERIOD_CONNECTED } else { POLL_PERIOD };
         let due = period.saturating_sub(last_poll.elapsed());
         if !due.is_zero() {
-            // Woken early by a lost connection or by the drop.
+            // At most POLL_PERIOD, so that a lost connection shortens the
+            // wait; the drop unparks.
             std::thread::park_timeout(due.min(POLL_PERIOD));
             continue;
         }
@@ -279,6 +284,9 @@ fn discover(shared: &Arc<Shared>) {
 /// Starts a connection to each publisher that has none.
 fn connect_new(shared: &Arc<Shared>, publishers: Vec<String>) {
     let mut connections = lock(&shared.connections);
+    // A connection whose thread ended without forgetting itself (a
+    // callback that panicked unwinds past that) is no connection.
+    connections.retain(|_, c| c.thread.as_ref().is_some_and(|t| !t.is_finished()));
     for uri in publishers {
         if connections.contains_key(&uri) || shared.stop.load(Ordering::SeqCst) {
             continue;
@@ -426,5 +434,16 @@ fn receive(shared: &Shared, reader: &mut MessageReader) -> String {
             return "stopped".into();
         }
         (shared.callback)(ImageMessage::parse(bytes));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn subscribing_before_rosrust_is_initialized_is_an_error_not_a_panic() {
+        let result = ImageSubscriber::subscribe("bebop/image_raw", |_| {});
+        assert!(matches!(result, Err(SubscribeError::NotInitialized)));
     }
 }
