@@ -53,7 +53,7 @@ fn the_image_topic_follows_the_namespace_and_the_remapping_and_is_unregistered_a
     let raw = raw_frame(&master.home, Pose4::paper_start());
     let mut node = master.ibvs_node(&[("gain", "adaptive")]);
     // As roslaunch starts a node in <group ns="uav1"> with a remap.
-    node.args(["__ns:=/uav1", "bebop/image_raw:=/cam/image"]);
+    node.args(["__ns:=/uav1/", "bebop/image_raw:=/cam/image"]);
     let pid = master.spawn("ibvs_node", node);
     master.wait_for_publisher("/uav1/bebop/cmd_vel", Duration::from_secs(20));
     let listed = subscribers_of(&master, "/cam/image");

@@ -395,7 +395,10 @@ pub fn main() -> i32 {
             );
         }
     }
-    // Stop image processing first, so no late command follows the hover.
+    // Hover at once (stopping may wait on the master or on a frame being
+    // answered), then stop image processing, so that no late command
+    // follows the hover below.
+    let _ = pubs.cmd.send(twist(&[0.0; 4]));
     drop(subs.image);
     drop(subs.ros);
     for _ in 0..3 {

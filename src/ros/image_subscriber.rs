@@ -20,7 +20,7 @@ use std::collections::HashMap;
 use std::io;
 use std::net::{Shutdown, TcpStream, ToSocketAddrs};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, Mutex, MutexGuard};
+use std::sync::{Arc, Mutex, MutexGuard, RwLock};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -37,10 +37,21 @@ pub const POLL_PERIOD: Duration = Duration::from_millis(250);
 /// The same once a publisher is connected (a second camera publisher on
 /// the same topic is rare; a lost one drops to [`POLL_PERIOD`] at once).
 pub const POLL_PERIOD_CONNECTED: Duration = Duration::from_secs(2);
-/// Connecting to a publisher and exchanging headers must end within this.
+/// Connecting to a publisher and exchanging headers must end within this
+/// (one deadline for the whole exchange, not per read: a publisher that
+/// trickles its header a byte at a time is cut off too).
 const CONNECT_TIMEOUT: Duration = Duration::from_secs(3);
-/// How long dropping the subscriber waits for a frame being answered.
+/// A connection still not open after this (a publisher whose requestTopic
+/// never answers: rosrust's XML-RPC client has no timeout) is forgotten, so
+/// the next poll can try that publisher again.
+const CONNECTING_GIVE_UP: Duration = Duration::from_secs(10);
+/// How long dropping the subscriber waits for its threads that are not
+/// answering a frame (discovery, connections still connecting) and for
+/// the master's unregisterSubscriber.
 const JOIN_TIMEOUT: Duration = Duration::from_secs(2);
+/// At most this many publishers are read at once (each holds a thread
+/// and a frame-sized buffer; a camera topic has one).
+pub const MAX_CONNECTIONS: usize = 8;
 
 #[derive(Debug, thiserror::Error)]
 pub enum SubscribeError {
@@ -74,13 +85,27 @@ type Callback = dyn Fn(Received<'_>) + Send + Sync;
 
 struct Connection {
     id: u64,
+    started: Instant,
     /// A handle on the socket, to wake a blocked read when stopping.
     stream: Option<TcpStream>,
     thread: Option<JoinHandle<()>>,
 }
 
+impl Connection {
+    /// Its thread runs and it is open, or has been connecting for less
+    /// than [`CONNECTING_GIVE_UP`].
+    fn alive(&self) -> bool {
+        self.thread.as_ref().is_some_and(|t| !t.is_finished())
+            && (self.stream.is_some() || self.started.elapsed() < CONNECTING_GIVE_UP)
+    }
+}
+
 struct Shared {
     stop: AtomicBool,
+    /// Held (read) by a connection for each callback, from its check of
+    /// `stop` to the callback's end; the drop takes it (write) after
+    /// setting `stop`, so that no callback runs once the drop is done.
+    answering: RwLock<()>,
     topic: String,
     caller_id: String,
     caller_api: String,
@@ -123,6 +148,7 @@ impl ImageSubscriber {
         })?;
         let shared = Arc::new(Shared {
             stop: AtomicBool::new(false),
+            answering: RwLock::new(()),
             topic,
             caller_id,
             caller_api: rosrust::uri(),
@@ -132,21 +158,23 @@ impl ImageSubscriber {
             next_id: AtomicU64::new(1),
         });
         let publishers = register(&shared)?;
-        connect_new(&shared, publishers);
-        let discovery = {
-            let shared = shared.clone();
-            std::thread::Builder::new()
-                .name("image_discovery".into())
-                .spawn(move || discover(&shared))
-                .map_err(|source| SubscribeError::Io {
-                    uri: master_uri.clone(),
-                    source,
-                })?
-        };
-        Ok(Self {
+        // From here on an error drops the subscriber, which closes what
+        // was opened and unregisters.
+        let mut subscriber = Self {
             shared,
-            discovery: Some(discovery),
-        })
+            discovery: None,
+        };
+        connect_new(&subscriber.shared, publishers);
+        let shared = subscriber.shared.clone();
+        let discovery = std::thread::Builder::new()
+            .name("image_discovery".into())
+            .spawn(move || discover(&shared))
+            .map_err(|source| SubscribeError::Io {
+                uri: master_uri.clone(),
+                source,
+            })?;
+        subscriber.discovery = Some(discovery);
+        Ok(subscriber)
     }
 
     /// The resolved topic.
@@ -162,43 +190,62 @@ impl ImageSubscriber {
 
 impl Drop for ImageSubscriber {
     fn drop(&mut self) {
-        self.shared.stop.store(true, Ordering::SeqCst);
-        if let Some(discovery) = self.discovery.take() {
-            discovery.thread().unpark();
-            let _ = discovery.join();
-        }
-        let connections = std::mem::take(&mut *lock(&self.shared.connections));
-        for connection in connections.values() {
-            if let Some(stream) = &connection.stream {
-                let _ = stream.shutdown(Shutdown::Both);
-            }
-        }
+        let s = &self.shared;
+        s.stop.store(true, Ordering::SeqCst);
+        // No callback starts after this; one in flight is waited for, so
+        // that whatever the caller publishes next (hover) comes after it.
+        drop(s.answering.write().unwrap_or_else(|p| p.into_inner()));
         let deadline = Instant::now() + JOIN_TIMEOUT;
-        for (uri, mut connection) in connections {
-            let Some(thread) = connection.thread.take() else {
-                continue;
-            };
+        let wait_for = |thread: JoinHandle<()>, what: &str| {
             while !thread.is_finished() && Instant::now() < deadline {
                 std::thread::sleep(Duration::from_millis(1));
             }
             if thread.is_finished() {
                 let _ = thread.join();
             } else {
-                // Stuck connecting (a publisher that accepts and never
-                // answers): it checks the stop flag before any callback.
-                rosrust::ros_warn!("image subscriber: connection to {uri} still open at shutdown; left behind");
+                // Inside an XML-RPC call that does not answer (no timeout
+                // there); it starts no callback, it sees `stop`.
+                rosrust::ros_warn!("image subscriber: {what} still busy at shutdown; left behind");
+            }
+        };
+        if let Some(discovery) = self.discovery.take() {
+            discovery.thread().unpark();
+            wait_for(discovery, "the publisher poll");
+        }
+        let connections = std::mem::take(&mut *lock(&s.connections));
+        for connection in connections.values() {
+            if let Some(stream) = &connection.stream {
+                let _ = stream.shutdown(Shutdown::Both);
             }
         }
-        let s = &self.shared;
-        if let Err(e) = call(
-            &s.master,
-            "unregisterSubscriber",
+        for (uri, mut connection) in connections {
+            if let Some(thread) = connection.thread.take() {
+                wait_for(thread, &format!("the connection to {uri}"));
+            }
+        }
+        // The master may not answer (gone, or its host off the network):
+        // the call runs on its own thread, waited for up to the deadline.
+        let (done, result) = std::sync::mpsc::channel();
+        let (master, params) = (
+            s.master.clone(),
             vec![
                 Value::String(s.caller_id.clone()),
                 Value::String(s.topic.clone()),
                 Value::String(s.caller_api.clone()),
             ],
-        ) {
+        );
+        let spawned = std::thread::Builder::new()
+            .name("image_unregister".into())
+            .spawn(move || {
+                let _ = done.send(call(&master, "unregisterSubscriber", params));
+            });
+        let outcome = match spawned {
+            Ok(_) => result
+                .recv_timeout(JOIN_TIMEOUT)
+                .unwrap_or_else(|_| Err(format!("no answer within {JOIN_TIMEOUT:?}"))),
+            Err(e) => Err(format!("no thread: {e}")),
+        };
+        if let Err(e) = outcome {
             rosrust::ros_warn!("image subscriber: cannot unregister {} from the master: {e}", s.topic);
         }
     }
@@ -262,7 +309,7 @@ fn discover(shared: &Arc<Shared>) {
     while !shared.stop.load(Ordering::SeqCst) {
         let connected = lock(&shared.connections)
             .values()
-            .any(|c| c.thread.as_ref().is_some_and(|t| !t.is_finished()));
+            .any(|c| c.alive() && c.stream.is_some());
         let period = if connected { POLL_PERIOD_CONNECTED } else { POLL_PERIOD };
         let due = period.saturating_sub(last_poll.elapsed());
         if !due.is_zero() {
@@ -285,11 +332,21 @@ fn discover(shared: &Arc<Shared>) {
 fn connect_new(shared: &Arc<Shared>, publishers: Vec<String>) {
     let mut connections = lock(&shared.connections);
     // A connection whose thread ended without forgetting itself (a
-    // callback that panicked unwinds past that) is no connection.
-    connections.retain(|_, c| c.thread.as_ref().is_some_and(|t| !t.is_finished()));
+    // callback that panicked unwinds past that), or that has been
+    // connecting for too long, is no connection.
+    connections.retain(|_, c| c.alive());
     for uri in publishers {
         if connections.contains_key(&uri) || shared.stop.load(Ordering::SeqCst) {
             continue;
+        }
+        if connections.len() >= MAX_CONNECTIONS {
+            rosrust::ros_warn_throttle!(
+                10.0,
+                "image subscriber: {} publishers of {}; reading only {MAX_CONNECTIONS}",
+                connections.len() + 1,
+                shared.topic
+            );
+            break;
         }
         let id = shared.next_id.fetch_add(1, Ordering::SeqCst);
         let thread = {
@@ -304,6 +361,7 @@ fn connect_new(shared: &Arc<Shared>, publishers: Vec<String>) {
                     uri,
                     Connection {
                         id,
+                        started: Instant::now(),
                         stream: None,
                         thread: Some(thread),
                     },
@@ -378,9 +436,12 @@ fn connect(shared: &Shared, uri: &str, id: u64) -> Result<MessageReader, Subscri
         .map_err(io_error)?
         .next()
         .ok_or_else(|| publisher_error(format!("no address for {host}")))?;
+    let deadline = Instant::now() + CONNECT_TIMEOUT;
     let mut stream = TcpStream::connect_timeout(&address, CONNECT_TIMEOUT).map_err(io_error)?;
     stream.set_nodelay(true).map_err(io_error)?;
-    stream.set_read_timeout(Some(CONNECT_TIMEOUT)).map_err(io_error)?;
+    // As roscpp does for TCPROS: a publisher whose host vanished (no FIN)
+    // ends the connection instead of leaving its thread blocked for good.
+    set_keepalive(&stream).map_err(io_error)?;
     stream.set_write_timeout(Some(CONNECT_TIMEOUT)).map_err(io_error)?;
     let (definition, md5sum, msg_type) = (Image::msg_definition(), Image::md5sum(), Image::msg_type());
     tcpros::write_header(
@@ -395,7 +456,11 @@ fn connect(shared: &Shared, uri: &str, id: u64) -> Result<MessageReader, Subscri
         ],
     )
     .map_err(io_error)?;
-    let header = tcpros::read_header(&mut stream).map_err(|source| SubscribeError::Header {
+    let header = tcpros::read_header(&mut ByDeadline {
+        stream: &stream,
+        deadline,
+    })
+    .map_err(|source| SubscribeError::Header {
         uri: uri.into(),
         source,
     })?;
@@ -411,11 +476,56 @@ fn connect(shared: &Shared, uri: &str, id: u64) -> Result<MessageReader, Subscri
         }
     }
     stream.set_read_timeout(None).map_err(io_error)?;
+    stream.set_write_timeout(None).map_err(io_error)?;
     let handle = stream.try_clone().map_err(io_error)?;
-    if let Some(connection) = lock(&shared.connections).get_mut(uri).filter(|c| c.id == id) {
-        connection.stream = Some(handle);
+    match lock(&shared.connections).get_mut(uri).filter(|c| c.id == id) {
+        Some(connection) => connection.stream = Some(handle),
+        // Given up on while connecting (or the subscriber is stopping):
+        // a newer connection, if any, reads this publisher.
+        None => return Err(publisher_error("connected after it was given up on".into())),
     }
     Ok(MessageReader::new(stream))
+}
+
+/// Reads from a stream with one deadline for every read together.
+struct ByDeadline<'a> {
+    stream: &'a TcpStream,
+    deadline: Instant,
+}
+
+impl io::Read for ByDeadline<'_> {
+    fn read(&mut self, buf: &mut [u8]) -> io::Result<usize> {
+        let left = self.deadline.saturating_duration_since(Instant::now());
+        if left.is_zero() {
+            return Err(io::Error::new(
+                io::ErrorKind::TimedOut,
+                format!("no connection header within {CONNECT_TIMEOUT:?}"),
+            ));
+        }
+        self.stream.set_read_timeout(Some(left))?;
+        (&mut &*self.stream).read(buf)
+    }
+}
+
+fn set_keepalive(stream: &TcpStream) -> io::Result<()> {
+    use std::os::fd::AsRawFd;
+    let one: libc::c_int = 1;
+    // SAFETY: `one` is a valid c_int for the duration of the call; the
+    // kernel only reads it.
+    let rc = unsafe {
+        libc::setsockopt(
+            stream.as_raw_fd(),
+            libc::SOL_SOCKET,
+            libc::SO_KEEPALIVE,
+            (&one as *const libc::c_int).cast(),
+            std::mem::size_of::<libc::c_int>() as libc::socklen_t,
+        )
+    };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(io::Error::last_os_error())
+    }
 }
 
 /// Answers frames until the connection ends or the subscriber stops;
@@ -430,6 +540,9 @@ fn receive(shared: &Shared, reader: &mut MessageReader) -> String {
             Err(e) if e.kind() == io::ErrorKind::UnexpectedEof => return "closed by the publisher".into(),
             Err(e) => return e.to_string(),
         };
+        // The check and the callback under one read guard: the drop sets
+        // `stop` and then waits for the write guard.
+        let _answering = shared.answering.read().unwrap_or_else(|p| p.into_inner());
         if shared.stop.load(Ordering::SeqCst) {
             return "stopped".into();
         }
@@ -440,6 +553,40 @@ fn receive(shared: &Shared, reader: &mut MessageReader) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_header_trickled_a_byte_at_a_time_is_cut_off_at_the_deadline() {
+        let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let mut sender = TcpStream::connect(listener.local_addr().unwrap()).unwrap();
+        let (receiver, _) = listener.accept().unwrap();
+        let mut header = Vec::new();
+        tcpros::write_header(&mut header, &[("callerid", "/slow_publisher"), ("md5sum", "*")]).unwrap();
+        let trickle = std::thread::spawn(move || {
+            use std::io::Write;
+            for byte in header {
+                if sender.write_all(&[byte]).is_err() {
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        });
+        let started = Instant::now();
+        let result = tcpros::read_header(&mut ByDeadline {
+            stream: &receiver,
+            deadline: started + Duration::from_millis(200),
+        });
+        let took = started.elapsed();
+        assert!(
+            matches!(&result, Err(HeaderError::Io(e)) if e.kind() == io::ErrorKind::TimedOut
+                || e.kind() == io::ErrorKind::WouldBlock),
+            "{result:?}"
+        );
+        // Each byte came well within any per-read timeout; only the
+        // deadline over all of them stops it.
+        assert!(took < Duration::from_millis(600), "{took:?}");
+        drop(receiver);
+        let _ = trickle.join();
+    }
 
     #[test]
     fn subscribing_before_rosrust_is_initialized_is_an_error_not_a_panic() {

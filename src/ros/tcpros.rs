@@ -21,9 +21,19 @@ use std::os::fd::AsRawFd;
 pub const MAX_HEADER_BYTES: usize = 1 << 20;
 
 /// A message larger than this closes the connection instead of being
-/// allocated: 256 MiB holds an 8K RGB frame with room to spare, and a
-/// corrupted length prefix must not make the node allocate gigabytes.
-pub const MAX_MESSAGE_BYTES: usize = 256 << 20;
+/// read: 128 MiB holds an 8K RGB frame, and a corrupted length prefix must
+/// not make the node allocate gigabytes. (The buffer grows only as the
+/// message's bytes arrive, [`GROWTH_BYTES`] at a time, so a lying prefix
+/// alone allocates nothing.)
+pub const MAX_MESSAGE_BYTES: usize = 128 << 20;
+
+/// The buffer's growth step while a message is read.
+pub const GROWTH_BYTES: usize = 1 << 20;
+
+/// At most this many waiting messages are skipped before one is handed
+/// out, so that a flood of small messages cannot keep the reader from
+/// returning (and from seeing that the subscriber stops).
+pub const MAX_SKIPS: u64 = 64;
 
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]
 pub enum NameError {
@@ -74,14 +84,16 @@ fn resolve_plain(name: &str, node: &str) -> Result<String, NameError> {
     })
 }
 
-/// The topic a node named `node` (global, e.g. `/uav/ibvs_node`) reaches
+/// The topic a node named `node` (global, e.g. `/uav1/ibvs_node`) reaches
 /// under `name`, after the command line's remappings (`from:=to`, both
-/// sides resolved the same way; the first that matches wins, as in
-/// roscpp). rosrust resolves its own topics like this but keeps the
-/// resolver private, so the image subscriber resolves its one topic here.
+/// sides resolved the same way). Of two remappings of the same name the
+/// last wins, as in roscpp (`remappings[from] = to` in order) and rosrust:
+/// roslaunch passes a group's `<remap>` before the node's own. rosrust
+/// resolves its own topics like this but keeps the resolver private, so
+/// the image subscriber resolves its one topic here.
 pub fn resolve_name(name: &str, node: &str, remaps: &[(String, String)]) -> Result<String, NameError> {
     let resolved = resolve_plain(name, node)?;
-    for (from, to) in remaps {
+    for (from, to) in remaps.iter().rev() {
         // A remapping that is not a valid name cannot match a valid one.
         if resolve_plain(from, node).ok().as_deref() == Some(resolved.as_str()) {
             return resolve_plain(to, node);
@@ -200,10 +212,15 @@ impl MessageReader {
                 format!("a message of {length} bytes (at most {MAX_MESSAGE_BYTES}): closing the connection"),
             ));
         }
-        if self.buffer.len() < length {
-            self.buffer.resize(length, 0);
+        let mut filled = 0;
+        while filled < length {
+            let upto = length.min(filled + GROWTH_BYTES);
+            if self.buffer.len() < upto {
+                self.buffer.resize(upto, 0);
+            }
+            self.stream.read_exact(&mut self.buffer[filled..upto])?;
+            filled = upto;
         }
-        self.stream.read_exact(&mut self.buffer[..length])?;
         Ok(length)
     }
 
@@ -223,12 +240,18 @@ impl MessageReader {
     }
 
     /// Blocks for the next message, then returns the newest complete one
-    /// (its body, without the length prefix).
+    /// (its body, without the length prefix), skipping at most
+    /// [`MAX_SKIPS`]. A message counts as complete when the socket holds
+    /// all of it: with frames larger than the socket's receive buffer
+    /// (Linux grows it up to `net.ipv4.tcp_rmem`'s maximum, 6 MiB by
+    /// default) none is ever skipped and they are handed out in order.
     pub fn newest(&mut self) -> io::Result<&[u8]> {
         let mut length = self.read_one()?;
-        while self.next_complete().is_some() {
+        let mut skips = 0;
+        while skips < MAX_SKIPS && self.next_complete().is_some() {
             length = self.read_one()?;
             self.skipped += 1;
+            skips += 1;
         }
         Ok(&self.buffer[..length])
     }
@@ -393,9 +416,16 @@ mod tests {
             resolve_name("bebop/image_raw", node, &remaps).unwrap(),
             "/uav1/bebop/image_raw"
         );
-        // The first match wins.
-        let remaps = names(&[("bebop/image_raw", "/first"), ("bebop/image_raw", "/second")]);
-        assert_eq!(resolve_name("bebop/image_raw", node, &remaps).unwrap(), "/first");
+        // Two remappings of the same topic: the last wins, as in roscpp
+        // (roslaunch passes the group's before the node's own), also when
+        // one names it relative and the other global.
+        let remaps = names(&[("bebop/image_raw", "/group"), ("/uav1/bebop/image_raw", "/node")]);
+        assert_eq!(resolve_name("bebop/image_raw", node, &remaps).unwrap(), "/node");
+        // roslaunch's own form of the namespace: `__ns:=/uav1/`.
+        assert_eq!(
+            resolve_name("bebop/image_raw", "/uav1//ibvs_node", &names(&[])).unwrap(),
+            "/uav1/bebop/image_raw"
+        );
     }
 
     #[test]
@@ -476,9 +506,9 @@ mod tests {
     }
 
     proptest! {
-        /// Any cut, any extra byte and any corrupted byte of a real message
-        /// gives an error or a parse whose slices lie inside the input,
-        /// never a panic.
+        /// Any cut or extra byte of a real message is an error; a corrupted
+        /// byte gives what rosrust's own decoder gives (the same fields, or
+        /// an error where it fails), never a panic.
         #[test]
         fn a_damaged_image_message_is_an_error_never_a_panic(
             cut in 0usize..200, flip_at in 0usize..200, flip in any::<u8>(), extra in 1usize..4
@@ -493,8 +523,28 @@ mod tests {
             let mut corrupted = bytes.clone();
             let at = flip_at % corrupted.len();
             corrupted[at] ^= flip;
-            if let Ok(parsed) = ImageMessage::parse(&corrupted) {
-                prop_assert!(parsed.data.len() <= corrupted.len());
+            // rosrust's decoder reserves a vector's whole claimed length
+            // before reading it: it is only asked where every length lies
+            // inside the bytes (our parse got past them, in the same order).
+            let reference = || Image::decode(std::io::Cursor::new(&corrupted));
+            match ImageMessage::parse(&corrupted) {
+                Ok(parsed) => {
+                    let Ok(r) = reference() else {
+                        return Err(TestCaseError::fail("parsed what rosrust cannot decode"));
+                    };
+                    prop_assert_eq!(parsed.seq, r.header.seq);
+                    prop_assert_eq!((parsed.stamp_sec, parsed.stamp_nsec), (r.header.stamp.sec, r.header.stamp.nsec));
+                    prop_assert_eq!(parsed.frame_id, r.header.frame_id.as_str());
+                    prop_assert_eq!((parsed.height, parsed.width, parsed.step), (r.height, r.width, r.step));
+                    prop_assert_eq!(parsed.encoding, r.encoding.as_str());
+                    prop_assert_eq!(parsed.is_bigendian, r.is_bigendian);
+                    prop_assert_eq!(parsed.data, &r.data[..]);
+                }
+                // rosrust ignores bytes after the last field (a length
+                // made shorter by the flip leaves some); a field running
+                // past the end fails its read there too.
+                Err(MessageError::TrailingBytes(_) | MessageError::Truncated { .. }) => {}
+                Err(MessageError::NotUtf8(_)) => prop_assert!(reference().is_err(), "refused what rosrust decodes"),
             }
         }
     }
@@ -544,5 +594,35 @@ mod tests {
         // A closed stream is an error too (end of file).
         drop(sender);
         assert!(reader.newest().is_err());
+    }
+
+    #[test]
+    fn a_lying_length_allocates_only_what_arrives_and_a_flood_is_skipped_in_bounded_steps() {
+        let (mut sender, receiver) = connected_pair();
+        let mut reader = MessageReader::new(receiver);
+        // 100 MiB claimed, 10 bytes sent, then the publisher leaves.
+        sender.write_all(&(100u32 << 20).to_le_bytes()).unwrap();
+        sender.write_all(&[7; 10]).unwrap();
+        drop(sender);
+        assert!(reader.newest().is_err());
+        assert!(
+            reader.buffer.len() <= GROWTH_BYTES,
+            "{} bytes allocated",
+            reader.buffer.len()
+        );
+        // A burst of 200 small messages: at most MAX_SKIPS are skipped per
+        // message handed out.
+        let (mut sender, receiver) = connected_pair();
+        let mut reader = MessageReader::new(receiver);
+        let burst: Vec<u8> = (0..200u32).flat_map(|i| framed(&i.to_le_bytes())).collect();
+        sender.write_all(&burst).unwrap();
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(5);
+        while bytes_waiting(&reader.stream).unwrap_or(0) < burst.len() && std::time::Instant::now() < deadline {
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        }
+        let first = u32::from_le_bytes(reader.newest().unwrap().try_into().unwrap());
+        assert_eq!(first as u64, MAX_SKIPS);
+        let second = u32::from_le_bytes(reader.newest().unwrap().try_into().unwrap());
+        assert_eq!(second as u64, 2 * MAX_SKIPS + 1);
     }
 }
