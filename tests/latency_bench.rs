@@ -18,10 +18,13 @@ fn the_latency_benchmark_measures_ibvs_node_and_the_rospy_baseline() {
         python.display()
     );
     let bin = Path::new(env!("CARGO_BIN_EXE_ibvs_node")).parent().unwrap();
+    let per_frame = std::env::temp_dir().join(format!("deep_ibvs_latency_frames_{}.jsonl", std::process::id()));
     let out = Command::new(&python)
         .arg(repo.join("scripts/latency/bench.py"))
         .args(["--frames", "30", "--rates", "30", "--json", "--bin"])
         .arg(bin)
+        .arg("--per-frame")
+        .arg(&per_frame)
         .current_dir(&repo)
         .output()
         .unwrap();
@@ -85,6 +88,35 @@ fn the_latency_benchmark_measures_ibvs_node_and_the_rospy_baseline() {
         "{}",
         json["ibvs_node"][0]
     );
+    // --per-frame: one line per answered frame, whose end to end values
+    // are the ones the summary's median and max were taken from.
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(&per_frame)
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect();
+    let _ = std::fs::remove_file(&per_frame);
+    for node in ["ibvs_node", "ibvs_node, network every frame", "rospy baseline"] {
+        let mut e2e: Vec<f64> = lines
+            .iter()
+            .filter(|l| l["node"] == node && l["rate_hz"] == 30.0)
+            .map(|l| {
+                assert!(
+                    l["stamp"].as_f64().is_some() && l["stages_ms"]["total"].as_f64().is_some(),
+                    "{l}"
+                );
+                l["end_to_end_ms"].as_f64().unwrap()
+            })
+            .collect();
+        let row = &json[node][0];
+        assert_eq!(e2e.len() as u64, row["answered"].as_u64().unwrap(), "{node}");
+        e2e.sort_by(f64::total_cmp);
+        let max = row["end_to_end_ms"]["max"].as_f64().unwrap();
+        assert!(
+            (e2e[e2e.len() - 1] - max).abs() < 1e-6,
+            "{node}: {e2e:?} against max {max}"
+        );
+    }
 }
 
 /// The pairing of cmd_vel arrivals with answers, on recorded sequences:
