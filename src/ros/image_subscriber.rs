@@ -181,11 +181,6 @@ impl ImageSubscriber {
     pub fn topic(&self) -> &str {
         &self.shared.topic
     }
-
-    /// Publishers with an open connection (or one being opened).
-    pub fn publisher_count(&self) -> usize {
-        lock(&self.shared.connections).len()
-    }
 }
 
 impl Drop for ImageSubscriber {
