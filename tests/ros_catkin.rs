@@ -247,10 +247,7 @@ fn launch_sim(master: &Master, env: &HashMap<String, String>, label: &str, args:
 /// Ends a roslaunch started by [`launch_sim`] and waits for it.
 fn stop(master: &Master, pid: u32) {
     master.signal(pid, "INT");
-    let deadline = Instant::now() + Duration::from_secs(15);
-    while master.alive(pid) && Instant::now() < deadline {
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    master.wait_exit(pid, Duration::from_secs(15));
 }
 
 /// One ~state through rostopic echo: the Python class genpy generated in

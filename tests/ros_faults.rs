@@ -6,7 +6,7 @@ mod common;
 
 use std::time::Duration;
 
-use common::{cmd_fields, publish_frames, raw_frame, Echo, Master};
+use common::{cmd_fields, publish_frames, raw_frame, status, Echo, Master};
 use deep_ibvs::ibvs::Pose4;
 
 const STATE: &str = "/ibvs_node/state";
@@ -25,14 +25,8 @@ fn cpu_seconds(pid: u32) -> f64 {
     ticks / 100.0 // USER_HZ is 100 on Linux
 }
 
-fn status(e: &common::Echoed) -> u64 {
-    e.msg["status"].as_u64().unwrap_or(99)
-}
-
 fn start_node(master: &Master) -> u32 {
-    let pid = master.spawn("ibvs_node", master.ibvs_node(&[("gain", "adaptive")]));
-    master.wait_for_publisher(CMD, Duration::from_secs(20));
-    pid
+    master.start_ibvs_node(CMD)
 }
 
 #[test]
@@ -220,11 +214,10 @@ fn sigint_publishes_hover_before_the_node_leaves() {
         [0.0; 4],
         "the last command was not hover"
     );
-    let deadline = std::time::Instant::now() + Duration::from_secs(2);
-    while master.alive(pid) && std::time::Instant::now() < deadline {
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    assert!(!master.alive(pid), "ibvs_node did not exit on SIGINT within 2 s");
+    assert!(
+        master.wait_exit(pid, Duration::from_secs(2)),
+        "ibvs_node did not exit on SIGINT within 2 s"
+    );
 }
 
 #[test]

@@ -5,14 +5,10 @@
 
 mod common;
 
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use common::{cmd_fields, publish_frames, raw_frame, Echo, Echoed, Master};
+use common::{cmd_fields, publish_frames, raw_frame, status, Echo, Echoed, Master};
 use deep_ibvs::ibvs::Pose4;
-
-fn status(e: &Echoed) -> u64 {
-    e.msg["status"].as_u64().unwrap_or(99)
-}
 
 fn stamp(e: &Echoed) -> f64 {
     e.msg["header"]["stamp"].as_f64().unwrap_or(0.0)
@@ -37,14 +33,6 @@ fn subscribers_of(master: &Master, topic: &str) -> String {
         .expect("rostopic");
     let text = String::from_utf8_lossy(&out.stdout).to_string();
     text.split("Subscribers:").nth(1).unwrap_or_default().to_string()
-}
-
-fn wait_until_exited(master: &Master, pid: u32) {
-    let deadline = Instant::now() + Duration::from_secs(3);
-    while master.alive(pid) && Instant::now() < deadline {
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    assert!(!master.alive(pid), "ibvs_node did not exit on SIGINT");
 }
 
 #[test]
@@ -75,7 +63,10 @@ fn the_image_topic_follows_the_namespace_and_the_remapping_and_is_unregistered_a
     let cmds: Vec<_> = seen.iter().filter(|e| e.topic == "/uav1/bebop/cmd_vel").collect();
     assert!(cmds.iter().any(|c| cmd_fields(c)[0] > 0.05), "never servoed");
     master.signal(pid, "INT");
-    wait_until_exited(&master, pid);
+    assert!(
+        master.wait_exit(pid, Duration::from_secs(3)),
+        "ibvs_node did not exit on SIGINT"
+    );
     let listed = subscribers_of(&master, "/cam/image");
     assert!(!listed.contains("ibvs_node"), "still registered after exit: {listed}");
 }
@@ -84,8 +75,7 @@ fn the_image_topic_follows_the_namespace_and_the_remapping_and_is_unregistered_a
 fn a_publisher_that_leaves_and_a_new_one_are_followed_with_hover_between() {
     let master = Master::start("image_republish");
     let raw = raw_frame(&master.home, Pose4::paper_start());
-    let pid = master.spawn("ibvs_node", master.ibvs_node(&[("gain", "adaptive")]));
-    master.wait_for_publisher("/bebop/cmd_vel", Duration::from_secs(20));
+    let pid = master.start_ibvs_node("/bebop/cmd_vel");
     let echo = Echo::start(&master, 8.0, &["/ibvs_node/state", "/bebop/cmd_vel"]);
     let first = publish_frames(&master, &raw, 30.0, "good*20", &[]);
     // A second publisher process (a new URI, after the first has gone).
@@ -121,8 +111,7 @@ fn a_publisher_that_leaves_and_a_new_one_are_followed_with_hover_between() {
 fn bytes_that_are_no_image_get_hover_with_the_reason() {
     let master = Master::start("image_garbage");
     let raw = raw_frame(&master.home, Pose4::paper_start());
-    let pid = master.spawn("ibvs_node", master.ibvs_node(&[("gain", "adaptive")]));
-    master.wait_for_publisher("/bebop/cmd_vel", Duration::from_secs(20));
+    let pid = master.start_ibvs_node("/bebop/cmd_vel");
     let echo = Echo::start(&master, 5.0, &["/ibvs_node/state"]);
     let frames = publish_frames(&master, &raw, 20.0, "good*10,garbage*6,good*10", &[]);
     let states = echo.finish();

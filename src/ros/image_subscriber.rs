@@ -140,7 +140,7 @@ impl ImageSubscriber {
             return Err(SubscribeError::NotInitialized);
         }
         let caller_id = rosrust::name();
-        let topic = tcpros::resolve_name(name, &caller_id, &tcpros::command_line_remaps())?;
+        let topic = tcpros::resolve_name(name, &caller_id, &rosrust::api::resolve::mappings())?;
         let master_uri = rosrust::api::resolve::master();
         let master = master_uri.parse::<Url>().map_err(|e| SubscribeError::Master {
             uri: master_uri.clone(),
@@ -252,13 +252,9 @@ fn call(uri: &Url, method: &str, params: Vec<Value>) -> Result<Value, String> {
     let response = xml_rpc::call_value(uri, method, params).map_err(|e| e.to_string())?;
     let mut params = response.map_err(|fault| format!("fault {}: {}", fault.code, fault.message))?;
     // The triple comes as one array parameter; some servers send three.
-    let triple = match (params.len(), params.pop()) {
-        (1, Some(Value::Array(triple))) => triple,
-        (_, Some(last)) => {
-            params.push(last);
-            params
-        }
-        (_, None) => Vec::new(),
+    let triple = match params.as_mut_slice() {
+        [Value::Array(triple)] => std::mem::take(triple),
+        _ => params,
     };
     match <[Value; 3]>::try_from(triple) {
         Ok([Value::Int(1), _, value]) => Ok(value),
@@ -504,23 +500,7 @@ impl io::Read for ByDeadline<'_> {
 
 fn set_keepalive(stream: &TcpStream) -> io::Result<()> {
     use std::os::fd::AsRawFd;
-    let one: libc::c_int = 1;
-    // SAFETY: `one` is a valid c_int for the duration of the call; the
-    // kernel only reads it.
-    let rc = unsafe {
-        libc::setsockopt(
-            stream.as_raw_fd(),
-            libc::SOL_SOCKET,
-            libc::SO_KEEPALIVE,
-            (&one as *const libc::c_int).cast(),
-            std::mem::size_of::<libc::c_int>() as libc::socklen_t,
-        )
-    };
-    if rc == 0 {
-        Ok(())
-    } else {
-        Err(io::Error::last_os_error())
-    }
+    super::nodelay::set_int_option(stream.as_raw_fd(), libc::SOL_SOCKET, libc::SO_KEEPALIVE, 1)
 }
 
 /// Answers frames until the connection ends or the subscriber stops;

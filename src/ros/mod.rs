@@ -49,23 +49,27 @@ pub fn wall_secs() -> f64 {
 /// Borrows a sensor_msgs/Image as the detector's input; the encoding is
 /// checked here, sizes and steps by the detector.
 pub fn raw_image(msg: &Image) -> Result<RawImage<'_>, PreprocessError> {
-    Ok(RawImage {
-        width: msg.width,
-        height: msg.height,
-        step: msg.step as usize,
-        encoding: Encoding::parse(&msg.encoding)?,
-        data: &msg.data,
-    })
+    raw_of(msg.width, msg.height, msg.step, &msg.encoding, &msg.data)
 }
 
 /// [`raw_image`] for an Image parsed in place off the wire.
 pub fn raw_image_view<'a>(msg: &tcpros::ImageMessage<'a>) -> Result<RawImage<'a>, PreprocessError> {
+    raw_of(msg.width, msg.height, msg.step, msg.encoding, msg.data)
+}
+
+fn raw_of<'a>(
+    width: u32,
+    height: u32,
+    step: u32,
+    encoding: &str,
+    data: &'a [u8],
+) -> Result<RawImage<'a>, PreprocessError> {
     Ok(RawImage {
-        width: msg.width,
-        height: msg.height,
-        step: msg.step as usize,
-        encoding: Encoding::parse(msg.encoding)?,
-        data: msg.data,
+        width,
+        height,
+        step: step as usize,
+        encoding: Encoding::parse(encoding)?,
+        data,
     })
 }
 

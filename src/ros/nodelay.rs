@@ -49,23 +49,31 @@ fn is_tcp_socket(fd: i32) -> bool {
         )
 }
 
-fn set_nodelay(fd: i32) -> bool {
-    if int_option(fd, libc::IPPROTO_TCP, libc::TCP_NODELAY) == Some(1) {
-        return true;
-    }
-    let one: libc::c_int = 1;
-    // SAFETY: `one` is a valid c_int for the duration of the call; the
-    // kernel only reads it.
+/// Sets an integer socket option (`setsockopt`); also used for the image
+/// subscriber's keepalive.
+pub fn set_int_option(fd: i32, level: i32, name: i32, value: i32) -> io::Result<()> {
+    let value: libc::c_int = value;
+    // SAFETY: `value` is a valid c_int for the duration of the call; the
+    // kernel only reads it. A bad descriptor makes the call fail.
     let rc = unsafe {
         libc::setsockopt(
             fd,
-            libc::IPPROTO_TCP,
-            libc::TCP_NODELAY,
-            (&one as *const libc::c_int).cast(),
+            level,
+            name,
+            (&value as *const libc::c_int).cast(),
             std::mem::size_of::<libc::c_int>() as libc::socklen_t,
         )
     };
-    rc == 0
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(io::Error::last_os_error())
+    }
+}
+
+fn set_nodelay(fd: i32) -> bool {
+    int_option(fd, libc::IPPROTO_TCP, libc::TCP_NODELAY) == Some(1)
+        || set_int_option(fd, libc::IPPROTO_TCP, libc::TCP_NODELAY, 1).is_ok()
 }
 
 #[cfg(test)]

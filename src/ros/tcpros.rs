@@ -102,19 +102,6 @@ pub fn resolve_name(name: &str, node: &str, remaps: &[(String, String)]) -> Resu
     Ok(resolved)
 }
 
-/// The remappings on this process's command line (`a:=b`, not `_param:=`
-/// or `__special:=`).
-pub fn command_line_remaps() -> Vec<(String, String)> {
-    std::env::args()
-        .skip(1)
-        .filter(|a| !a.starts_with('_'))
-        .filter_map(|a| {
-            let (from, to) = a.split_once(":=")?;
-            (!to.contains(":=")).then(|| (from.to_owned(), to.to_owned()))
-        })
-        .collect()
-}
-
 #[derive(Debug, thiserror::Error)]
 pub enum HeaderError {
     #[error("connection header: {0}")]
@@ -224,19 +211,13 @@ impl MessageReader {
         Ok(length)
     }
 
-    /// The length of the next message if all of it has already arrived.
-    fn next_complete(&self) -> Option<usize> {
-        let waiting = bytes_waiting(&self.stream)?;
-        if waiting < 4 {
-            return None;
-        }
+    /// Whether all of the next message has already arrived.
+    fn next_is_complete(&self) -> bool {
+        let Some(waiting) = bytes_waiting(&self.stream).filter(|w| *w >= 4) else {
+            return false;
+        };
         let mut length = [0u8; 4];
-        let peeked = self.stream.peek(&mut length).ok()?;
-        if peeked < 4 {
-            return None;
-        }
-        let length = u32::from_le_bytes(length) as usize;
-        (waiting >= 4 + length).then_some(length)
+        matches!(self.stream.peek(&mut length), Ok(4)) && waiting >= 4 + u32::from_le_bytes(length) as usize
     }
 
     /// Blocks for the next message, then returns the newest complete one
@@ -248,7 +229,7 @@ impl MessageReader {
     pub fn newest(&mut self) -> io::Result<&[u8]> {
         let mut length = self.read_one()?;
         let mut skips = 0;
-        while skips < MAX_SKIPS && self.next_complete().is_some() {
+        while skips < MAX_SKIPS && self.next_is_complete() {
             length = self.read_one()?;
             self.skipped += 1;
             skips += 1;

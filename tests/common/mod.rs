@@ -170,6 +170,23 @@ impl Master {
         cmd
     }
 
+    /// Waits up to `timeout` for a spawned process to end; whether it did.
+    pub fn wait_exit(&self, pid: u32, timeout: Duration) -> bool {
+        let deadline = Instant::now() + timeout;
+        while self.alive(pid) && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        !self.alive(pid)
+    }
+
+    /// Starts ibvs_node with the adaptive gain and waits until it
+    /// advertises `cmd_vel` (the global name it resolves to).
+    pub fn start_ibvs_node(&self, cmd_vel: &str) -> u32 {
+        let pid = self.spawn("ibvs_node", self.ibvs_node(&[("gain", "adaptive")]));
+        self.wait_for_publisher(cmd_vel, Duration::from_secs(20));
+        pid
+    }
+
     /// Waits until a node has registered a publisher of `topic`.
     pub fn wait_for_publisher(&self, topic: &str, timeout: Duration) {
         let deadline = Instant::now() + timeout;
@@ -296,6 +313,11 @@ pub fn publish_frames(
         .lines()
         .filter_map(|l| serde_json::from_str(l).ok())
         .collect()
+}
+
+/// The status code of an echoed ~state (99 if it has none).
+pub fn status(e: &Echoed) -> u64 {
+    e.msg["status"].as_u64().unwrap_or(99)
 }
 
 pub fn cmd_fields(e: &Echoed) -> [f64; 4] {
