@@ -109,10 +109,14 @@ fn rosbag_play_through_a_real_master_matches_the_in_process_replay() {
             master.ibvs_node(&[("track_corners", "false"), ("track_print", "false")]),
         );
         master.wait_for_publisher("/bebop/cmd_vel", std::time::Duration::from_secs(20));
-        let echo = Echo::start(&master, 6.0, &["/ibvs_node/state"]);
+        let echo = Echo::start(&master, 9.0, &["/ibvs_node/state"]);
+        // At half the recorded rate (frames 200 ms apart; the stamps, which
+        // the servo reads, are the bag's): on a loaded 2-core machine the
+        // node or rosbag stalls now and then, frames then arrive two at a
+        // time and the newest wins, which at 10 Hz cost two of 18 frames.
         let play = master
             .command("rosbag")
-            .args(["play", "-q", "-d", "1"])
+            .args(["play", "-q", "-d", "1", "-r", "0.5"])
             .arg(bag(world))
             .output()
             .expect("rosbag play");
@@ -145,7 +149,7 @@ fn rosbag_play_through_a_real_master_matches_the_in_process_replay() {
             ];
             assert_close(world, &got, &w.command, w.stamp);
         }
-        // Queue 1, newest frame wins: at 10 Hz the node keeps up with all.
+        // Queue 1, newest frame wins: at 5 Hz the node keeps up with all.
         assert!(
             matched + 1 >= want.len(),
             "{world}: {matched} of {} frames answered",
