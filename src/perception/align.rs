@@ -551,6 +551,12 @@ const AROUND_REUSE_PX: f64 = 0.2;
 /// [`AROUND_REUSE_PX`]: sampled afresh on every iteration they were four
 /// bilinear samples per driving pixel for tests that a fifth of a pixel
 /// does not change (kept, the track bench runs 9 % fewer instructions).
+///
+/// From the network's corners (not tracking) the neighbours are the
+/// frame's, FLAT_REACH of the level's pixels left, right, above and below
+/// each driving pixel ([`Neighbours::Frame`]), kept the same way: sampled
+/// afresh they were a third of a fresh alignment's time (`perf` of
+/// `bench-perception`).
 #[derive(Debug, Default)]
 struct AroundCache {
     at: Option<Corners>,
@@ -558,6 +564,18 @@ struct AroundCache {
 }
 
 impl AroundCache {
+    /// Whether the samples were taken with the print's corners within
+    /// [`AROUND_REUSE_PX`] of `corners`.
+    fn still_fresh(&self, corners: Option<Corners>) -> bool {
+        match (self.at, corners) {
+            (Some(then), Some(now)) => (0..4).all(|i| (then[i] - now[i]).norm() < AROUND_REUSE_PX),
+            _ => false,
+        }
+    }
+
+    /// The frame at each driving pixel's four neighbours (see
+    /// [`Neighbours`]), four per pixel, NaN where unseen or where the warp
+    /// does not project; sampled again only when the print moved.
     fn around(
         &mut self,
         frame: &GrayPyramid<'_>,
@@ -565,16 +583,69 @@ impl AroundCache {
         hl: &Matrix3<f64>,
         template: &TemplateLevel,
         corners: Option<Corners>,
+        of: Neighbours,
     ) -> &[f64] {
-        let fresh = match (self.at, corners) {
-            (Some(then), Some(now)) => (0..4).all(|i| (then[i] - now[i]).norm() < AROUND_REUSE_PX),
-            _ => false,
-        };
-        if !fresh {
-            self.values = frame.sample_warped(level, hl, &template.reach_q);
+        if !self.still_fresh(corners) {
+            match of {
+                Neighbours::Template => self.values = frame.sample_warped(level, hl, &template.reach_q),
+                Neighbours::Frame => {
+                    let reach = FLAT_REACH as f64;
+                    self.values.clear();
+                    for q in &template.q {
+                        match project(hl, *q) {
+                            Some((x, y)) => self.values.extend(
+                                [(-reach, 0.0), (reach, 0.0), (0.0, -reach), (0.0, reach)]
+                                    .map(|(dx, dy)| frame.sample(level, x + dx, y + dy).unwrap_or(f64::NAN)),
+                            ),
+                            None => self.values.extend([f64::NAN; 4]),
+                        }
+                    }
+                }
+            }
             self.at = corners;
         }
         &self.values
+    }
+}
+
+/// Where [`AroundCache`] reads the frame around a driving pixel.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Neighbours {
+    /// FLAT_REACH template pixels away (`reach_q`): tracking.
+    Template,
+    /// FLAT_REACH of the level's pixels left, right, above and below:
+    /// from the network's corners.
+    Frame,
+}
+
+/// The state of one pass of a level over its iterations, so that a pass
+/// paused at a looser tolerance resumes as if it had not stopped.
+#[derive(Debug)]
+struct LevelPass {
+    /// The iteration to run next (Huber before the third, Tukey after).
+    next: usize,
+    /// The scale of the last iteration's residuals (infinite before the
+    /// first: unit weights).
+    sigma: f64,
+    /// The best estimate so far by the residuals' mean absolute value: a
+    /// step that makes it clearly worse (on a blurred frame the
+    /// inverse-compositional step can drift, one side of the print
+    /// stretching by a pixel each iteration) is undone and the pass ends.
+    best: Option<(f64, Matrix3<f64>)>,
+    around: AroundCache,
+    /// Converged to the configured tolerance, or stopped by a worse step.
+    ended: bool,
+}
+
+impl Default for LevelPass {
+    fn default() -> Self {
+        Self {
+            next: 0,
+            sigma: f64::INFINITY,
+            best: None,
+            around: AroundCache::default(),
+            ended: false,
+        }
     }
 }
 
@@ -1062,21 +1133,44 @@ impl PrintAligner {
                 (0, _) => 0,
                 _ => self.blur_variant(frame, level, k, &(scale * h)),
             };
+            let coarse_tolerance = COARSE_TOLERANCE_PX.max(cfg.tolerance_px);
             for _pass in 0..3 {
                 let template = self.variant(k, variant);
+                let mut pass = LevelPass::default();
                 // A level before the finest need only bring the print
-                // within the finest level's reach.
-                let tolerance = if n + 1 < schedule.len() {
-                    COARSE_TOLERANCE_PX.max(cfg.tolerance_px)
-                } else {
-                    cfg.tolerance_px
-                };
+                // within the finest level's reach. From the network's
+                // corners the finest level's pass pauses there too, for
+                // the blur: another variant then runs the level again,
+                // and the pixels from the coarse tolerance to the fine
+                // one were spent on the wrong print (2-15 iterations of a
+                // pass of 5-21 on the renders of `bench-perception`); the
+                // same variant resumes the pass where it paused, exactly
+                // as if it had not. A tracked print starts with the blur
+                // it ended with and rarely changes it.
+                let pause = !finest || !tracking;
+                let tolerance = if pause { coarse_tolerance } else { cfg.tolerance_px };
                 iterations += self.align_level(
                     frame, level, template, &scale, &mut h, start, max_shift, tolerance, &mut light, similarity,
-                    tracking,
+                    tracking, &mut pass,
                 )?;
                 let next = self.blur_variant(frame, level, k, &(scale * h));
                 if next == variant {
+                    if finest && pause && !pass.ended {
+                        iterations += self.align_level(
+                            frame,
+                            level,
+                            template,
+                            &scale,
+                            &mut h,
+                            start,
+                            max_shift,
+                            cfg.tolerance_px,
+                            &mut light,
+                            similarity,
+                            tracking,
+                            &mut pass,
+                        )?;
+                    }
                     break;
                 }
                 variant = next;
@@ -1228,42 +1322,39 @@ impl PrintAligner {
         light: &mut (f64, f64),
         similarity: bool,
         tracking: bool,
+        pass: &mut LevelPass,
     ) -> Result<usize, AlignError> {
         let cfg = &self.config;
         let mut iterations = 0;
-        let mut sigma = f64::INFINITY;
-        // The best estimate of this level by the residuals' mean absolute
-        // value: a step that makes it clearly worse (on a blurred frame the
-        // inverse-compositional step can drift, one side of the print
-        // stretching by a pixel each iteration) is undone and the level
-        // ends.
-        let mut best: Option<(f64, Matrix3<f64>)> = None;
-        let mut around = AroundCache::default();
-        for k in 0..cfg.max_iterations {
+        let LevelPass {
+            next: first,
+            sigma,
+            best,
+            around,
+            ended,
+        } = pass;
+        if *ended {
+            return Ok(0);
+        }
+        for k in *first..cfg.max_iterations {
             iterations += 1;
+            *first = k + 1;
             // Huber while the scale of the residuals is still that of the
             // start's misalignment, then Tukey, which gives an occluder no
             // weight at all.
             let robust = if k < 2 { Robust::Huber } else { Robust::Tukey };
             let hl = scale * *h;
             let (dp, cost) = self.iteration(
-                frame,
-                level,
-                template,
-                &hl,
-                robust,
-                &mut sigma,
-                light,
-                similarity,
-                tracking.then_some(&mut around),
+                frame, level, template, &hl, robust, sigma, light, similarity, tracking, around,
             )?;
-            match best {
+            match *best {
                 Some((c, previous)) if k >= 3 && cost > c * 1.02 => {
                     *h = previous;
+                    *ended = true;
                     break;
                 }
                 Some((c, _)) if cost >= c => {}
-                _ => best = Some((cost, *h)),
+                _ => *best = Some((cost, *h)),
             }
             let inv = warp_matrix(&dp).try_inverse().ok_or(AlignError::Singular)?;
             let before = self.corners_of(h).ok_or(AlignError::Collapsed)?;
@@ -1276,8 +1367,11 @@ impl PrintAligner {
             if moved > max_shift {
                 return Err(AlignError::Diverged(moved));
             }
-            let change = (0..4).map(|i| (after[i] - before[i]).norm()).fold(0.0, f64::max);
-            if change / ((1usize << level) as f64) < tolerance_px {
+            let change = (0..4).map(|i| (after[i] - before[i]).norm()).fold(0.0, f64::max) / (1usize << level) as f64;
+            if change < tolerance_px {
+                // Paused at a looser tolerance, it resumes only if it has
+                // not converged to the configured one already.
+                *ended = change < cfg.tolerance_px;
                 break;
             }
         }
@@ -1299,7 +1393,8 @@ impl PrintAligner {
         sigma: &mut f64,
         light: &mut (f64, f64),
         similarity: bool,
-        tracking: Option<&mut AroundCache>,
+        tracking: bool,
+        cache: &mut AroundCache,
     ) -> Result<(SVector<f64, 8>, f64), AlignError> {
         let cfg = &self.config;
         let n = template.q.len();
@@ -1320,32 +1415,25 @@ impl PrintAligner {
         // held-out occlusion renders verified 235 of 265 full views instead
         // of 241 (alignments 14-22 px off that the occluded acceptance
         // took), and the rim alone cost 2 of them.
+        // The template's neighbours, for the rim test (tracking only).
         let mut around: &[f64] = &[];
         if robust == Robust::Tukey && light.0.is_finite() {
-            if let Some(cache) = tracking {
-                around = cache.around(frame, level, hl, template, self.corners_of(hl));
-            }
-            let tracking = !around.is_empty();
-            let reach = FLAT_REACH as f64;
+            let corners = self.corners_of(hl);
+            let neighbours = if tracking {
+                around = cache.around(frame, level, hl, template, corners, Neighbours::Template);
+                around
+            } else {
+                cache.around(frame, level, hl, template, corners, Neighbours::Frame)
+            };
             for k in 0..n {
                 let v = values[k];
                 if !v.is_finite() {
                     continue;
                 }
-                let (lo_v, hi_v) = if tracking {
-                    around[4 * k..4 * k + 4]
-                        .iter()
-                        .filter(|u| u.is_finite())
-                        .fold((v, v), |(a, b), u| (a.min(*u), b.max(*u)))
-                } else {
-                    let Some((x, y)) = project(hl, template.q[k]) else {
-                        continue;
-                    };
-                    [(-reach, 0.0), (reach, 0.0), (0.0, -reach), (0.0, reach)]
-                        .iter()
-                        .filter_map(|(dx, dy)| frame.sample(level, x + dx, y + dy))
-                        .fold((v, v), |(a, b), u| (a.min(u), b.max(u)))
-                };
+                let (lo_v, hi_v) = neighbours[4 * k..4 * k + 4]
+                    .iter()
+                    .filter(|u| u.is_finite())
+                    .fold((v, v), |(a, b), u| (a.min(*u), b.max(*u)));
                 let span = hi_v - lo_v;
                 if span < FLAT_RANGE && span < FLAT_SHARE * light.0 * template.reach_range[k] {
                     values[k] = f64::NAN;
@@ -1976,7 +2064,9 @@ mod tests {
         let mut cache = AroundCache::default();
         let mut around_at = |dx: f64| {
             let h = h_at(dx);
-            cache.around(&frame, 0, &h, template, aligner.corners_of(&h)).to_vec()
+            cache
+                .around(&frame, 0, &h, template, aligner.corners_of(&h), Neighbours::Template)
+                .to_vec()
         };
         let first = around_at(0.0);
         assert!(same(&first, &fresh(0.0)));
@@ -1987,6 +2077,99 @@ mod tests {
         // Beyond AROUND_REUSE_PX of where they were taken: sampled again.
         let again = around_at(0.3);
         assert!(same(&again, &fresh(0.3)));
+
+        // From the network's corners: the frame's own neighbours, kept the
+        // same way.
+        // The four neighbours through another path: the whole warp shifted
+        // by FLAT_REACH in the frame, one direction at a time.
+        let reach = FLAT_REACH as f64;
+        let shifted = |dx: f64, d: (f64, f64)| {
+            let t = Matrix3::new(1.0, 0.0, d.0, 0.0, 1.0, d.1, 0.0, 0.0, 1.0);
+            frame.sample_warped(0, &(t * h_at(dx)), &template.q)
+        };
+        let reference = |dx: f64| {
+            let sides: Vec<Vec<f64>> = [(-reach, 0.0), (reach, 0.0), (0.0, -reach), (0.0, reach)]
+                .iter()
+                .map(|d| shifted(dx, *d))
+                .collect();
+            (0..template.q.len())
+                .flat_map(|k| (0..4).map(move |d| (k, d)))
+                .map(|(k, d)| sides[d][k])
+                .collect::<Vec<f64>>()
+        };
+        let close = |a: &[f64], b: &[f64]| {
+            a.len() == b.len()
+                && a.iter()
+                    .zip(b)
+                    .all(|(x, y)| (x.is_nan() && y.is_nan()) || (x - y).abs() < 1e-9)
+        };
+        let mut cache = AroundCache::default();
+        let mut cross_at = |dx: f64| {
+            let h = h_at(dx);
+            cache
+                .around(&frame, 0, &h, template, aligner.corners_of(&h), Neighbours::Frame)
+                .to_vec()
+        };
+        let first = cross_at(0.0);
+        assert_eq!(first.len(), 4 * template.q.len());
+        assert!(close(&first, &reference(0.0)));
+        let kept = cross_at(0.1);
+        assert_eq!(kept, first);
+        assert!(!close(&kept, &reference(0.1)), "a tenth of a pixel changes the samples");
+        let again = cross_at(0.3);
+        assert!(close(&again, &reference(0.3)));
+    }
+
+    #[test]
+    fn a_pass_paused_at_a_looser_tolerance_resumes_as_if_it_had_not_stopped() {
+        let truth = quad(320.0, 240.0, 120.0, 3.0);
+        let mut img = wall([150, 140, 120]);
+        warp_onto(&mut img, &print(), &truth, 4, 1.0);
+        let g = gray(&img);
+        let frame = pyramid_of(&g);
+        let aligner = aligner();
+        let start = [
+            truth[0] + nalgebra::Vector2::new(2.5, -1.5),
+            truth[1] + nalgebra::Vector2::new(-1.0, 2.0),
+            truth[2] + nalgebra::Vector2::new(1.5, 1.0),
+            truth[3] + nalgebra::Vector2::new(-2.0, -1.0),
+        ];
+        let template = aligner.variant(aligner.nearest_level(120.0), 0);
+        let scale = level_scale(0);
+        let fine = aligner.config.tolerance_px;
+        let run = |tolerances: &[f64]| {
+            let mut h = crate::ibvs::depth::homography_from_points(&aligner.print_corners(), &start).unwrap();
+            let mut light = (f64::NAN, f64::NAN);
+            let mut pass = LevelPass::default();
+            let mut calls = Vec::new();
+            for &tolerance in tolerances {
+                let n = aligner
+                    .align_level(
+                        &frame, 0, template, &scale, &mut h, &start, 60.0, tolerance, &mut light, false, false,
+                        &mut pass,
+                    )
+                    .unwrap();
+                calls.push(n);
+            }
+            (h, calls, light)
+        };
+        let (whole, whole_calls, whole_light) = run(&[fine]);
+        let (resumed, resumed_calls, resumed_light) = run(&[COARSE_TOLERANCE_PX, fine]);
+        assert!(
+            resumed_calls[0] < whole_calls[0],
+            "the pause stopped nothing: {resumed_calls:?}"
+        );
+        assert!(resumed_calls[1] > 0, "{resumed_calls:?}");
+        assert_eq!(resumed_calls.iter().sum::<usize>(), whole_calls[0]);
+        assert_eq!(resumed, whole, "the same warp, bit for bit");
+        assert_eq!(resumed_light.0.to_bits(), whole_light.0.to_bits());
+        // The sharp print alone on the anti-aliased frame (the blurred
+        // variants do the last half pixel): it did converge.
+        let error = max_error(&aligner.corners_of(&whole).unwrap(), &truth);
+        assert!(error < 1.0, "{error:.2} px");
+        // Resumed after it converged, a pass runs nothing more.
+        let (_, done_calls, _) = run(&[fine, fine]);
+        assert_eq!(done_calls[1], 0);
     }
 
     #[test]
