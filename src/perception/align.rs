@@ -2172,6 +2172,44 @@ mod tests {
         assert_eq!(done_calls[1], 0);
     }
 
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig { cases: 24, ..proptest::prelude::ProptestConfig::default() })]
+        /// From any start a few pixels off, paused anywhere, a pass ends
+        /// where the unpaused pass ends, or fails as it fails.
+        #[test]
+        fn a_pass_paused_anywhere_ends_as_the_unpaused_pass(
+            offsets in proptest::collection::vec(-4.0f64..4.0, 8),
+            pause in 0.03f64..0.6,
+            width in 70.0f64..160.0,
+        ) {
+            let truth = quad(320.0, 240.0, width, 3.0);
+            let mut img = wall([150, 140, 120]);
+            warp_onto(&mut img, &print(), &truth, 2, 1.0);
+            let g = gray(&img);
+            let frame = pyramid_of(&g);
+            let aligner = aligner();
+            let start: Corners =
+                std::array::from_fn(|i| truth[i] + nalgebra::Vector2::new(offsets[2 * i], offsets[2 * i + 1]));
+            let template = aligner.variant(aligner.nearest_level(width), 0);
+            let scale = level_scale(0);
+            let fine = aligner.config.tolerance_px;
+            let run = |tolerances: &[f64]| -> Result<(Matrix3<f64>, usize), AlignError> {
+                let mut h = crate::ibvs::depth::homography_from_points(&aligner.print_corners(), &start).unwrap();
+                let mut light = (f64::NAN, f64::NAN);
+                let mut pass = LevelPass::default();
+                let mut iterations = 0;
+                for &tolerance in tolerances {
+                    iterations += aligner.align_level(
+                        &frame, 0, template, &scale, &mut h, &start, 60.0, tolerance, &mut light, false, false,
+                        &mut pass,
+                    )?;
+                }
+                Ok((h, iterations))
+            };
+            proptest::prop_assert_eq!(run(&[pause, fine]), run(&[fine]));
+        }
+    }
+
     #[test]
     fn a_start_nearer_the_print_scores_higher_before_any_iteration() {
         let truth = quad(320.0, 240.0, 90.0, 3.0);
