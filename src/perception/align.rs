@@ -1137,39 +1137,35 @@ impl PrintAligner {
             for _pass in 0..3 {
                 let template = self.variant(k, variant);
                 let mut pass = LevelPass::default();
+                let run = |h: &mut Matrix3<f64>, light: &mut (f64, f64), pass: &mut LevelPass, tolerance: f64| {
+                    self.align_level(
+                        frame, level, template, &scale, h, start, max_shift, tolerance, light, similarity, tracking,
+                        pass,
+                    )
+                };
                 // A level before the finest need only bring the print
                 // within the finest level's reach. From the network's
                 // corners the finest level's pass pauses there too, for
                 // the blur: another variant then runs the level again,
-                // and the pixels from the coarse tolerance to the fine
-                // one were spent on the wrong print (2-15 iterations of a
-                // pass of 5-21 on the renders of `bench-perception`); the
-                // same variant resumes the pass where it paused, exactly
-                // as if it had not. A tracked print starts with the blur
-                // it ended with and rarely changes it.
-                let pause = !finest || !tracking;
-                let tolerance = if pause { coarse_tolerance } else { cfg.tolerance_px };
-                iterations += self.align_level(
-                    frame, level, template, &scale, &mut h, start, max_shift, tolerance, &mut light, similarity,
-                    tracking, &mut pass,
-                )?;
+                // and the iterations from the coarse tolerance to the fine
+                // one were spent on the wrong print (2-15 of a pass of
+                // 5-21 on the renders of `bench-perception`); the same
+                // variant resumes the pass where it paused, exactly as if
+                // it had not. A tracked print starts with the blur it
+                // ended with and rarely changes it: it does not pause.
+                let pauses = finest && !tracking;
+                let tolerance = if finest && tracking {
+                    cfg.tolerance_px
+                } else {
+                    coarse_tolerance
+                };
+                iterations += run(&mut h, &mut light, &mut pass, tolerance)?;
                 let next = self.blur_variant(frame, level, k, &(scale * h));
                 if next == variant {
-                    if finest && pause && !pass.ended {
-                        iterations += self.align_level(
-                            frame,
-                            level,
-                            template,
-                            &scale,
-                            &mut h,
-                            start,
-                            max_shift,
-                            cfg.tolerance_px,
-                            &mut light,
-                            similarity,
-                            tracking,
-                            &mut pass,
-                        )?;
+                    // A pass that already converged resumes with nothing
+                    // to do.
+                    if pauses {
+                        iterations += run(&mut h, &mut light, &mut pass, cfg.tolerance_px)?;
                     }
                     break;
                 }
@@ -1418,13 +1414,15 @@ impl PrintAligner {
         // The template's neighbours, for the rim test (tracking only).
         let mut around: &[f64] = &[];
         if robust == Robust::Tukey && light.0.is_finite() {
-            let corners = self.corners_of(hl);
-            let neighbours = if tracking {
-                around = cache.around(frame, level, hl, template, corners, Neighbours::Template);
-                around
+            let of = if tracking {
+                Neighbours::Template
             } else {
-                cache.around(frame, level, hl, template, corners, Neighbours::Frame)
+                Neighbours::Frame
             };
+            let neighbours = cache.around(frame, level, hl, template, self.corners_of(hl), of);
+            if tracking {
+                around = neighbours;
+            }
             for k in 0..n {
                 let v = values[k];
                 if !v.is_finite() {
@@ -2061,13 +2059,19 @@ mod tests {
         let fresh = |dx: f64| frame.sample_warped(0, &h_at(dx), &template.reach_q);
         let same =
             |a: &[f64], b: &[f64]| a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits());
-        let mut cache = AroundCache::default();
-        let mut around_at = |dx: f64| {
-            let h = h_at(dx);
-            cache
-                .around(&frame, 0, &h, template, aligner.corners_of(&h), Neighbours::Template)
-                .to_vec()
+        // A fresh cache per kind of neighbours, each sampled where the
+        // print is moved by dx.
+        let sampler = |of: Neighbours| {
+            let (frame, aligner, h_at) = (&frame, &aligner, &h_at);
+            let mut cache = AroundCache::default();
+            move |dx: f64| {
+                let h = h_at(dx);
+                cache
+                    .around(frame, 0, &h, template, aligner.corners_of(&h), of)
+                    .to_vec()
+            }
         };
+        let mut around_at = sampler(Neighbours::Template);
         let first = around_at(0.0);
         assert!(same(&first, &fresh(0.0)));
         // A tenth of a pixel: the samples kept.
@@ -2079,9 +2083,8 @@ mod tests {
         assert!(same(&again, &fresh(0.3)));
 
         // From the network's corners: the frame's own neighbours, kept the
-        // same way.
-        // The four neighbours through another path: the whole warp shifted
-        // by FLAT_REACH in the frame, one direction at a time.
+        // same way, checked through another path (the whole warp shifted
+        // by FLAT_REACH in the frame, one direction at a time).
         let reach = FLAT_REACH as f64;
         let shifted = |dx: f64, d: (f64, f64)| {
             let t = Matrix3::new(1.0, 0.0, d.0, 0.0, 1.0, d.1, 0.0, 0.0, 1.0);
@@ -2103,13 +2106,7 @@ mod tests {
                     .zip(b)
                     .all(|(x, y)| (x.is_nan() && y.is_nan()) || (x - y).abs() < 1e-9)
         };
-        let mut cache = AroundCache::default();
-        let mut cross_at = |dx: f64| {
-            let h = h_at(dx);
-            cache
-                .around(&frame, 0, &h, template, aligner.corners_of(&h), Neighbours::Frame)
-                .to_vec()
-        };
+        let mut cross_at = sampler(Neighbours::Frame);
         let first = cross_at(0.0);
         assert_eq!(first.len(), 4 * template.q.len());
         assert!(close(&first, &reference(0.0)));
@@ -2118,6 +2115,42 @@ mod tests {
         assert!(!close(&kept, &reference(0.1)), "a tenth of a pixel changes the samples");
         let again = cross_at(0.3);
         assert!(close(&again, &reference(0.3)));
+    }
+
+    /// The warp, each call's iterations, and the light.
+    type PassRun = (Matrix3<f64>, Vec<usize>, (f64, f64));
+
+    /// One pass of the finest level from `start` with the sharp
+    /// `template`, run to each of `tolerances` in turn (a pause at each
+    /// but the last).
+    fn run_pass(
+        aligner: &PrintAligner,
+        frame: &GrayPyramid<'_>,
+        template: &TemplateLevel,
+        start: &Corners,
+        tolerances: &[f64],
+    ) -> Result<PassRun, AlignError> {
+        let mut h = crate::ibvs::depth::homography_from_points(&aligner.print_corners(), start).unwrap();
+        let mut light = (f64::NAN, f64::NAN);
+        let mut pass = LevelPass::default();
+        let mut calls = Vec::new();
+        for &tolerance in tolerances {
+            calls.push(aligner.align_level(
+                frame,
+                0,
+                template,
+                &level_scale(0),
+                &mut h,
+                start,
+                60.0,
+                tolerance,
+                &mut light,
+                false,
+                false,
+                &mut pass,
+            )?);
+        }
+        Ok((h, calls, light))
     }
 
     #[test]
@@ -2135,24 +2168,8 @@ mod tests {
             truth[3] + nalgebra::Vector2::new(-2.0, -1.0),
         ];
         let template = aligner.variant(aligner.nearest_level(120.0), 0);
-        let scale = level_scale(0);
         let fine = aligner.config.tolerance_px;
-        let run = |tolerances: &[f64]| {
-            let mut h = crate::ibvs::depth::homography_from_points(&aligner.print_corners(), &start).unwrap();
-            let mut light = (f64::NAN, f64::NAN);
-            let mut pass = LevelPass::default();
-            let mut calls = Vec::new();
-            for &tolerance in tolerances {
-                let n = aligner
-                    .align_level(
-                        &frame, 0, template, &scale, &mut h, &start, 60.0, tolerance, &mut light, false, false,
-                        &mut pass,
-                    )
-                    .unwrap();
-                calls.push(n);
-            }
-            (h, calls, light)
-        };
+        let run = |tolerances: &[f64]| run_pass(&aligner, &frame, template, &start, tolerances).unwrap();
         let (whole, whole_calls, whole_light) = run(&[fine]);
         let (resumed, resumed_calls, resumed_light) = run(&[COARSE_TOLERANCE_PX, fine]);
         assert!(
@@ -2191,20 +2208,10 @@ mod tests {
             let start: Corners =
                 std::array::from_fn(|i| truth[i] + nalgebra::Vector2::new(offsets[2 * i], offsets[2 * i + 1]));
             let template = aligner.variant(aligner.nearest_level(width), 0);
-            let scale = level_scale(0);
             let fine = aligner.config.tolerance_px;
-            let run = |tolerances: &[f64]| -> Result<(Matrix3<f64>, usize), AlignError> {
-                let mut h = crate::ibvs::depth::homography_from_points(&aligner.print_corners(), &start).unwrap();
-                let mut light = (f64::NAN, f64::NAN);
-                let mut pass = LevelPass::default();
-                let mut iterations = 0;
-                for &tolerance in tolerances {
-                    iterations += aligner.align_level(
-                        &frame, 0, template, &scale, &mut h, &start, 60.0, tolerance, &mut light, false, false,
-                        &mut pass,
-                    )?;
-                }
-                Ok((h, iterations))
+            let run = |tolerances: &[f64]| {
+                run_pass(&aligner, &frame, template, &start, tolerances)
+                    .map(|(h, calls, _)| (h, calls.iter().sum::<usize>()))
             };
             proptest::prop_assert_eq!(run(&[pause, fine]), run(&[fine]));
         }
