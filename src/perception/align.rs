@@ -86,9 +86,19 @@ pub struct AlignConfig {
     pub max_pixels: usize,
     /// Iterations per level.
     pub max_iterations: usize,
-    /// A level has converged when no corner moves more than this, in that
-    /// level's pixels.
+    /// The finest level has converged when no corner moves more than
+    /// this, in its pixels.
     pub tolerance_px: f64,
+    /// A level before the finest has converged when no corner moves more
+    /// than this, in its pixels: it need only bring the print within the
+    /// finest level's reach, and its last tenths of a pixel crept at
+    /// 0.1-0.2 px an iteration (a tracked print 200 px wide at the paper's
+    /// goal: 17 iterations at 0.1, 13 at 0.15, `cargo bench --bench
+    /// track`). Not looser: at 0.2 a tracked print with half of it behind
+    /// the occlusion world's box ended 1.9 px off instead of 0.15 (the
+    /// finest level's robust weights start from where the coarse one
+    /// stopped).
+    pub coarse_tolerance_px: f64,
     /// A corner may move at most this share of the print's width plus
     /// `max_shift_px` from where the network put it.
     pub max_shift_share: f64,
@@ -111,7 +121,8 @@ pub struct AlignConfig {
 
 impl Default for AlignConfig {
     /// Templates 24-192 px wide, the 3000 strongest-gradient pixels, 30
-    /// iterations per level to 0.02 px, corners within 50 % of the print's
+    /// iterations per level to 0.02 px (a level before the finest to 0.15
+    /// px), corners within 50 % of the print's
     /// width + 6 px of the start, grey levels 0-2 and 253-255 clipped, and a
     /// final median cell ZNCC >= 0.5 (scored with the print about 64 px across) over >= 60 % of it (values measured on the
     /// independent scenes: README, *Perception outside the renderer*).
@@ -122,6 +133,7 @@ impl Default for AlignConfig {
             max_pixels: 3000,
             max_iterations: 30,
             tolerance_px: 0.02,
+            coarse_tolerance_px: 0.15,
             max_shift_share: 0.5,
             max_shift_px: 6.0,
             dark_clip: 2,
@@ -668,10 +680,10 @@ fn to_level(x0: f64, level: usize) -> f64 {
 /// away (the occlusion world's start view, 58 px across, did).
 const COARSE_MIN_WIDTH: f64 = 40.0;
 
-/// A coarse level has converged when no corner moves more than this, in
-/// its pixels: the finest level takes a start a tenth of a pixel off in
-/// two or three iterations.
-const COARSE_TOLERANCE_PX: f64 = 0.1;
+/// The finest level's pass from the network's corners pauses for the
+/// blur check when no corner moves more than this, in its pixels (see
+/// `align_from`): the print then sits where the blur can be judged.
+const PAUSE_TOLERANCE_PX: f64 = 0.1;
 /// An occluder is flat where the print is not: see [`hidden_by_flat`];
 /// the driving pixels it hides are left out once the robust phase
 /// starts. Without it a dark plain box over half of the print drew the
@@ -788,6 +800,7 @@ impl PrintAligner {
             || config.max_pixels < 64
             || config.max_iterations == 0
             || config.tolerance_px.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater)
+            || config.coarse_tolerance_px.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater)
             || !(0.0..=1.0).contains(&config.min_zncc)
             || !(0.0..=1.0).contains(&config.min_inlier_share)
         {
@@ -1133,7 +1146,7 @@ impl PrintAligner {
                 (0, _) => 0,
                 _ => self.blur_variant(frame, level, k, &(scale * h)),
             };
-            let coarse_tolerance = COARSE_TOLERANCE_PX.max(cfg.tolerance_px);
+            let pause_tolerance = PAUSE_TOLERANCE_PX.max(cfg.tolerance_px);
             for _pass in 0..3 {
                 let template = self.variant(k, variant);
                 let mut pass = LevelPass::default();
@@ -1144,20 +1157,21 @@ impl PrintAligner {
                     )
                 };
                 // A level before the finest need only bring the print
-                // within the finest level's reach. From the network's
-                // corners the finest level's pass pauses there too, for
-                // the blur: another variant then runs the level again,
-                // and the iterations from the coarse tolerance to the fine
-                // one were spent on the wrong print (2-15 of a pass of
+                // within the finest level's reach (`coarse_tolerance_px`).
+                // From the network's corners the finest level's pass
+                // pauses at PAUSE_TOLERANCE_PX for the blur: another
+                // variant then runs the level again, and the iterations
+                // from there to the fine tolerance were spent on the wrong
+                // print (2-15 of a pass of
                 // 5-21 on the renders of `bench-perception`); the same
                 // variant resumes the pass where it paused, exactly as if
                 // it had not. A tracked print starts with the blur it
                 // ended with and rarely changes it: it does not pause.
                 let pauses = finest && !tracking;
-                let tolerance = if finest && tracking {
-                    cfg.tolerance_px
-                } else {
-                    coarse_tolerance
+                let tolerance = match (finest, tracking) {
+                    (false, _) => cfg.coarse_tolerance_px.max(cfg.tolerance_px),
+                    (true, true) => cfg.tolerance_px,
+                    (true, false) => pause_tolerance,
                 };
                 iterations += run(&mut h, &mut light, &mut pass, tolerance)?;
                 let next = self.blur_variant(frame, level, k, &(scale * h));
@@ -2043,6 +2057,53 @@ mod tests {
     }
 
     #[test]
+    fn a_coarse_level_need_only_bring_the_print_within_the_finest_levels_reach() {
+        // Prints wide enough for two levels (the coarse one at least
+        // COARSE_MIN_WIDTH across), aligned from a few pixels off and then
+        // tracked one frame on (moved 2 px), with the coarse level run to
+        // the default tolerance and to the fine one: the finest level ends
+        // where it ends from the tighter start, on fewer iterations.
+        let p = print();
+        let tight = PrintAligner::from_rgb(
+            p.width,
+            p.height,
+            &p.data,
+            AlignConfig {
+                coarse_tolerance_px: AlignConfig::default().tolerance_px,
+                ..AlignConfig::default()
+            },
+        )
+        .unwrap();
+        let loose = aligner();
+        let (mut tight_iterations, mut loose_iterations) = (0, 0);
+        for (seed, half_w) in [(1u64, 50.0), (2, 80.0), (3, 110.0)] {
+            let truth = quad(320.0, 240.0, half_w, half_w * 0.05);
+            let mut img = wall([150, 140, 120]);
+            warp_onto(&mut img, &print(), &truth, 4, 1.0);
+            let g = gray(&img);
+            let frame = pyramid_of(&g);
+            let start = perturbed(&truth, 2.0 + half_w * 0.04, seed);
+            assert_eq!(loose.schedule(&frame, half_w * 2.0).len(), 2, "half width {half_w}");
+            let a = loose.align(&frame, &start).unwrap();
+            let b = tight.align(&frame, &start).unwrap();
+            let apart = max_error(&a.corners, &b.corners);
+            assert!(apart < 0.05, "half width {half_w}: {apart:.3} px apart");
+            assert!(max_error(&a.corners, &truth) < 0.25, "half width {half_w}");
+            let moved = a.corners.map(|c| c + nalgebra::Vector2::new(2.0, -1.0));
+            let last = Alignment { corners: moved, ..a };
+            let (ta, tb) = (loose.track(&frame, &last).unwrap(), tight.track(&frame, &last).unwrap());
+            let apart = max_error(&ta.corners, &tb.corners);
+            assert!(apart < 0.05, "half width {half_w}, tracked: {apart:.3} px apart");
+            loose_iterations += a.iterations + ta.iterations;
+            tight_iterations += b.iterations + tb.iterations;
+        }
+        assert!(
+            loose_iterations < tight_iterations,
+            "{loose_iterations} iterations against {tight_iterations}"
+        );
+    }
+
+    #[test]
     fn the_frame_around_the_driving_pixels_is_sampled_again_only_when_the_print_moved() {
         let truth = quad(320.0, 240.0, 60.0, 2.0);
         let mut img = wall([150, 140, 120]);
@@ -2171,7 +2232,7 @@ mod tests {
         let fine = aligner.config.tolerance_px;
         let run = |tolerances: &[f64]| run_pass(&aligner, &frame, template, &start, tolerances).unwrap();
         let (whole, whole_calls, whole_light) = run(&[fine]);
-        let (resumed, resumed_calls, resumed_light) = run(&[COARSE_TOLERANCE_PX, fine]);
+        let (resumed, resumed_calls, resumed_light) = run(&[PAUSE_TOLERANCE_PX, fine]);
         assert!(
             resumed_calls[0] < whole_calls[0],
             "the pause stopped nothing: {resumed_calls:?}"
@@ -2474,6 +2535,13 @@ mod tests {
             ..AlignConfig::default()
         };
         assert!(PrintAligner::from_rgb(p.width, p.height, &p.data, bad).is_err());
+        for coarse_tolerance_px in [0.0, -0.3, f64::NAN] {
+            let bad = AlignConfig {
+                coarse_tolerance_px,
+                ..AlignConfig::default()
+            };
+            assert!(PrintAligner::from_rgb(p.width, p.height, &p.data, bad).is_err());
+        }
         let flat = vec![128u8; 64 * 64 * 3];
         assert!(PrintAligner::from_rgb(64, 64, &flat, AlignConfig::default()).is_err());
     }
