@@ -56,10 +56,12 @@ test: lint
 # End-to-end latency on a master of its own, no test harness: the same
 # frame at 30 and 60 Hz to ibvs_node and to a minimal rospy baseline node,
 # image stamp -> cmd_vel at a separate subscriber, per stage, frames
-# answered and CPU (scripts/latency/bench.py; FRAMES=300 per rate).
+# answered and CPU (scripts/latency/bench.py; FRAMES=300 per rate;
+# VIEW=goal plays the view at the paper's goal instead of its start).
 FRAMES ?= 300
+VIEW ?= start
 latency: build
-	.venv-baseline/bin/python scripts/latency/bench.py --frames $(FRAMES) --rates 30 60
+	.venv-baseline/bin/python scripts/latency/bench.py --frames $(FRAMES) --rates 30 60 --view $(VIEW)
 
 bench: setup
 	$(CARGO) bench --locked --bench core --bench render --bench track

@@ -8,8 +8,9 @@ use std::process::Command;
 
 mod common;
 
-#[test]
-fn the_latency_benchmark_measures_ibvs_node_and_the_rospy_baseline() {
+/// bench.py with `args` and the built nodes: its table and its JSON line
+/// (it must succeed).
+fn run_bench(args: &[&str]) -> (String, serde_json::Value) {
     let repo = common::repo();
     let python = repo.join(".venv-baseline/bin/python");
     assert!(
@@ -18,31 +19,37 @@ fn the_latency_benchmark_measures_ibvs_node_and_the_rospy_baseline() {
         python.display()
     );
     let bin = Path::new(env!("CARGO_BIN_EXE_ibvs_node")).parent().unwrap();
-    let per_frame = std::env::temp_dir().join(format!("deep_ibvs_latency_frames_{}.jsonl", std::process::id()));
     let out = Command::new(&python)
         .arg(repo.join("scripts/latency/bench.py"))
-        .args(["--frames", "30", "--rates", "30", "--json", "--bin"])
+        .args(args)
+        .args(["--json", "--bin"])
         .arg(bin)
-        .arg("--per-frame")
-        .arg(&per_frame)
         .current_dir(&repo)
         .output()
         .unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "bench.py failed:\n{stdout}\n{stderr}");
     // The table, then one JSON line.
+    let json: serde_json::Value = stdout
+        .lines()
+        .rev()
+        .find_map(|l| serde_json::from_str(l).ok())
+        .unwrap_or_else(|| panic!("no JSON line:\n{stdout}"));
+    (stdout, json)
+}
+
+#[test]
+fn the_latency_benchmark_measures_ibvs_node_and_the_rospy_baseline() {
+    let per_frame = std::env::temp_dir().join(format!("deep_ibvs_latency_frames_{}.jsonl", std::process::id()));
+    let per_frame_arg = per_frame.to_string_lossy().into_owned();
+    let (stdout, json) = run_bench(&["--frames", "30", "--rates", "30", "--per-frame", &per_frame_arg]);
     assert!(stdout.contains("| ibvs_node | 30 Hz |"), "{stdout}");
     assert!(stdout.contains("| rospy baseline | 30 Hz |"), "{stdout}");
     assert!(
         stdout.contains("| ibvs_node, network every frame | 30 Hz |"),
         "{stdout}"
     );
-    let json: serde_json::Value = stdout
-        .lines()
-        .rev()
-        .find_map(|l| serde_json::from_str(l).ok())
-        .unwrap_or_else(|| panic!("no JSON line:\n{stdout}"));
     let node_stages = &[
         "convert",
         "preprocess",
@@ -88,6 +95,7 @@ fn the_latency_benchmark_measures_ibvs_node_and_the_rospy_baseline() {
         "{}",
         json["ibvs_node"][0]
     );
+    assert_eq!(json["ibvs_node"][0]["view"], "start");
     // --per-frame: one line per answered frame, whose end to end values
     // are the ones the summary's median and max were taken from.
     let lines: Vec<serde_json::Value> = std::fs::read_to_string(&per_frame)
@@ -117,6 +125,28 @@ fn the_latency_benchmark_measures_ibvs_node_and_the_rospy_baseline() {
             "{node}: {e2e:?} against max {max}"
         );
     }
+}
+
+/// `--view goal` (`make latency VIEW=goal`) plays the view at the paper's
+/// goal pose, where the drone hovers once it has converged and the print
+/// is about 200 px wide: ibvs_node answers it as converged (the start view
+/// never is), tracking it as it tracks the start.
+#[test]
+fn the_latency_benchmark_plays_the_goal_view_when_asked() {
+    let (stdout, json) = run_bench(&["--frames", "15", "--rates", "30", "--view", "goal"]);
+    assert!(stdout.contains("view: goal"), "{stdout}");
+    for node in ["ibvs_node", "ibvs_node, network every frame", "rospy baseline"] {
+        let row = &json[node][0];
+        assert_eq!(row["view"], "goal", "{node}: {row}");
+        assert!(row["answered"].as_u64().unwrap() >= 13, "{node}: {row}");
+    }
+    // STATUS_CONVERGED, and nothing else: the frame is the goal's view.
+    for node in ["ibvs_node", "ibvs_node, network every frame"] {
+        let row = &json[node][0];
+        assert_eq!(row["statuses"], serde_json::json!([1]), "{node}: {row}");
+    }
+    let infer = json["ibvs_node"][0]["stages_ms"]["infer"]["median"].as_f64().unwrap();
+    assert_eq!(infer, 0.0, "{}", json["ibvs_node"][0]);
 }
 
 /// The pairing of cmd_vel arrivals with answers, on recorded sequences:

@@ -3,7 +3,9 @@
 baseline (baseline_node.py), in one run, on a master of their own.
 
 For each node and each frame rate it publishes the same camera frame (the
-paper's start view, grabbed once from plant_node) on bebop/image_raw, each
+paper's start view, or with --view goal the view at the paper's goal pose,
+where the drone hovers once it has converged; grabbed once from plant_node)
+on bebop/image_raw, each
 stamped just before it is sent, and a separate subscriber (this process)
 receives bebop/cmd_vel and the node's answer (ibvs_node's ~state, the
 baseline's ~answer), both carrying the image's stamp; each node publishes
@@ -12,7 +14,7 @@ the image stamp to the cmd_vel's arrival here. Per stage: ibvs_node's
 latency_* fields; the baseline's own timings. CPU: the node's user + system
 time over the frames' wall time, from /proc.
 
-    bench.py [--frames 300] [--rates 30 60] [--json] [--bin DIR] [--python PY] [--per-frame FILE]
+    bench.py [--frames 300] [--rates 30 60] [--view start|goal] [--json] [--bin DIR] [--python PY] [--per-frame FILE]
 """
 import argparse
 import json
@@ -255,8 +257,17 @@ def wait_for(condition, seconds, what):
         time.sleep(0.05)
 
 
-def grab_frame(procs, bin_dir):
-    plant = procs.start("plant_node", [os.path.join(bin_dir, "plant_node")])
+# plant_node's ~start_pose (x, y, z, yaw) per view: the paper's start is
+# plant_node's default; its goal (Pose4::paper_goal) is where the print is
+# about 200 px wide, aligned on two pyramid levels instead of one.
+VIEWS = {"start": None, "goal": "[0.0, -0.8, 1.0, 1.5707963267948966]"}
+
+
+def grab_frame(procs, bin_dir, view):
+    argv = [os.path.join(bin_dir, "plant_node")]
+    if VIEWS[view] is not None:
+        argv.append(f"_start_pose:={VIEWS[view]}")
+    plant = procs.start("plant_node", argv)
     try:
         frame = rospy.wait_for_message("/bebop/image_raw", Image, timeout=30)
     finally:
@@ -303,6 +314,10 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--frames", type=int, default=300)
     parser.add_argument("--rates", type=float, nargs="+", default=[30.0, 60.0])
+    parser.add_argument(
+        "--view", choices=sorted(VIEWS), default="start",
+        help="the frame played: the paper's start view (the issue's figures) or its goal view",
+    )
     parser.add_argument("--json", action="store_true", help="print the figures as JSON after the table")
     parser.add_argument("--python", default=sys.executable, help="the interpreter of the baseline node")
     parser.add_argument("--bin", default=os.path.join(REPO, "bin"), help="where ibvs_node and plant_node are")
@@ -327,7 +342,7 @@ def main():
 
         wait_for(master_up, 20, "the master")
         rospy.init_node("latency_bench", anonymous=True, disable_signals=True)
-        frame = grab_frame(procs, args.bin)
+        frame = grab_frame(procs, args.bin, args.view)
         pub = rospy.Publisher("/bebop/image_raw", Image, queue_size=1, tcp_nodelay=True)
         results = {}
         rows, desired = run_node(
@@ -362,6 +377,8 @@ def main():
     for rows in results.values():
         for r in rows:
             del r["per_frame"]
+            r["view"] = args.view
+    print(f"view: {args.view}")
     print(table(results))
     if args.json:
         print(json.dumps(results))

@@ -1161,12 +1161,12 @@ impl PrintAligner {
                 // From the network's corners the finest level's pass
                 // pauses at PAUSE_TOLERANCE_PX for the blur: another
                 // variant then runs the level again, and the iterations
-                // from there to the fine tolerance were spent on the wrong
-                // print (2-15 of a pass of
-                // 5-21 on the renders of `bench-perception`); the same
-                // variant resumes the pass where it paused, exactly as if
-                // it had not. A tracked print starts with the blur it
-                // ended with and rarely changes it: it does not pause.
+                // from there to the fine tolerance were spent on the
+                // wrong print (2-15 of a pass of 5-21 on the renders of
+                // `bench-perception`); the same variant resumes the pass
+                // where it paused, exactly as if it had not. A tracked
+                // print starts with the blur it ended with and rarely
+                // changes it: it does not pause.
                 let pauses = finest && !tracking;
                 let tolerance = match (finest, tracking) {
                     (false, _) => cfg.coarse_tolerance_px.max(cfg.tolerance_px),

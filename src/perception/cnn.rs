@@ -388,10 +388,10 @@ impl CnnDetector {
         let pyramid = GrayPyramid::new(view, PYRAMID_LEVELS);
         let mut result = aligner.align(&pyramid, &det.corners);
         // One corner far off (hidden, washed out, drawn to clutter) can put
-        // the start outside the alignment's reach: start again from a
-        // corner rebuilt from the other three. Only the start the print
-        // correlates with best is aligned (of up to eight candidates,
-        // each a full alignment when it fails; see MAX_REBUILT_STARTS).
+        // the start outside the alignment's reach: start again from each
+        // corner rebuilt from the other three, and keep the best match.
+        // Only the starts the print correlates with best are aligned (up
+        // to eight candidates, each a full alignment when it fails).
         if let (Err(_), Some(completion)) = (&result, &self.config.completion) {
             let mut starts: Vec<(f64, Corners)> = Vec::new();
             for i in 0..4 {
@@ -664,12 +664,13 @@ fn gray_view_of(gray: &opencv::core::Mat) -> Result<GrayView<'_>, CnnError> {
 
 /// A failed alignment starts again from at most this many of the
 /// network's quadrilaterals with one corner rebuilt from the other three,
-/// the ones the print correlates with best where they put it. One, not
-/// three: the second and third found nothing the first and the second look
-/// did not (the same frames accepted on the independent scenes, seed 7000,
-/// with 0 of 1,080 false accepts, and on the held-out renders, seeds
-/// 910-915), and each cost a full alignment on a frame that was failing.
-const MAX_REBUILT_STARTS: usize = 1;
+/// the ones the print correlates with best where they put it. Not fewer:
+/// with one or two, the independent scenes and the held-out renders
+/// accepted the same frames and the failing frames cost less, but one
+/// clutter scene that the third start aligns then fell to the second
+/// look, which put it 4.1 px off
+/// (`the_second_look_finds_prints_the_first_look_missed_and_only_where_they_are`).
+const MAX_REBUILT_STARTS: usize = 3;
 
 /// Levels of the frame's pyramid above the frame (the alignment uses the
 /// coarsest for a print over 1.5 frames wide).
