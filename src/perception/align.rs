@@ -1168,10 +1168,12 @@ impl PrintAligner {
                 // print starts with the blur it ended with and rarely
                 // changes it: it does not pause.
                 let pauses = finest && !tracking;
-                let tolerance = match (finest, tracking) {
-                    (false, _) => cfg.coarse_tolerance_px.max(cfg.tolerance_px),
-                    (true, true) => cfg.tolerance_px,
-                    (true, false) => pause_tolerance,
+                let tolerance = if !finest {
+                    cfg.coarse_tolerance_px.max(cfg.tolerance_px)
+                } else if pauses {
+                    pause_tolerance
+                } else {
+                    cfg.tolerance_px
                 };
                 iterations += run(&mut h, &mut light, &mut pass, tolerance)?;
                 let next = self.blur_variant(frame, level, k, &(scale * h));
@@ -1920,9 +1922,14 @@ mod tests {
         }
     }
 
-    fn aligner() -> PrintAligner {
+    /// The aligner of the shipped print with `config`.
+    fn aligner_with(config: AlignConfig) -> Result<PrintAligner, TemplateError> {
         let p = print();
-        PrintAligner::from_rgb(p.width, p.height, &p.data, AlignConfig::default()).unwrap()
+        PrintAligner::from_rgb(p.width, p.height, &p.data, config)
+    }
+
+    fn aligner() -> PrintAligner {
+        aligner_with(AlignConfig::default()).unwrap()
     }
 
     fn gray(img: &RgbImage) -> Vec<u8> {
@@ -2063,16 +2070,10 @@ mod tests {
         // tracked one frame on (moved 2 px), with the coarse level run to
         // the default tolerance and to the fine one: the finest level ends
         // where it ends from the tighter start, on fewer iterations.
-        let p = print();
-        let tight = PrintAligner::from_rgb(
-            p.width,
-            p.height,
-            &p.data,
-            AlignConfig {
-                coarse_tolerance_px: AlignConfig::default().tolerance_px,
-                ..AlignConfig::default()
-            },
-        )
+        let tight = aligner_with(AlignConfig {
+            coarse_tolerance_px: AlignConfig::default().tolerance_px,
+            ..AlignConfig::default()
+        })
         .unwrap();
         let loose = aligner();
         let (mut tight_iterations, mut loose_iterations) = (0, 0);
@@ -2529,18 +2530,17 @@ mod tests {
         let img = wall([100, 100, 100]);
         let line = [(10.0, 10.0), (100.0, 10.0), (200.0, 10.0), (300.0, 10.0)].map(|(x, y)| Point2::new(x, y));
         assert_eq!(align_on(&img, &line), Err(AlignError::Degenerate));
-        let p = print();
-        let bad = AlignConfig {
+        assert!(aligner_with(AlignConfig {
             max_iterations: 0,
             ..AlignConfig::default()
-        };
-        assert!(PrintAligner::from_rgb(p.width, p.height, &p.data, bad).is_err());
+        })
+        .is_err());
         for coarse_tolerance_px in [0.0, -0.3, f64::NAN] {
-            let bad = AlignConfig {
+            assert!(aligner_with(AlignConfig {
                 coarse_tolerance_px,
                 ..AlignConfig::default()
-            };
-            assert!(PrintAligner::from_rgb(p.width, p.height, &p.data, bad).is_err());
+            })
+            .is_err());
         }
         let flat = vec![128u8; 64 * 64 * 3];
         assert!(PrintAligner::from_rgb(64, 64, &flat, AlignConfig::default()).is_err());
@@ -2578,16 +2578,10 @@ mod tests {
 
     #[test]
     fn a_blurred_print_is_aligned_with_a_blurred_print_not_pulled_inward() {
-        let p = print();
-        let sharp_only = PrintAligner::from_rgb(
-            p.width,
-            p.height,
-            &p.data,
-            AlignConfig {
-                match_blur: false,
-                ..AlignConfig::default()
-            },
-        )
+        let sharp_only = aligner_with(AlignConfig {
+            match_blur: false,
+            ..AlignConfig::default()
+        })
         .unwrap();
         let matched = aligner();
         // Box radius 6 twice: a Gaussian of about 5 px.
