@@ -10,7 +10,7 @@ use deep_ibvs::ibvs::camera::{CameraMount, PinholeCamera};
 use deep_ibvs::image::RgbImage;
 use deep_ibvs::perception::cnn::{default_model_path, CnnConfig, CnnDetector, CnnError};
 use deep_ibvs::perception::preprocess::{Encoding, PreprocessError, RawImage};
-use deep_ibvs::perception::{CornerDetector, DetectError, Frame};
+use deep_ibvs::perception::{CornerDetector, CornerSource, DetectError, Frame};
 use deep_ibvs::plant::render::render;
 use deep_ibvs::plant::world::{World, WorldKind};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};
@@ -83,7 +83,7 @@ fn a_degenerate_model_output_is_implausible_not_a_panic() {
     let det = d.infer(&raw).unwrap();
     assert!(det.corners.iter().all(|c| c == &det.corners[0]));
     assert!(matches!(
-        d.detect_raw(&raw),
+        d.detect_still(&raw),
         Err(DetectError::Implausible(_)) | Err(DetectError::TargetLost(_))
     ));
 }
@@ -278,4 +278,103 @@ fn a_flight_is_tracked_without_the_network_and_a_lost_print_brings_it_back() {
         untracked.detect(&Frame::rgb(k as f64, &img)).unwrap();
         assert!(!untracked.times.tracked && untracked.times.infer_ms > 0.0);
     }
+}
+
+/// Renders of `bench-perception` (seed 424242) whose first look does not
+/// align the print, and where the search ends: a quadrilateral the
+/// checks refuse (10, 214), a rebuilt start on the search's second frame
+/// (31, 172, 287), a window (181), the edges (11, 60, 104, 183).
+const SEARCHED_VIEWS: [u64; 10] = [10, 11, 31, 60, 104, 172, 181, 183, 214, 287];
+
+fn bench_view(i: u64) -> RgbImage {
+    deep_ibvs::dataset::generate_sample(&deep_ibvs::dataset::DatasetConfig::default(), 424242, i)
+        .unwrap()
+        .image
+}
+
+#[test]
+fn a_search_spread_over_frames_of_a_still_view_ends_as_it_would_in_one_frame() {
+    let mut spread = CnnDetector::load(CnnConfig {
+        track: false,
+        ..CnnConfig::default()
+    })
+    .unwrap();
+    let mut once = CnnDetector::load(CnnConfig {
+        track: false,
+        frame_steps: u32::MAX,
+        ..CnnConfig::default()
+    })
+    .unwrap();
+    let (mut spread_views, mut longest, mut aligned_later) = (0, 0, 0);
+    for i in SEARCHED_VIEWS {
+        let img = bench_view(i);
+        let raw = RawImage::rgb8(img.width, img.height, &img.data);
+        once.start_over();
+        let expected = once.detect_raw(&raw);
+        assert!(!once.searching(), "view {i}: unbounded, the search ends on its frame");
+        spread.start_over();
+        let mut frames = 1;
+        let mut got = spread.detect_raw(&raw);
+        while let Err(DetectError::Searching(reason)) = &got {
+            assert!(spread.searching(), "view {i}: {reason}");
+            assert!(
+                reason.contains(&format!("on frame {} of the search", frames + 1)),
+                "view {i}: {reason}"
+            );
+            frames += 1;
+            assert!(frames <= deep_ibvs::perception::MAX_STILL_FRAMES, "view {i}: no end");
+            got = spread.detect_raw(&raw);
+        }
+        assert!(!spread.searching());
+        assert_eq!(got, expected, "view {i}, after {frames} frames");
+        aligned_later +=
+            usize::from(frames > 1 && matches!(&got, Ok(d) if matches!(d.source, CornerSource::Aligned { .. })));
+        spread_views += usize::from(frames > 1);
+        longest = longest.max(frames);
+    }
+    assert!(
+        spread_views >= 5,
+        "{spread_views} of the views needed more than one frame"
+    );
+    assert!(longest >= 4, "the longest search took {longest} frames");
+    assert!(
+        aligned_later >= 3,
+        "{aligned_later} searches aligned the print after their first frame"
+    );
+}
+
+#[test]
+fn an_unfinished_search_is_dropped_for_a_late_frame_another_size_or_a_new_view() {
+    let mut d = CnnDetector::load(CnnConfig {
+        track: false,
+        ..CnnConfig::default()
+    })
+    .unwrap();
+    let img = bench_view(60);
+    let searching_on = |r: &Result<_, DetectError>, frame: usize| match r {
+        Err(DetectError::Searching(reason)) => reason.contains(&format!("on frame {frame} of the search")),
+        _ => false,
+    };
+    let first = d.detect(&Frame::rgb(10.0, &img));
+    assert!(searching_on(&first, 2), "{first:?}");
+    let next = d.detect(&Frame::rgb(10.033, &img));
+    assert!(searching_on(&next, 3), "{next:?}");
+    // Two seconds later (a dead topic): the view it searched is gone.
+    let late = d.detect(&Frame::rgb(12.0, &img));
+    assert!(searching_on(&late, 2), "{late:?}");
+    // A stamp that went back (a bag played again) starts afresh too.
+    let back = d.detect(&Frame::rgb(11.0, &img));
+    assert!(searching_on(&back, 2), "{back:?}");
+    // A frame of another size is another camera.
+    let mut small = RgbImage::new(320, 240);
+    for y in 0..240 {
+        for x in 0..320 {
+            small.put(x, y, img.get(x * 2, y * 2).unwrap());
+        }
+    }
+    let other = d.detect(&Frame::rgb(11.033, &small));
+    assert!(!searching_on(&other, 3), "{other:?}");
+    d.detect(&Frame::rgb(11.066, &img)).ok();
+    d.start_over();
+    assert!(!d.searching());
 }

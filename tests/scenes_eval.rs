@@ -79,7 +79,7 @@ fn the_cnn_reports_aligned_corners_on_a_scene_and_the_reason_when_it_cannot() {
             i,
         )
         .unwrap();
-        let det = cnn.detect_raw(&RawImage::rgb8(640, 480, &s.image.data)).unwrap();
+        let det = cnn.detect_still(&RawImage::rgb8(640, 480, &s.image.data)).unwrap();
         if let CornerSource::Aligned { score, .. } = det.source {
             aligned += 1;
             assert!(score > 0.8, "{score}");
@@ -97,7 +97,7 @@ fn the_cnn_reports_aligned_corners_on_a_scene_and_the_reason_when_it_cannot() {
         height: 480,
         data: vec![128; 640 * 480 * 3],
     };
-    if let Ok(det) = cnn.detect_raw(&RawImage::rgb8(640, 480, &grey.data)) {
+    if let Ok(det) = cnn.detect_still(&RawImage::rgb8(640, 480, &grey.data)) {
         assert!(
             matches!(det.source, CornerSource::EdgesAfterAlignFailed(_)),
             "{}",
@@ -127,12 +127,12 @@ fn the_second_look_finds_prints_the_first_look_missed_and_only_where_they_are() 
         for i in 0..30 {
             let s = deep_ibvs::dataset::scenes::scene(&photos, &print, &camera, category, 7000, i).unwrap();
             let raw = RawImage::rgb8(640, 480, &s.image.data);
-            let first = once.detect_raw(&raw);
+            let first = once.detect_still(&raw);
             if matches!(&first, Ok(d) if matches!(d.source, CornerSource::Aligned { .. })) {
                 continue;
             }
             missed += 1;
-            if let Ok(d) = twice.detect_raw(&raw) {
+            if let Ok(d) = twice.detect_still(&raw) {
                 if let CornerSource::Aligned { .. } = d.source {
                     let e = (0..4).map(|k| (d.corners[k] - s.corners[k]).norm()).fold(0.0, f64::max);
                     assert!(e < 3.0, "{category} {i}: the second look aligned {e:.1} px off");

@@ -41,6 +41,14 @@ pub struct BenchArgs {
     /// again on four windows of a frame whose print did not align).
     #[arg(long)]
     pub without_second_look: bool,
+    /// Also time the first model with the search for a print that the
+    /// first look did not align run in one frame (`frame_steps` unbounded,
+    /// as before the search was spread over frames), in the same run.
+    #[arg(long)]
+    pub one_frame_search: bool,
+    /// The share of a frame the search may take (`CnnConfig::frame_steps`).
+    #[arg(long, default_value_t = crate::perception::cnn::DEFAULT_FRAME_STEPS)]
+    pub frame_steps: u32,
     /// Also list this many of the slowest frames of each run, with their
     /// stage times and outcome (what makes the p99).
     #[arg(long, default_value_t = 0)]
@@ -79,25 +87,31 @@ pub fn main(args: &BenchArgs, stdout: &mut dyn Write) -> Result<(), String> {
     writeln!(stdout, "| model | input | stage | median | p99 |").map_err(w)?;
     writeln!(stdout, "|---|---|---|---|---|").map_err(w)?;
     let mut totals = Vec::new();
-    // (model, with completion, with alignment, with the second look)
-    let mut runs: Vec<(PathBuf, bool, bool, bool)> = models.iter().map(|m| (m.clone(), true, true, true)).collect();
+    // (model, with completion, with alignment, with the second look,
+    // the search spread over frames)
+    let mut runs: Vec<(PathBuf, bool, bool, bool, bool)> =
+        models.iter().map(|m| (m.clone(), true, true, true, true)).collect();
     if args.without_completion {
-        runs.insert(1, (models[0].clone(), false, true, true));
+        runs.insert(1, (models[0].clone(), false, true, true, true));
     }
     if args.without_alignment {
-        runs.insert(1, (models[0].clone(), true, false, false));
+        runs.insert(1, (models[0].clone(), true, false, false, true));
     }
     if args.without_second_look {
-        runs.insert(1, (models[0].clone(), true, true, false));
+        runs.insert(1, (models[0].clone(), true, true, false, true));
     }
-    for (path, completion, align, second_look) in &runs {
+    if args.one_frame_search {
+        runs.insert(1, (models[0].clone(), true, true, true, false));
+    }
+    for (path, completion, align, second_look, spread) in &runs {
         let mut det = CnnDetector::load(CnnConfig {
             model: path.clone(),
             intra_threads: args.threads,
             completion: completion.then(CompletionConfig::default),
             align: if *align { CnnConfig::default().align } else { None },
             second_look: *second_look,
-            // Independent frames: nothing to track from one to the next.
+            frame_steps: if *spread { args.frame_steps } else { u32::MAX },
+            // Independent views: nothing to track from one to the next.
             track: false,
             ..CnnConfig::default()
         })
@@ -116,24 +130,42 @@ pub fn main(args: &BenchArgs, stdout: &mut dyn Write) -> Result<(), String> {
             "total",
         ];
         let mut stages: Vec<Vec<f64>> = vec![Vec::new(); names.len()];
-        // (total, infer, align, frame, outcome) of every timed frame.
+        // (total, infer, align, view, outcome) of every timed frame.
         let mut outcomes: Vec<(f64, f64, f64, usize, String)> = Vec::new();
+        // Per view: the frames and the time its answer took.
+        let mut answers: Vec<(usize, f64)> = Vec::new();
+        // Each view is held still while the detector's search goes on (a
+        // hovering drone sees it again and again): every frame it takes
+        // is timed.
+        let mut timed_frames = Vec::new();
         for (i, img) in frames.iter().cycle().take(frames.len() + args.warmup).enumerate() {
             let raw = RawImage::rgb8(img.width, img.height, &img.data);
-            let t = std::time::Instant::now();
-            det.times = Default::default();
-            let result = det.detect_raw(&raw);
-            let total = t.elapsed().as_secs_f64() * 1000.0;
+            det.start_over();
+            let mut answer = (0, 0.0);
+            for _ in 0..crate::perception::MAX_STILL_FRAMES {
+                let t = std::time::Instant::now();
+                let result = det.detect_raw(&raw);
+                let total = t.elapsed().as_secs_f64() * 1000.0;
+                answer = (answer.0 + 1, answer.1 + total);
+                timed_frames.push((i, det.times, total, result));
+                if !det.searching() {
+                    break;
+                }
+            }
+            if i >= args.warmup {
+                answers.push(answer);
+            }
+        }
+        for (i, s, total, result) in timed_frames {
             if i < args.warmup {
                 continue;
             }
-            let s = det.times;
             if args.slowest > 0 {
                 let outcome = match &result {
                     Ok(d) => d.source.to_string(),
                     Err(e) => format!("rejected: {e}"),
                 };
-                outcomes.push((total, s.infer_ms, s.align_ms, (i - args.warmup) % frames.len(), outcome));
+                outcomes.push((total, s.infer_ms, s.align_ms, i % frames.len(), outcome));
             }
             let v = [
                 s.preprocess.convert_ms,
@@ -157,11 +189,12 @@ pub fn main(args: &BenchArgs, stdout: &mut dyn Write) -> Result<(), String> {
         let name = path
             .file_name()
             .map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().to_string());
-        let name = match (completion, align, second_look) {
-            (true, true, true) => name,
-            (false, _, _) => format!("{name} without completion"),
-            (true, false, _) => format!("{name} without alignment"),
-            (true, true, false) => format!("{name} without the second look"),
+        let name = match (completion, align, second_look, spread) {
+            (true, true, true, true) => name,
+            (false, _, _, _) => format!("{name} without completion"),
+            (true, false, _, _) => format!("{name} without alignment"),
+            (true, true, false, _) => format!("{name} without the second look"),
+            (true, true, true, false) => format!("{name}, search in one frame"),
         };
         for (k, stage) in names.iter().enumerate() {
             let med = quantile(&mut stages[k], 0.5);
@@ -176,6 +209,19 @@ pub fn main(args: &BenchArgs, stdout: &mut dyn Write) -> Result<(), String> {
                 totals.push((name.clone(), med));
             }
         }
+        let frames_taken = answers.iter().map(|a| a.0).sum::<usize>();
+        let mut per_view: Vec<f64> = answers.iter().map(|a| a.0 as f64).collect();
+        let mut to_answer: Vec<f64> = answers.iter().map(|a| a.1).collect();
+        writeln!(
+            stdout,
+            "answers, {name}: {} views in {frames_taken} frames; frames per answer median {:.0}, max {:.0}; time to an answer median {:.2}, p99 {:.2} ms",
+            answers.len(),
+            quantile(&mut per_view, 0.5),
+            quantile(&mut per_view, 1.0),
+            quantile(&mut to_answer, 0.5),
+            quantile(&mut to_answer, 0.99),
+        )
+        .map_err(w)?;
         outcomes.sort_by(|a, b| b.0.total_cmp(&a.0));
         for (total, infer, align, frame, outcome) in outcomes.iter().take(args.slowest) {
             let truth = &samples[*frame];
@@ -215,6 +261,8 @@ mod tests {
             without_completion: false,
             without_alignment: false,
             without_second_look: false,
+            one_frame_search: false,
+            frame_steps: crate::perception::cnn::DEFAULT_FRAME_STEPS,
             slowest: 3,
         };
         let mut out = Vec::new();

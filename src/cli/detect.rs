@@ -96,7 +96,7 @@ pub fn main(args: &DetectArgs, stdout: &mut dyn Write) -> Result<(), String> {
         let line = match load_rgb(path) {
             Err(e) => json!({"image": path.display().to_string(), "ok": false, "error": e}),
             Ok(mut img) => {
-                let result = detector.detect(&Frame::rgb(0.0, &img));
+                let result = crate::perception::detect_still(detector.as_mut(), &Frame::rgb(0.0, &img));
                 let line = match &result {
                     Ok(d) => json!({
                         "image": path.display().to_string(),

@@ -195,7 +195,7 @@ pub fn main(args: &EvalArgs, stdout: &mut dyn Write) -> Result<(), String> {
         let img = load_rgb(&args.data.join(&l.image))?;
         let raw = RawImage::rgb8(img.width, img.height, &img.data);
         let result: Result<Detection, DetectError> = match (&mut cnn, &mut classical, &mut servo) {
-            (Some(d), _, _) => d.detect_raw(&raw),
+            (Some(d), _, _) => d.detect_still(&raw),
             (_, Some(d), _) => d.detect_raw(&raw),
             (_, _, Some(s)) => s.perceive(&crate::perception::Frame::rgb(0.0, &img)),
             _ => Err(DetectError::Backend("no detector".into())),

@@ -120,7 +120,7 @@ fn detect(args: &TeachArgs, path: &Path) -> Result<(Detection, u32, u32), String
                 ..CnnConfig::default()
             })
             .map_err(|e| e.to_string())?;
-            cnn.detect_raw(&raw)
+            cnn.detect_still(&raw)
         }
         ImageDetector::Classical => ClassicalDetector::new(ClassicalConfig::default()).detect_raw(&raw),
     }

@@ -79,6 +79,17 @@ pub struct CnnConfig {
     /// align from them, run it again on four windows of the frame
     /// ([`CnnDetector::second_look`]; needs `align`).
     pub second_look: bool,
+    /// How much of the search for a print that the first look did not
+    /// align (the rebuilt starts, the second look's windows, the edges)
+    /// one frame may run; the rest continues on the next frames, which
+    /// answer [`DetectError::Searching`] meanwhile (the drone hovers, so
+    /// they show the same view). In steps: the first look (network and
+    /// alignment) counts [`FIRST_LOOK_STEPS`], a rebuilt start 1, a
+    /// window (network and alignment) 2, the edges 2; a frame that
+    /// continues a search always runs at least one step. Done in one
+    /// frame, a failing search took 15-50 ms (`bench-perception
+    /// --slowest`); `u32::MAX` runs it in one frame again.
+    pub frame_steps: u32,
     /// Align the print from the last frame's aligned corners first, and
     /// run the network only when that fails (needs `align`): between two
     /// frames at 30 Hz the print moves a few pixels, well inside the
@@ -106,6 +117,7 @@ impl Default for CnnConfig {
             align: Some(AlignConfig::default()),
             template: super::verify::default_template_path(),
             second_look: true,
+            frame_steps: DEFAULT_FRAME_STEPS,
             track: true,
             cuda: false,
         }
@@ -189,6 +201,13 @@ pub struct CnnDetector {
     prior: Option<super::align::Alignment>,
     /// The alignment this frame's untracked detection returned, if one.
     fresh: Option<super::align::Alignment>,
+    /// The search a frame left unfinished, continued on the next.
+    search: Option<Search>,
+    /// The frame the search's windows are cut from, in RGB (the
+    /// preprocessor's own buffer holds the window's).
+    search_rgb: opencv::core::Mat,
+    /// The stamp of the frame `detect` was last given.
+    stamp: f64,
     /// Stage times of the last call.
     pub times: CnnTimes,
     /// The architecture named in the model's metadata.
@@ -285,6 +304,9 @@ impl CnnDetector {
             aligner,
             prior: None,
             fresh: None,
+            search: None,
+            search_rgb: opencv::core::Mat::default(),
+            stamp: 0.0,
             times: CnnTimes::default(),
             arch,
         })
@@ -376,54 +398,11 @@ impl CnnDetector {
         Ok(completed)
     }
 
-    /// The print aligned from the network's corners; `None` without an
-    /// aligner.
-    fn align(
-        &mut self,
-        det: &Detection,
-    ) -> Result<Option<Result<super::align::Alignment, super::align::AlignError>>, CnnError> {
-        let Some(aligner) = &self.aligner else { return Ok(None) };
-        let t = Instant::now();
-        let view = self.gray_view()?;
-        let pyramid = GrayPyramid::new(view, PYRAMID_LEVELS);
-        let mut result = aligner.align(&pyramid, &det.corners);
-        // One corner far off (hidden, washed out, drawn to clutter) can put
-        // the start outside the alignment's reach: start again from each
-        // corner rebuilt from the other three, and keep the best match.
-        // Only the starts the print correlates with best are aligned (up
-        // to eight candidates, each a full alignment when it fails).
-        if let (Err(_), Some(completion)) = (&result, &self.config.completion) {
-            let mut starts: Vec<(f64, Corners)> = Vec::new();
-            for i in 0..4 {
-                for candidate in rectangle_corners(&completion.camera, &det.corners, i, completion.target_aspect) {
-                    let mut start = det.corners;
-                    start[i] = candidate;
-                    let score = aligner.start_score(&pyramid, &start);
-                    if score.is_finite() {
-                        starts.push((score, start));
-                    }
-                }
-            }
-            starts.sort_by(|a, b| b.0.total_cmp(&a.0));
-            let mut best: Option<super::align::Alignment> = None;
-            for (_, start) in starts.iter().take(MAX_REBUILT_STARTS) {
-                if let Ok(a) = aligner.align(&pyramid, start) {
-                    if best.map_or(true, |b| a.score > b.score) {
-                        best = Some(a);
-                    }
-                }
-            }
-            if let Some(b) = best {
-                result = Ok(b);
-            }
-        }
-        self.times.align_ms += t.elapsed().as_secs_f64() * 1000.0;
-        Ok(Some(result))
-    }
-
-    /// The print tracked from the last frame's aligned corners, else
+    /// The print tracked from the last frame's aligned corners, else the
+    /// search the last frame left unfinished, continued on this one, else
     /// inference, alignment (else refinement and completion) and the
-    /// sanity checks.
+    /// sanity checks. While a search is unfinished the answer is
+    /// [`DetectError::Searching`].
     pub fn detect_raw(&mut self, raw: &RawImage<'_>) -> Result<Detection, DetectError> {
         self.times = CnnTimes::default();
         if let Some(prior) = self.prior.take().filter(|_| self.config.track) {
@@ -433,7 +412,10 @@ impl CnnDetector {
             }
         }
         self.fresh = None;
-        let result = self.detect_untracked(raw);
+        let result = match self.search.take() {
+            Some(search) if search.size == (raw.width, raw.height) => self.continue_search(raw, search),
+            _ => self.detect_untracked(raw),
+        };
         self.prior = match &result {
             Ok(det) if matches!(det.source, CornerSource::Aligned { .. }) => {
                 self.fresh.filter(|a| a.corners == det.corners)
@@ -441,6 +423,36 @@ impl CnnDetector {
             _ => None,
         };
         result
+    }
+
+    /// The answer for a still view, from scratch: the frame looked at as
+    /// often as the search takes (as a hovering drone sees it), at most
+    /// [`super::MAX_STILL_FRAMES`] times. For single images (`detect`, `teach`,
+    /// the evaluations); a stream calls [`CnnDetector::detect_raw`] once a
+    /// frame.
+    pub fn detect_still(&mut self, raw: &RawImage<'_>) -> Result<Detection, DetectError> {
+        self.start_over();
+        let mut result = self.detect_raw(raw);
+        for _ in 1..super::MAX_STILL_FRAMES {
+            if !matches!(result, Err(DetectError::Searching(_))) {
+                break;
+            }
+            result = self.detect_raw(raw);
+        }
+        result
+    }
+
+    /// Drops everything carried from one frame to the next: the tracked
+    /// print and an unfinished search.
+    pub fn start_over(&mut self) {
+        self.prior = None;
+        self.fresh = None;
+        self.search = None;
+    }
+
+    /// Whether the last frame left a search unfinished.
+    pub fn searching(&self) -> bool {
+        self.search.is_some()
     }
 
     /// The print aligned from `prior` on this frame, if it aligns and the
@@ -493,11 +505,13 @@ impl CnnDetector {
         Ok(tracked)
     }
 
-    /// Inference, alignment (else refinement and completion) and the
-    /// sanity checks.
+    /// Inference and the alignment from the network's corners; when that
+    /// does not give a plausible print, the search (the rebuilt starts,
+    /// the second look, the edges), as far as this frame's share of it
+    /// goes ([`CnnConfig::frame_steps`]).
     fn detect_untracked(&mut self, raw: &RawImage<'_>) -> Result<Detection, DetectError> {
         // A failed tracking attempt's time stays in `align_ms`.
-        let mut det = self.infer(raw)?;
+        let det = self.infer(raw)?;
         if self.aligner.is_some() || self.config.refine.is_some() {
             self.update_gray()?;
         }
@@ -505,30 +519,219 @@ impl CnnDetector {
         // implausible one may be the network drawn to something else, so
         // it looks again before the frame is given up.
         if let Err(e) = check(&det, raw.width, raw.height, &self.config.sanity) {
-            return match self.second_look(raw)? {
-                Some(a) => Ok(self.fresh_detection(a)),
-                None => Err(e),
-            };
+            if !self.looks_again() {
+                return Err(e);
+            }
+            let search = self.new_search(raw, det, Phase::Windows { next: 0, best: None }, None, Some(e));
+            return self.run_search(raw, search, FIRST_LOOK_STEPS, false);
         }
-        match self.align(&det)? {
+        let t = Instant::now();
+        let first = match &self.aligner {
+            None => None,
+            Some(aligner) => {
+                let pyramid = GrayPyramid::new(self.gray_view()?, PYRAMID_LEVELS);
+                Some(match aligner.align(&pyramid, &det.corners) {
+                    Ok(a) => Ok(a),
+                    // One corner far off (hidden, washed out, drawn to
+                    // clutter) can put the start outside the alignment's
+                    // reach: the search starts again from corners rebuilt
+                    // from the other three.
+                    Err(e) => Err((
+                        e,
+                        rebuilt_starts(aligner, &pyramid, &det.corners, self.config.completion.as_ref()),
+                    )),
+                })
+            }
+        };
+        self.times.align_ms += t.elapsed().as_secs_f64() * 1000.0;
+        let (phase, align_error) = match first {
+            None => return self.finish_with_edges(raw, det, None),
             Some(Ok(a)) => {
                 let t = Instant::now();
-                let aligned = aligned_detection(&a);
-                let checked = check(&aligned, raw.width, raw.height, &self.config.sanity);
+                let checked = check(&aligned_detection(&a), raw.width, raw.height, &self.config.sanity);
                 self.times.decode_ms += t.elapsed().as_secs_f64() * 1000.0;
                 if checked.is_ok() {
-                    self.fresh = Some(a);
-                    return Ok(aligned);
-                }
-            }
-            Some(Err(e)) => {
-                if let Some(a) = self.second_look(raw)? {
                     return Ok(self.fresh_detection(a));
                 }
-                det.source = CornerSource::EdgesAfterAlignFailed(e)
+                (Phase::Edges, None)
             }
-            None => {}
+            Some(Err((e, starts))) => (
+                Phase::Rebuilt {
+                    starts,
+                    next: 0,
+                    best: None,
+                },
+                Some(e),
+            ),
+        };
+        let search = self.new_search(raw, det, phase, align_error, None);
+        self.run_search(raw, search, FIRST_LOOK_STEPS, false)
+    }
+
+    fn new_search(
+        &self,
+        raw: &RawImage<'_>,
+        det: Detection,
+        phase: Phase,
+        align_error: Option<super::align::AlignError>,
+        implausible: Option<DetectError>,
+    ) -> Search {
+        Search {
+            det,
+            align_error,
+            implausible,
+            phase,
+            size: (raw.width, raw.height),
+            stamp: self.stamp,
+            frames: 1,
         }
+    }
+
+    /// Whether the second look runs.
+    fn looks_again(&self) -> bool {
+        self.aligner.is_some() && self.config.second_look
+    }
+
+    /// The search the last frame left, on this frame.
+    fn continue_search(&mut self, raw: &RawImage<'_>, mut search: Search) -> Result<Detection, DetectError> {
+        let t = Instant::now();
+        Preprocessor::to_rgb(raw, &mut self.search_rgb).map_err(CnnError::Preprocess)?;
+        opencv::imgproc::cvt_color(&self.search_rgb, &mut self.gray, opencv::imgproc::COLOR_RGB2GRAY, 0)
+            .map_err(|e| CnnError::Preprocess(PreprocessError::from(e)))?;
+        self.times.preprocess.convert_ms = t.elapsed().as_secs_f64() * 1000.0;
+        search.frames += 1;
+        self.run_search(raw, search, 0, true)
+    }
+
+    /// Runs the search's steps while this frame's share lasts
+    /// (`spent`: the steps the frame already used; a frame that has used
+    /// none runs at least one), then its answer, or
+    /// [`DetectError::Searching`] with the search kept for the next frame.
+    /// `rgb_ready`: `search_rgb` already holds this frame.
+    fn run_search(
+        &mut self,
+        raw: &RawImage<'_>,
+        mut search: Search,
+        mut spent: u32,
+        mut rgb_ready: bool,
+    ) -> Result<Detection, DetectError> {
+        loop {
+            if let Some(answer) = self.settle(raw, &mut search) {
+                return answer;
+            }
+            let cost = search.phase.steps();
+            if spent > 0 && spent.saturating_add(cost) > self.config.frame_steps {
+                break;
+            }
+            if matches!(search.phase, Phase::Windows { .. }) && !rgb_ready {
+                // The windows are cut from the frame in RGB; the first
+                // window's inference overwrites the preprocessor's copy.
+                use opencv::prelude::*;
+                self.pre
+                    .rgb()
+                    .copy_to(&mut self.search_rgb)
+                    .map_err(|e| CnnError::Preprocess(PreprocessError::from(e)))?;
+                rgb_ready = true;
+            }
+            if let Some(answer) = self.search_step(raw, &mut search)? {
+                return answer;
+            }
+            spent = spent.saturating_add(cost);
+        }
+        let reason = format!(
+            "the first look did not align the print; next: {}, on frame {} of the search",
+            search.phase.describe(),
+            search.frames + 1
+        );
+        self.search = Some(search);
+        Err(DetectError::Searching(reason))
+    }
+
+    /// Ends a phase whose steps have all run: the answer, or the next
+    /// phase. `None` while the phase has steps left.
+    fn settle(&mut self, raw: &RawImage<'_>, search: &mut Search) -> Option<Result<Detection, DetectError>> {
+        loop {
+            match &mut search.phase {
+                Phase::Rebuilt { starts, next, best } if *next >= starts.len() => match best.take() {
+                    Some(a) if check(&aligned_detection(&a), raw.width, raw.height, &self.config.sanity).is_ok() => {
+                        return Some(Ok(self.fresh_detection(a)));
+                    }
+                    // An aligned print the checks refuse: the edges, from
+                    // the network's corners as they are.
+                    Some(_) => {
+                        search.align_error = None;
+                        search.phase = Phase::Edges;
+                    }
+                    None if self.looks_again() => search.phase = Phase::Windows { next: 0, best: None },
+                    None => search.phase = Phase::Edges,
+                },
+                Phase::Windows { next, best } if *next >= SEARCH_WINDOWS => {
+                    if let Some(a) = best.take() {
+                        return Some(Ok(self.fresh_detection(a)));
+                    }
+                    if let Some(e) = search.implausible.take() {
+                        return Some(Err(e));
+                    }
+                    search.phase = Phase::Edges;
+                }
+                _ => return None,
+            }
+        }
+    }
+
+    /// One step of the search on this frame; the answer if it ends the
+    /// search.
+    fn search_step(
+        &mut self,
+        raw: &RawImage<'_>,
+        search: &mut Search,
+    ) -> Result<Option<Result<Detection, DetectError>>, DetectError> {
+        match &mut search.phase {
+            Phase::Rebuilt { starts, next, best } => {
+                let t = Instant::now();
+                let start = starts[*next];
+                *next += 1;
+                if let Some(aligner) = &self.aligner {
+                    let pyramid = GrayPyramid::new(self.gray_view()?, PYRAMID_LEVELS);
+                    if let Ok(a) = aligner.align(&pyramid, &start) {
+                        if best.map_or(true, |b| a.score > b.score) {
+                            *best = Some(a);
+                        }
+                    }
+                }
+                self.times.align_ms += t.elapsed().as_secs_f64() * 1000.0;
+                Ok(None)
+            }
+            Phase::Windows { next, best } => {
+                let window = *next;
+                *next += 1;
+                if let Some(a) = self.window_look(raw, window)? {
+                    if best.map_or(true, |b| a.score > b.score) {
+                        *best = Some(a);
+                    }
+                }
+                Ok(None)
+            }
+            Phase::Edges => {
+                let mut det = search.det;
+                if let Some(e) = search.align_error {
+                    det.source = CornerSource::EdgesAfterAlignFailed(e);
+                }
+                Ok(Some(self.finish_with_edges(raw, det, search.align_error)))
+            }
+        }
+    }
+
+    /// Refinement and completion from the network's corners and the
+    /// sanity checks; when the alignment from the network's corners
+    /// failed (`align_error`), one more start from the edges' corners,
+    /// which may have brought them within its reach.
+    fn finish_with_edges(
+        &mut self,
+        raw: &RawImage<'_>,
+        mut det: Detection,
+        align_error: Option<super::align::AlignError>,
+    ) -> Result<Detection, DetectError> {
         let completed = self.refine(&mut det)?;
         let t = Instant::now();
         // A completion that the sanity checks reject falls back to the
@@ -538,18 +741,14 @@ impl CnnDetector {
         }
         check(&det, raw.width, raw.height, &self.config.sanity)?;
         self.times.decode_ms += t.elapsed().as_secs_f64() * 1000.0;
-        // The edges may have brought the corners within the alignment's
-        // reach: one more start from them.
-        if let (Some(aligner), CornerSource::EdgesAfterAlignFailed(_)) = (&self.aligner, det.source) {
+        if let (Some(aligner), Some(_)) = (&self.aligner, align_error) {
             let t = Instant::now();
             let view = self.gray_view()?;
             let result = aligner.align(&GrayPyramid::new(view, PYRAMID_LEVELS), &det.corners);
             self.times.align_ms += t.elapsed().as_secs_f64() * 1000.0;
             if let Ok(a) = result {
-                let aligned = aligned_detection(&a);
-                if check(&aligned, raw.width, raw.height, &self.config.sanity).is_ok() {
-                    self.fresh = Some(a);
-                    return Ok(aligned);
+                if check(&aligned_detection(&a), raw.width, raw.height, &self.config.sanity).is_ok() {
+                    return Ok(self.fresh_detection(a));
                 }
             }
         }
@@ -562,73 +761,171 @@ impl CnnDetector {
         self.fresh = Some(a);
         aligned_detection(&a)
     }
-}
 
-impl CnnDetector {
-    /// The network once more on each of four overlapping windows of the
-    /// frame (two thirds of its width and height, at its corners), when
-    /// its look at the whole frame gave nothing the print aligns to: among
-    /// look-alike patches, in a dark room or under a hotspot it can pick
-    /// the wrong thing, and a window shows the print larger and with fewer
+    /// The second look's window `window` of [`SEARCH_WINDOWS`]: the
+    /// network once more on one of four overlapping windows of the frame
+    /// (two thirds of its width and height, at its corners), and the
+    /// print aligned on the whole frame from its corners if they are
+    /// plausible. Among look-alike patches, in a dark room or under a
+    /// hotspot the network's look at the whole frame can pick the wrong
+    /// thing, and a window shows the print larger and with fewer
     /// distractions. Only an alignment of the print on the whole frame
-    /// counts (the best, by its score); the servo verifies it as any
-    /// other. `None` without an aligner, when disabled, or when no window
-    /// aligns.
-    fn second_look(&mut self, raw: &RawImage<'_>) -> Result<Option<super::align::Alignment>, CnnError> {
-        if self.aligner.is_none() || !self.config.second_look {
-            return Ok(None);
-        }
+    /// counts (the search keeps the best, by its score); the servo
+    /// verifies it as any other. `search_rgb` holds the frame.
+    fn window_look(&mut self, raw: &RawImage<'_>, window: usize) -> Result<Option<super::align::Alignment>, CnnError> {
         let t = Instant::now();
         let first = self.times;
         let (w, h) = (raw.width as usize, raw.height as usize);
         let (cw, ch) = (w * 2 / 3, h * 2 / 3);
-        if cw < 32 || ch < 32 {
+        if cw < 32 || ch < 32 || window >= SEARCH_WINDOWS {
             return Ok(None);
         }
-        use opencv::prelude::*;
-        let cv = |e: opencv::Error| CnnError::Preprocess(PreprocessError::from(e));
-        // The full frame in RGB, as the first look converted it (a crop of
-        // any encoding is then a plain copy of rows).
-        let rgb = self.pre.rgb().data_bytes().map_err(cv)?.to_vec();
-        if rgb.len() != w * h * 3 {
-            return Ok(None);
-        }
-        let mut crop = vec![0u8; cw * ch * 3];
-        let mut starts = Vec::new();
-        for (x0, y0) in [(0, 0), (w - cw, 0), (0, h - ch), (w - cw, h - ch)] {
+        let (x0, y0) = [(0, 0), (w - cw, 0), (0, h - ch), (w - cw, h - ch)][window];
+        let crop = {
+            use opencv::prelude::*;
+            let rgb = self
+                .search_rgb
+                .data_bytes()
+                .map_err(|e| CnnError::Preprocess(PreprocessError::from(e)))?;
+            if rgb.len() != w * h * 3 {
+                return Ok(None);
+            }
+            let mut crop = vec![0u8; cw * ch * 3];
             for (row, out) in crop.chunks_exact_mut(cw * 3).enumerate() {
                 let start = ((y0 + row) * w + x0) * 3;
                 out.copy_from_slice(&rgb[start..start + cw * 3]);
             }
-            let window = RawImage::rgb8(cw as u32, ch as u32, &crop);
-            let det = self.infer(&window)?;
-            if check(&det, window.width, window.height, &self.config.sanity).is_ok() {
-                starts.push(det.corners.map(|p| p + nalgebra::Vector2::new(x0 as f64, y0 as f64)));
-            }
-        }
-        // One pyramid of the whole frame for every window's start.
-        let mut best: Option<super::align::Alignment> = None;
-        if let (Some(aligner), false) = (&self.aligner, starts.is_empty()) {
-            let pyramid = GrayPyramid::new(self.gray_view()?, PYRAMID_LEVELS);
-            for start in &starts {
-                if let Ok(a) = aligner.align(&pyramid, start) {
-                    if check(&aligned_detection(&a), raw.width, raw.height, &self.config.sanity).is_ok()
-                        && best.map_or(true, |b| a.score > b.score)
-                    {
-                        best = Some(a);
+            crop
+        };
+        let det = self.infer(&RawImage::rgb8(cw as u32, ch as u32, &crop))?;
+        let mut found = None;
+        if check(&det, cw as u32, ch as u32, &self.config.sanity).is_ok() {
+            let start = det.corners.map(|p| p + nalgebra::Vector2::new(x0 as f64, y0 as f64));
+            if let Some(aligner) = &self.aligner {
+                let pyramid = GrayPyramid::new(self.gray_view()?, PYRAMID_LEVELS);
+                if let Ok(a) = aligner.align(&pyramid, &start) {
+                    if check(&aligned_detection(&a), raw.width, raw.height, &self.config.sanity).is_ok() {
+                        found = Some(a);
                     }
                 }
             }
         }
-        // The first look's stage times stay those of the frame; the
-        // windows' inference and alignment count as alignment time.
+        // The frame's stage times stay those of its first look; the
+        // window's inference and alignment count as alignment time.
         self.times = CnnTimes {
             align_ms: first.align_ms + t.elapsed().as_secs_f64() * 1000.0,
             ..first
         };
-        Ok(best)
+        Ok(found)
     }
 }
+
+/// The network's quadrilateral with one corner rebuilt from the other
+/// three, for each corner and each way the rectangle allows: the
+/// [`MAX_REBUILT_STARTS`] the print correlates with best where they put
+/// it (a ranking that costs one sampling each, no iteration).
+fn rebuilt_starts(
+    aligner: &PrintAligner,
+    pyramid: &GrayPyramid<'_>,
+    corners: &Corners,
+    completion: Option<&CompletionConfig>,
+) -> Vec<Corners> {
+    let Some(completion) = completion else {
+        return Vec::new();
+    };
+    let mut starts: Vec<(f64, Corners)> = Vec::new();
+    for i in 0..4 {
+        for candidate in rectangle_corners(&completion.camera, corners, i, completion.target_aspect) {
+            let mut start = *corners;
+            start[i] = candidate;
+            let score = aligner.start_score(pyramid, &start);
+            if score.is_finite() {
+                starts.push((score, start));
+            }
+        }
+    }
+    starts.sort_by(|a, b| b.0.total_cmp(&a.0));
+    starts.into_iter().take(MAX_REBUILT_STARTS).map(|(_, s)| s).collect()
+}
+
+/// A look for the print that its first frame did not finish
+/// ([`CnnConfig::frame_steps`]): what is left to try, continued on the
+/// next frames. On a still view it ends exactly as it would in one frame,
+/// a few frames later.
+struct Search {
+    /// The first look's detection: the network's corners, where the
+    /// edges start from.
+    det: Detection,
+    /// Why the alignment from the network's corners failed: the edges'
+    /// corners then carry it, and get one more start.
+    align_error: Option<super::align::AlignError>,
+    /// Why the network's corners were implausible: the answer when the
+    /// windows find nothing.
+    implausible: Option<DetectError>,
+    phase: Phase,
+    /// The frame's size: a frame of another size starts afresh.
+    size: (u32, u32),
+    /// The first frame's stamp: a search older than
+    /// [`MAX_SEARCH_AGE_S`] is dropped.
+    stamp: f64,
+    /// Frames it has run on.
+    frames: u32,
+}
+
+/// Where a search stands.
+enum Phase {
+    /// Alignments from the rebuilt starts; the best, by its score, is the
+    /// answer if the checks pass it.
+    Rebuilt {
+        starts: Vec<Corners>,
+        next: usize,
+        best: Option<super::align::Alignment>,
+    },
+    /// The second look's windows; the best alignment, by its score.
+    Windows {
+        next: usize,
+        best: Option<super::align::Alignment>,
+    },
+    /// The edge refinement and completion, the last step.
+    Edges,
+}
+
+impl Phase {
+    /// The share of a frame its next step takes ([`CnnConfig::frame_steps`]).
+    fn steps(&self) -> u32 {
+        match self {
+            Phase::Rebuilt { .. } => 1,
+            Phase::Windows { .. } | Phase::Edges => 2,
+        }
+    }
+
+    fn describe(&self) -> String {
+        match self {
+            Phase::Rebuilt { starts, next, .. } => {
+                format!("start {} of {} with a corner rebuilt", next + 1, starts.len())
+            }
+            Phase::Windows { next, .. } => format!("the network on window {} of {SEARCH_WINDOWS}", next + 1),
+            Phase::Edges => "the edges".into(),
+        }
+    }
+}
+
+/// What the first look (the network and the alignment from its corners)
+/// counts of a frame's [`CnnConfig::frame_steps`].
+pub const FIRST_LOOK_STEPS: u32 = 2;
+
+/// The default [`CnnConfig::frame_steps`]: the first look and one rebuilt
+/// start, or two rebuilt starts and a window. Measured with
+/// `bench-perception`.
+pub const DEFAULT_FRAME_STEPS: u32 = 3;
+
+/// The windows of the second look.
+const SEARCH_WINDOWS: usize = 4;
+
+/// A search is dropped when a frame comes more than this many seconds
+/// after its first (a dead topic, a replay that jumped): its starts are
+/// of a view long gone.
+const MAX_SEARCH_AGE_S: f64 = 1.0;
 
 /// The largest change of shape, beyond a similarity (a move, a turn, a
 /// scale), that a tracked print may show between two frames: this many
@@ -732,11 +1029,26 @@ impl CornerDetector for CnnDetector {
 
     fn detect(&mut self, frame: &Frame<'_>) -> Result<Detection, DetectError> {
         let image = frame.image.ok_or(DetectError::NoImage)?;
+        if let Some(search) = &self.search {
+            let age = frame.stamp - search.stamp;
+            if !(0.0..=MAX_SEARCH_AGE_S).contains(&age) {
+                self.search = None;
+            }
+        }
+        self.stamp = frame.stamp;
         self.detect_raw(&image)
     }
 
     fn forget(&mut self) {
         self.prior = None;
+    }
+
+    fn start_over(&mut self) {
+        CnnDetector::start_over(self);
+    }
+
+    fn searching(&self) -> bool {
+        CnnDetector::searching(self)
     }
 
     fn tracked(&self) -> bool {

@@ -39,6 +39,10 @@ pub enum DetectError {
     Backend(String),
     #[error("bad image: {0}")]
     BadImage(String),
+    /// The frame's share of a search for the target ran out before the
+    /// search ended: it goes on on the next frame (hover meanwhile).
+    #[error("target lost, still searching: {0}")]
+    Searching(String),
 }
 
 /// The true corners of a simulated frame (pixels, target order).
@@ -150,6 +154,26 @@ pub struct Detection {
     pub source: CornerSource,
 }
 
+/// A single image looks at a still view at most this many times
+/// ([`detect_still`]; the CNN's search takes at most 9 steps, so fewer
+/// frames).
+pub const MAX_STILL_FRAMES: usize = 16;
+
+/// The answer for a single image, from scratch: the detector started
+/// over and the frame looked at as often as its search takes (as a
+/// hovering drone sees it), at most [`MAX_STILL_FRAMES`] times.
+pub fn detect_still(detector: &mut dyn CornerDetector, frame: &Frame<'_>) -> Result<Detection, DetectError> {
+    detector.start_over();
+    let mut result = detector.detect(frame);
+    for _ in 1..MAX_STILL_FRAMES {
+        if !matches!(result, Err(DetectError::Searching(_))) {
+            break;
+        }
+        result = detector.detect(frame);
+    }
+    result
+}
+
 /// A corner detector. `&mut self` so that detectors may keep state (a
 /// tracker, an inference session, a noise generator).
 pub trait CornerDetector {
@@ -178,6 +202,18 @@ pub trait CornerDetector {
     /// CNN's tracked print): the servo calls it on every frame it did not
     /// fly on, so a rejected detection is never the start of the next.
     fn forget(&mut self) {}
+    /// Drops everything carried from one frame to the next, an
+    /// unfinished search included ([`CornerDetector::forget`] keeps
+    /// that: a frame the servo hovered on because the search was not
+    /// done must not end it). For a view unrelated to the last.
+    fn start_over(&mut self) {
+        self.forget();
+    }
+    /// Whether the last `detect` left a search unfinished, to go on on
+    /// the next frame (the CNN's, [`cnn::CnnConfig::frame_steps`]).
+    fn searching(&self) -> bool {
+        false
+    }
     /// Whether the last `detect` followed the print from the last frame
     /// (the CNN's tracked alignment) instead of finding it afresh: the
     /// servo looks afresh on the same frame when it refuses such a

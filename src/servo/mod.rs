@@ -819,11 +819,19 @@ impl ServoCore {
     /// What the servo would fly on in `frame` seen on its own: the
     /// frame's checks, the detector and the verification, without the
     /// tracker (for evaluating perception on independent frames).
+    /// A search the detector spreads over frames runs to its end, on the
+    /// frame as a hovering drone would see it again and again.
     pub fn perceive(&mut self, frame: &Frame<'_>) -> Result<Detection, DetectError> {
-        self.detector.forget();
+        self.detector.start_over();
         let mut latency = StageLatency::default();
-        let det = self.detect(frame, &mut latency)?;
-        self.verify(frame, det)
+        let mut det = self.detect(frame, &mut latency);
+        for _ in 1..crate::perception::MAX_STILL_FRAMES {
+            if !matches!(det, Err(DetectError::Searching(_))) {
+                break;
+            }
+            det = self.detect(frame, &mut latency);
+        }
+        self.verify(frame, det?)
     }
 
     /// The frame's checks, then the detector.

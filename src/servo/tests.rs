@@ -543,6 +543,66 @@ fn a_frame_not_flown_on_is_never_the_start_of_the_next() {
     assert_eq!(forgotten.load(Ordering::SeqCst), 2);
 }
 
+/// A detector whose search takes `searching` frames before it finds the
+/// print's aligned corners; counts the servo's calls to `start_over`.
+struct SlowToFind {
+    corners: Corners,
+    searching: usize,
+    looked: usize,
+    started_over: std::sync::Arc<std::sync::atomic::AtomicUsize>,
+}
+
+impl CornerDetector for SlowToFind {
+    fn name(&self) -> &str {
+        "slow-to-find"
+    }
+    fn detect(&mut self, _: &Frame<'_>) -> Result<Detection, DetectError> {
+        self.looked += 1;
+        if self.looked <= self.searching {
+            Err(DetectError::Searching(format!(
+                "step {} of {}",
+                self.looked, self.searching
+            )))
+        } else {
+            Ok(aligned_at(self.corners))
+        }
+    }
+    fn start_over(&mut self) {
+        self.started_over.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+        self.looked = 0;
+    }
+    fn searching(&self) -> bool {
+        self.looked < self.searching
+    }
+}
+
+#[test]
+fn a_frame_the_search_did_not_finish_hovers_and_the_next_frame_goes_on_with_it() {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    let started_over = std::sync::Arc::new(AtomicUsize::new(0));
+    let detector = SlowToFind {
+        corners: goal_truth().corners,
+        searching: 2,
+        looked: 0,
+        started_over: started_over.clone(),
+    };
+    let mut servo = ServoCore::with_detector(ServoConfig::paper(), Box::new(detector)).unwrap();
+    let img = rendered(Pose4::paper_goal());
+    for t in [1.0, 1.033] {
+        let step = step_on(&mut servo, &img, t);
+        assert_eq!(step.status, ServoStatus::TargetLost, "{}", step.status_text);
+        assert!(step.status_text.contains("still searching"), "{}", step.status_text);
+        assert_eq!(step.body_twist, [0.0; 4], "a frame not verified is the zero twist");
+    }
+    // The hover frames did not end the search: the third frame finds it.
+    let step = step_on(&mut servo, &img, 1.067);
+    assert!(step.status.is_servoing(), "{}", step.status_text);
+    assert_eq!(started_over.load(Ordering::SeqCst), 0);
+    // An independent view starts over and runs the search to its end.
+    assert!(servo.perceive(&Frame::rgb(0.0, &img)).is_ok());
+    assert_eq!(started_over.load(Ordering::SeqCst), 1);
+}
+
 /// Aligned corners, fresh or followed from the last frame: followed, it
 /// returns `followed` (where the frame does not show the print), fresh
 /// the print's corners; counts its detections.
