@@ -24,6 +24,11 @@ cuda: false
 template: ""
 align_target: true
 second_look: true
+# The share of a frame the search for a print the first look did not align
+# may take (the first look counts 2, a rebuilt start 1, a window of the
+# second look or the edges 2; at least 1); the rest goes on on the next
+# frames, which hover with status "still searching".
+search_frame_steps: 3
 track_print: true
 verify_target: true
 min_target_score: 0.5

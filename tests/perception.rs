@@ -377,4 +377,11 @@ fn an_unfinished_search_is_dropped_for_a_late_frame_another_size_or_a_new_view()
     d.detect(&Frame::rgb(11.066, &img)).ok();
     d.start_over();
     assert!(!d.searching());
+    // Every frame looks first: the print plainly in view ends a search at
+    // once.
+    assert!(searching_on(&d.detect(&Frame::rgb(20.0, &img)), 2));
+    let (goal, truth) = goal_view(WorldKind::Ideal);
+    let found = d.detect(&Frame::rgb(20.033, &goal)).unwrap();
+    assert!((0..4).all(|k| (found.corners[k] - truth[k]).norm() < 0.5), "{found:?}");
+    assert!(!d.searching());
 }

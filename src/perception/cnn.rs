@@ -77,7 +77,7 @@ pub struct CnnConfig {
     pub template: PathBuf,
     /// When the network's corners are implausible or the print does not
     /// align from them, run it again on four windows of the frame
-    /// ([`CnnDetector::second_look`]; needs `align`).
+    /// (the search's windows, see [`CnnConfig::frame_steps`]; needs `align`).
     pub second_look: bool,
     /// How much of the search for a print that the first look did not
     /// align (the rebuilt starts, the second look's windows, the edges)
@@ -398,11 +398,10 @@ impl CnnDetector {
         Ok(completed)
     }
 
-    /// The print tracked from the last frame's aligned corners, else the
-    /// search the last frame left unfinished, continued on this one, else
-    /// inference, alignment (else refinement and completion) and the
-    /// sanity checks. While a search is unfinished the answer is
-    /// [`DetectError::Searching`].
+    /// The print tracked from the last frame's aligned corners, else
+    /// inference, alignment (else the search: refinement and completion
+    /// among its steps) and the sanity checks. While a search is
+    /// unfinished the answer is [`DetectError::Searching`].
     pub fn detect_raw(&mut self, raw: &RawImage<'_>) -> Result<Detection, DetectError> {
         self.times = CnnTimes::default();
         if let Some(prior) = self.prior.take().filter(|_| self.config.track) {
@@ -412,10 +411,8 @@ impl CnnDetector {
             }
         }
         self.fresh = None;
-        let result = match self.search.take() {
-            Some(search) if search.size == (raw.width, raw.height) => self.continue_search(raw, search),
-            _ => self.detect_untracked(raw),
-        };
+        let pending = self.search.take().filter(|s| s.size == (raw.width, raw.height));
+        let result = self.detect_untracked(raw, pending);
         self.prior = match &result {
             Ok(det) if matches!(det.source, CornerSource::Aligned { .. }) => {
                 self.fresh.filter(|a| a.corners == det.corners)
@@ -505,11 +502,17 @@ impl CnnDetector {
         Ok(tracked)
     }
 
-    /// Inference and the alignment from the network's corners; when that
-    /// does not give a plausible print, the search (the rebuilt starts,
-    /// the second look, the edges), as far as this frame's share of it
-    /// goes ([`CnnConfig::frame_steps`]).
-    fn detect_untracked(&mut self, raw: &RawImage<'_>) -> Result<Detection, DetectError> {
+    /// The first look (inference and the alignment from the network's
+    /// corners); when that does not give a plausible print, the search
+    /// (the rebuilt starts, the second look, the edges), as far as this
+    /// frame's share of it goes ([`CnnConfig::frame_steps`]). Every frame
+    /// looks first, so that a print coming back into view is found at
+    /// once; the search a frame left (`pending`) goes on only when this
+    /// frame's first look fails as that frame's did, from the same
+    /// corners ([`Search::same_view`]): the view has not changed (on a
+    /// still view the look is the same, so the search ends as it would in
+    /// one frame), else a new search starts from this frame.
+    fn detect_untracked(&mut self, raw: &RawImage<'_>, pending: Option<Search>) -> Result<Detection, DetectError> {
         // A failed tracking attempt's time stays in `align_ms`.
         let det = self.infer(raw)?;
         if self.aligner.is_some() || self.config.refine.is_some() {
@@ -523,7 +526,7 @@ impl CnnDetector {
                 return Err(e);
             }
             let search = self.new_search(raw, det, Phase::Windows { next: 0, best: None }, None, Some(e));
-            return self.run_search(raw, search, FIRST_LOOK_STEPS, false);
+            return self.run_search(raw, search.or_continue(pending), FIRST_LOOK_STEPS);
         }
         let t = Instant::now();
         let first = match &self.aligner {
@@ -565,7 +568,7 @@ impl CnnDetector {
             ),
         };
         let search = self.new_search(raw, det, phase, align_error, None);
-        self.run_search(raw, search, FIRST_LOOK_STEPS, false)
+        self.run_search(raw, search.or_continue(pending), FIRST_LOOK_STEPS)
     }
 
     fn new_search(
@@ -577,6 +580,11 @@ impl CnnDetector {
         implausible: Option<DetectError>,
     ) -> Search {
         Search {
+            first_failure: match (&implausible, &align_error) {
+                (Some(_), _) => FirstFailure::Implausible,
+                (None, Some(_)) => FirstFailure::NotAligned,
+                (None, None) => FirstFailure::Refused,
+            },
             det,
             align_error,
             implausible,
@@ -592,35 +600,19 @@ impl CnnDetector {
         self.aligner.is_some() && self.config.second_look
     }
 
-    /// The search the last frame left, on this frame.
-    fn continue_search(&mut self, raw: &RawImage<'_>, mut search: Search) -> Result<Detection, DetectError> {
-        let t = Instant::now();
-        Preprocessor::to_rgb(raw, &mut self.search_rgb).map_err(CnnError::Preprocess)?;
-        opencv::imgproc::cvt_color(&self.search_rgb, &mut self.gray, opencv::imgproc::COLOR_RGB2GRAY, 0)
-            .map_err(|e| CnnError::Preprocess(PreprocessError::from(e)))?;
-        self.times.preprocess.convert_ms = t.elapsed().as_secs_f64() * 1000.0;
-        search.frames += 1;
-        self.run_search(raw, search, 0, true)
-    }
-
-    /// Runs the search's steps while this frame's share lasts
-    /// (`spent`: the steps the frame already used; a frame that has used
-    /// none runs at least one), then its answer, or
-    /// [`DetectError::Searching`] with the search kept for the next frame.
-    /// `rgb_ready`: `search_rgb` already holds this frame.
-    fn run_search(
-        &mut self,
-        raw: &RawImage<'_>,
-        mut search: Search,
-        mut spent: u32,
-        mut rgb_ready: bool,
-    ) -> Result<Detection, DetectError> {
+    /// Runs the search's steps while this frame's share lasts (`spent`:
+    /// the steps the frame already used; at least one step runs), then
+    /// its answer, or [`DetectError::Searching`] with the search kept for
+    /// the next frame.
+    fn run_search(&mut self, raw: &RawImage<'_>, mut search: Search, mut spent: u32) -> Result<Detection, DetectError> {
+        let mut rgb_ready = false;
+        let mut ran = 0;
         loop {
             if let Some(answer) = self.settle(raw, &mut search) {
                 return answer;
             }
             let cost = search.phase.steps();
-            if spent > 0 && spent.saturating_add(cost) > self.config.frame_steps {
+            if ran > 0 && spent.saturating_add(cost) > self.config.frame_steps {
                 break;
             }
             if matches!(search.phase, Phase::Windows { .. }) && !rgb_ready {
@@ -637,6 +629,7 @@ impl CnnDetector {
                 return answer;
             }
             spent = spent.saturating_add(cost);
+            ran += 1;
         }
         let reason = format!(
             "the first look did not align the print; next: {}, on frame {} of the search",
@@ -850,8 +843,8 @@ fn rebuilt_starts(
 
 /// A look for the print that its first frame did not finish
 /// ([`CnnConfig::frame_steps`]): what is left to try, continued on the
-/// next frames. On a still view it ends exactly as it would in one frame,
-/// a few frames later.
+/// next frames while their first look fails the same way. On a still view
+/// it ends exactly as it would in one frame, a few frames later.
 struct Search {
     /// The first look's detection: the network's corners, where the
     /// edges start from.
@@ -863,6 +856,10 @@ struct Search {
     /// windows find nothing.
     implausible: Option<DetectError>,
     phase: Phase,
+    /// How the first look failed: the network's corners implausible, the
+    /// alignment from them failing, or the aligned print refused by the
+    /// checks.
+    first_failure: FirstFailure,
     /// The frame's size: a frame of another size starts afresh.
     size: (u32, u32),
     /// The first frame's stamp: a search older than
@@ -870,6 +867,14 @@ struct Search {
     stamp: f64,
     /// Frames it has run on.
     frames: u32,
+}
+
+/// How a first look failed ([`Search::same_view`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum FirstFailure {
+    Implausible,
+    NotAligned,
+    Refused,
 }
 
 /// Where a search stands.
@@ -888,6 +893,29 @@ enum Phase {
     },
     /// The edge refinement and completion, the last step.
     Edges,
+}
+
+impl Search {
+    /// Whether `self`, a search this frame's first look would start, is
+    /// the one `other` started: the network's corners as implausible, or
+    /// the alignment from them failing, the same way and within
+    /// [`SAME_VIEW_PX`] of where they were.
+    fn same_view(&self, other: &Search) -> bool {
+        self.first_failure == other.first_failure
+            && (0..4).all(|i| (self.det.corners[i] - other.det.corners[i]).norm() <= SAME_VIEW_PX)
+    }
+
+    /// The search `pending` one frame on, if this frame's first look saw
+    /// the view it started from; else `self`, a new search.
+    fn or_continue(self, pending: Option<Search>) -> Search {
+        match pending {
+            Some(mut p) if self.same_view(&p) => {
+                p.frames += 1;
+                p
+            }
+            _ => self,
+        }
+    }
 }
 
 impl Phase {
@@ -921,6 +949,12 @@ pub const DEFAULT_FRAME_STEPS: u32 = 3;
 
 /// The windows of the second look.
 const SEARCH_WINDOWS: usize = 4;
+
+/// A frame's first look sees the view a search started from when the
+/// network's corners are within this many pixels of where they were
+/// (on a still view they are exactly there; a hovering drone drifts a
+/// pixel or two a frame).
+const SAME_VIEW_PX: f64 = 4.0;
 
 /// A search is dropped when a frame comes more than this many seconds
 /// after its first (a dead topic, a replay that jumped): its starts are

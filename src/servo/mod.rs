@@ -103,10 +103,14 @@ pub struct ServoConfig {
     /// [`crate::perception::align`]); `None`: edge refinement only.
     pub align: Option<AlignConfig>,
     /// The CNN looks again at four windows of a frame whose print it could
-    /// not align (see `CnnDetector::second_look`): one frame in 20-40 more
+    /// not align (see `CnnConfig::second_look`): one frame in 20-40 more
     /// verified among clutter, dark and bright scenes, at 4 more
     /// inferences on those frames.
     pub second_look: bool,
+    /// The share of a frame the CNN's search for a print its first look
+    /// did not align may take (`CnnConfig::frame_steps`); the rest goes on
+    /// on the next frames, which hover.
+    pub search_frame_steps: u32,
     /// The CNN aligns the print from the last flown frame's corners first,
     /// and runs the network only when that fails (see
     /// `CnnConfig::track`): most frames of a flight then cost an alignment
@@ -151,6 +155,7 @@ impl ServoConfig {
             template: crate::perception::verify::default_template_path(),
             align: Some(AlignConfig::default()),
             second_look: true,
+            search_frame_steps: crate::perception::cnn::DEFAULT_FRAME_STEPS,
             track_print: true,
             verify: Some(VerifyConfig::default()),
             prediction: None,
@@ -592,6 +597,7 @@ pub fn load_detector(config: &ServoConfig) -> Result<BoxedDetector, ServoError> 
                 completion: config.complete_corners.then(|| completion_for(config, &config.camera)),
                 align: config.align,
                 second_look: config.second_look,
+                frame_steps: config.search_frame_steps,
                 track: config.track_print,
                 template: config.template.clone(),
                 ..CnnConfig::default()

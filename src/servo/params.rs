@@ -173,6 +173,11 @@ pub struct ServoParams {
     /// When the print does not align from the network's corners, run the
     /// network again on four windows of the frame.
     pub second_look: bool,
+    /// How much of the search for a print the first look did not align
+    /// one frame may run (`CnnConfig::frame_steps`: the first look counts
+    /// 2, a rebuilt start 1, a window or the edges 2); the rest goes on on
+    /// the next frames, which hover. At least 1.
+    pub search_frame_steps: i64,
     /// Align the print from the last flown frame's corners first and run
     /// the network only when that fails.
     pub track_print: bool,
@@ -258,6 +263,7 @@ impl Default for ServoParams {
             min_target_score: VerifyConfig::default().min_score,
             align_target: true,
             second_look: true,
+            search_frame_steps: crate::perception::cnn::DEFAULT_FRAME_STEPS as i64,
             track_print: true,
             frame_timeout: 0.07,
             watchdog_rate: 50.0,
@@ -366,6 +372,15 @@ impl ServoParams {
             template: self.template_path(),
             align: self.align_target.then(crate::perception::align::AlignConfig::default),
             second_look: self.second_look,
+            search_frame_steps: match u32::try_from(self.search_frame_steps) {
+                Ok(steps) if steps >= 1 => steps,
+                _ => {
+                    return Err(ServoError::Param(format!(
+                        "~search_frame_steps must be a whole number of at least 1, got {}",
+                        self.search_frame_steps
+                    )))
+                }
+            },
             track_print: self.track_print,
             prediction: self.prediction()?,
         };
@@ -658,7 +673,8 @@ mod tests {
                     Just("lambda"), Just("gain"), Just("frame_timeout"), Just("watchdog_rate"),
                     Just("min_corner_confidence"), Just("fx"), Just("width"), Just("desired_pose"),
                     Just("desired_corners"), Just("convention"), Just("max_linear_speed"),
-                    Just("target_center"), Just("intra_threads"), Just("image_transport"), Just("other"),
+                    Just("target_center"), Just("intra_threads"), Just("image_transport"), Just("search_frame_steps"),
+                    Just("other"),
                 ], any_json()),
                 0..6,
             )
@@ -668,6 +684,7 @@ mod tests {
             match ServoParams::from_json_map(map).and_then(|(p, _)| p.to_config().map(|c| (p, c))) {
                 Ok((p, c)) => {
                     prop_assert!((0.0..=1.0).contains(&c.min_corner_confidence));
+                    prop_assert!(c.search_frame_steps >= 1);
                     prop_assert!(c.saturation.validate().is_ok());
                     prop_assert!(c.camera.validate().is_ok());
                     prop_assert!(p.timing().is_ok());
