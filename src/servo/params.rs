@@ -602,6 +602,17 @@ mod tests {
     }
 
     #[test]
+    fn the_search_share_of_a_frame_reaches_the_detector() {
+        let config = ServoParams::from_yaml("search_frame_steps: 5")
+            .unwrap()
+            .to_config()
+            .unwrap();
+        assert_eq!(config.search_frame_steps, 5);
+        let default = ServoParams::default().to_config().unwrap();
+        assert_eq!(default.search_frame_steps, crate::perception::cnn::DEFAULT_FRAME_STEPS);
+    }
+
+    #[test]
     fn bad_values_are_named_in_the_error() {
         for (yaml, needle) in [
             ("gain: fast", "~gain"),
@@ -617,6 +628,10 @@ mod tests {
             ("min_corner_confidence: 1.5", "~min_corner_confidence"),
             ("width: -3", "~width"),
             ("image_transport: theora", "~image_transport"),
+            ("search_frame_steps: 0", "~search_frame_steps"),
+            ("search_frame_steps: -2", "~search_frame_steps"),
+            ("search_frame_steps: 1e10", "~search_frame_steps"),
+            ("search_frame_steps: 99999999999", "~search_frame_steps"),
             ("lamda: 0.3", "~lamda: unknown parameter"),
         ] {
             let err = ServoParams::from_yaml(yaml).and_then(|p| p.to_config()).unwrap_err();
