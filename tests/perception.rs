@@ -359,7 +359,11 @@ fn an_unfinished_search_is_dropped_for_a_late_frame_another_size_or_a_new_view()
     assert!(searching_on(&first, 2), "{first:?}");
     let next = d.detect(&Frame::rgb(10.033, &img));
     assert!(searching_on(&next, 3), "{next:?}");
-    // Two seconds later (a dead topic): the view it searched is gone.
+    // At a few frames a second the search goes on: the age counts from
+    // its last frame.
+    let slow = d.detect(&Frame::rgb(10.5, &img));
+    assert!(searching_on(&slow, 4), "{slow:?}");
+    // A second and more later (a dead topic): the view it searched is gone.
     let late = d.detect(&Frame::rgb(12.0, &img));
     assert!(searching_on(&late, 2), "{late:?}");
     // A stamp that went back (a bag played again) starts afresh too.
@@ -384,4 +388,72 @@ fn an_unfinished_search_is_dropped_for_a_late_frame_another_size_or_a_new_view()
     let found = d.detect(&Frame::rgb(20.033, &goal)).unwrap();
     assert!((0..4).all(|k| (found.corners[k] - truth[k]).norm() < 0.5), "{found:?}");
     assert!(!d.searching());
+}
+
+#[test]
+fn an_alignment_the_search_found_frames_ago_is_measured_again_on_the_frame_it_answers() {
+    let mut spread = CnnDetector::load(CnnConfig {
+        track: false,
+        ..CnnConfig::default()
+    })
+    .unwrap();
+    let mut once = CnnDetector::load(CnnConfig {
+        track: false,
+        frame_steps: u32::MAX,
+        ..CnnConfig::default()
+    })
+    .unwrap();
+    // The drone drifts on the search's last frame: the print moves a
+    // pixel to the right.
+    let shift = 1u32;
+    let mut checked = 0;
+    for i in [31u64, 172, 287] {
+        let img = bench_view(i);
+        let mut moved = img.clone();
+        for y in 0..img.height {
+            for x in 0..img.width {
+                moved.put(x, y, img.get(x.saturating_sub(shift), y).unwrap());
+            }
+        }
+        let still = RawImage::rgb8(img.width, img.height, &img.data);
+        let last = RawImage::rgb8(moved.width, moved.height, &moved.data);
+        // How many frames the search takes on the still view.
+        spread.start_over();
+        let mut frames = 1;
+        while matches!(spread.detect_raw(&still), Err(DetectError::Searching(_))) {
+            frames += 1;
+        }
+        let Ok(before) = once.detect_still(&still) else {
+            continue;
+        };
+        let Ok(after) = once.detect_still(&last) else { continue };
+        if frames < 2 || !matches!(before.source, CornerSource::Aligned { .. }) {
+            continue;
+        }
+        spread.start_over();
+        for _ in 1..frames {
+            assert!(matches!(spread.detect_raw(&still), Err(DetectError::Searching(_))));
+        }
+        let Ok(got) = spread.detect_raw(&last) else {
+            continue;
+        };
+        // Where the print is in the frame answered, as an alignment on it
+        // from scratch puts it, not where it was a frame before.
+        let off = |a: &deep_ibvs::perception::Detection| {
+            (0..4)
+                .map(|k| (got.corners[k] - a.corners[k]).norm())
+                .fold(0.0, f64::max)
+        };
+        assert!(
+            off(&after) < 0.3 && off(&before) > 0.7,
+            "view {i}: {:.2} px from the print on the frame answered, {:.2} from where it was",
+            off(&after),
+            off(&before)
+        );
+        checked += 1;
+    }
+    assert!(
+        checked >= 2,
+        "{checked} views answered an alignment after their first frame"
+    );
 }

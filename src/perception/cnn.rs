@@ -83,12 +83,13 @@ pub struct CnnConfig {
     /// align (the rebuilt starts, the second look's windows, the edges)
     /// one frame may run; the rest continues on the next frames, which
     /// answer [`DetectError::Searching`] meanwhile (the drone hovers, so
-    /// they show the same view). In steps: the first look (network and
-    /// alignment) counts [`FIRST_LOOK_STEPS`], a rebuilt start 1, a
-    /// window (network and alignment) 2, the edges 2; a frame that
-    /// continues a search always runs at least one step. Done in one
-    /// frame, a failing search took 15-50 ms (`bench-perception
-    /// --slowest`); `u32::MAX` runs it in one frame again.
+    /// they show the same view). In steps: every frame's first look
+    /// (network and alignment) counts [`FIRST_LOOK_STEPS`], a rebuilt
+    /// start 1, a window (network and alignment) 2, the edges 2; the
+    /// search's steps run while they fit, and at least one always runs
+    /// (so the default, 3, is one step a frame). Done in one frame, a
+    /// failing search took 15-60 ms (`bench-perception --slowest`);
+    /// `u32::MAX` runs it in one frame again.
     pub frame_steps: u32,
     /// Align the print from the last frame's aligned corners first, and
     /// run the network only when that fails (needs `align`): between two
@@ -436,7 +437,7 @@ impl CnnDetector {
             }
             result = self.detect_raw(raw);
         }
-        result
+        super::search_ended(result)
     }
 
     /// Drops everything carried from one frame to the next: the tracked
@@ -591,6 +592,7 @@ impl CnnDetector {
             phase,
             size: (raw.width, raw.height),
             stamp: self.stamp,
+            best_frame: None,
             frames: 1,
         }
     }
@@ -605,6 +607,7 @@ impl CnnDetector {
     /// its answer, or [`DetectError::Searching`] with the search kept for
     /// the next frame.
     fn run_search(&mut self, raw: &RawImage<'_>, mut search: Search, mut spent: u32) -> Result<Detection, DetectError> {
+        search.stamp = self.stamp;
         let mut rgb_ready = false;
         let mut ran = 0;
         loop {
@@ -619,10 +622,12 @@ impl CnnDetector {
                 // The windows are cut from the frame in RGB; the first
                 // window's inference overwrites the preprocessor's copy.
                 use opencv::prelude::*;
+                let t = Instant::now();
                 self.pre
                     .rgb()
                     .copy_to(&mut self.search_rgb)
                     .map_err(|e| CnnError::Preprocess(PreprocessError::from(e)))?;
+                self.times.align_ms += t.elapsed().as_secs_f64() * 1000.0;
                 rgb_ready = true;
             }
             if let Some(answer) = self.search_step(raw, &mut search)? {
@@ -632,7 +637,7 @@ impl CnnDetector {
             ran += 1;
         }
         let reason = format!(
-            "the first look did not align the print; next: {}, on frame {} of the search",
+            "the first look found no print it could align; next: {}, on frame {} of the search",
             search.phase.describe(),
             search.frames + 1
         );
@@ -645,22 +650,36 @@ impl CnnDetector {
     fn settle(&mut self, raw: &RawImage<'_>, search: &mut Search) -> Option<Result<Detection, DetectError>> {
         loop {
             match &mut search.phase {
-                Phase::Rebuilt { starts, next, best } if *next >= starts.len() => match best.take() {
-                    Some(a) if check(&aligned_detection(&a), raw.width, raw.height, &self.config.sanity).is_ok() => {
-                        return Some(Ok(self.fresh_detection(a)));
+                Phase::Rebuilt { starts, next, best } if *next >= starts.len() => {
+                    match best.take().map(|a| self.on_this_frame(a, search.best_frame)) {
+                        Some(Err(e)) => return Some(Err(e.into())),
+                        Some(Ok(Some(a)))
+                            if check(&aligned_detection(&a), raw.width, raw.height, &self.config.sanity).is_ok() =>
+                        {
+                            return Some(Ok(self.fresh_detection(a)));
+                        }
+                        // An aligned print the checks refuse: the edges, from
+                        // the network's corners as they are.
+                        Some(Ok(Some(_))) => {
+                            search.align_error = None;
+                            search.phase = Phase::Edges;
+                        }
+                        // It does not align on this frame: as if no start had.
+                        Some(Ok(None)) | None if self.looks_again() => {
+                            search.phase = Phase::Windows { next: 0, best: None }
+                        }
+                        Some(Ok(None)) | None => search.phase = Phase::Edges,
                     }
-                    // An aligned print the checks refuse: the edges, from
-                    // the network's corners as they are.
-                    Some(_) => {
-                        search.align_error = None;
-                        search.phase = Phase::Edges;
-                    }
-                    None if self.looks_again() => search.phase = Phase::Windows { next: 0, best: None },
-                    None => search.phase = Phase::Edges,
-                },
+                }
                 Phase::Windows { next, best } if *next >= SEARCH_WINDOWS => {
-                    if let Some(a) = best.take() {
-                        return Some(Ok(self.fresh_detection(a)));
+                    match best.take().map(|a| self.on_this_frame(a, search.best_frame)) {
+                        Some(Err(e)) => return Some(Err(e.into())),
+                        Some(Ok(Some(a)))
+                            if check(&aligned_detection(&a), raw.width, raw.height, &self.config.sanity).is_ok() =>
+                        {
+                            return Some(Ok(self.fresh_detection(a)));
+                        }
+                        _ => {}
                     }
                     if let Some(e) = search.implausible.take() {
                         return Some(Err(e));
@@ -684,13 +703,18 @@ impl CnnDetector {
                 let t = Instant::now();
                 let start = starts[*next];
                 *next += 1;
+                let mut found = false;
                 if let Some(aligner) = &self.aligner {
                     let pyramid = GrayPyramid::new(self.gray_view()?, PYRAMID_LEVELS);
                     if let Ok(a) = aligner.align(&pyramid, &start) {
                         if best.map_or(true, |b| a.score > b.score) {
                             *best = Some(a);
+                            found = true;
                         }
                     }
+                }
+                if found {
+                    search.best_frame = Some(self.fingerprint()?);
                 }
                 self.times.align_ms += t.elapsed().as_secs_f64() * 1000.0;
                 Ok(None)
@@ -698,10 +722,15 @@ impl CnnDetector {
             Phase::Windows { next, best } => {
                 let window = *next;
                 *next += 1;
+                let mut found = false;
                 if let Some(a) = self.window_look(raw, window)? {
                     if best.map_or(true, |b| a.score > b.score) {
                         *best = Some(a);
+                        found = true;
                     }
+                }
+                if found {
+                    search.best_frame = Some(self.fingerprint()?);
                 }
                 Ok(None)
             }
@@ -746,6 +775,49 @@ impl CnnDetector {
             }
         }
         Ok(det)
+    }
+
+    /// A fingerprint of this frame's gray image: a search's best alignment
+    /// found on an earlier frame stands as it is only on the same image.
+    fn fingerprint(&self) -> Result<u64, CnnError> {
+        use opencv::prelude::*;
+        let data = self
+            .gray
+            .data_bytes()
+            .map_err(|e| CnnError::Preprocess(PreprocessError::from(e)))?;
+        const MIX: u64 = 0x517c_c1b7_2722_0a95;
+        let mut h = data.len() as u64;
+        let mut words = data.chunks_exact(8);
+        for w in &mut words {
+            let word = u64::from_le_bytes([w[0], w[1], w[2], w[3], w[4], w[5], w[6], w[7]]);
+            h = (h.rotate_left(5) ^ word).wrapping_mul(MIX);
+        }
+        for &b in words.remainder() {
+            h = (h.rotate_left(5) ^ u64::from(b)).wrapping_mul(MIX);
+        }
+        Ok(h)
+    }
+
+    /// `a`, the search's best alignment, on this frame: as it is when it
+    /// was found on this very image (`found_on`, a still view: the search
+    /// then ends exactly as in one frame), else aligned again here from
+    /// its corners, so that the answer is measured on the frame it is
+    /// flown on, not a few frames before; `None` when it does not align
+    /// here.
+    fn on_this_frame(
+        &mut self,
+        a: super::align::Alignment,
+        found_on: Option<u64>,
+    ) -> Result<Option<super::align::Alignment>, CnnError> {
+        if found_on == Some(self.fingerprint()?) {
+            return Ok(Some(a));
+        }
+        let Some(aligner) = &self.aligner else { return Ok(None) };
+        let t = Instant::now();
+        let pyramid = GrayPyramid::new(self.gray_view()?, PYRAMID_LEVELS);
+        let again = aligner.align(&pyramid, &a.corners).ok();
+        self.times.align_ms += t.elapsed().as_secs_f64() * 1000.0;
+        Ok(again)
     }
 
     /// The detection of an alignment found without tracking, kept as
@@ -862,9 +934,13 @@ struct Search {
     first_failure: FirstFailure,
     /// The frame's size: a frame of another size starts afresh.
     size: (u32, u32),
-    /// The first frame's stamp: a search older than
-    /// [`MAX_SEARCH_AGE_S`] is dropped.
+    /// The stamp of the last frame it ran on: a frame more than
+    /// [`MAX_SEARCH_AGE_S`] after it (a dead topic) or before it drops
+    /// the search.
     stamp: f64,
+    /// The fingerprint of the frame the current phase's best alignment
+    /// was found on ([`CnnDetector::on_this_frame`]).
+    best_frame: Option<u64>,
     /// Frames it has run on.
     frames: u32,
 }
@@ -902,7 +978,13 @@ impl Search {
     /// [`SAME_VIEW_PX`] of where they were.
     fn same_view(&self, other: &Search) -> bool {
         self.first_failure == other.first_failure
-            && (0..4).all(|i| (self.det.corners[i] - other.det.corners[i]).norm() <= SAME_VIEW_PX)
+            && (0..4).all(|i| {
+                let (a, b) = (self.det.corners[i], other.det.corners[i]);
+                // NaN where NaN was (a network answering NaN is the same
+                // view as far as it can tell).
+                let near = |u: f64, v: f64| (u - v).abs() <= SAME_VIEW_PX || (u.is_nan() && v.is_nan());
+                near(a.x, b.x) && near(a.y, b.y)
+            })
     }
 
     /// The search `pending` one frame on, if this frame's first look saw
@@ -942,9 +1024,11 @@ impl Phase {
 /// counts of a frame's [`CnnConfig::frame_steps`].
 pub const FIRST_LOOK_STEPS: u32 = 2;
 
-/// The default [`CnnConfig::frame_steps`]: the first look and one rebuilt
-/// start, or two rebuilt starts and a window. Measured with
-/// `bench-perception`.
+/// The default [`CnnConfig::frame_steps`]: every frame's first look and
+/// one step of the search (a rebuilt start, a window or the edges; 1 and
+/// 2 do the same, a step always runs; 4 allows a second rebuilt start).
+/// Measured with `bench-perception`: per frame p99 14 ms, the whole
+/// search in up to 8 frames.
 pub const DEFAULT_FRAME_STEPS: u32 = 3;
 
 /// The windows of the second look.
@@ -957,8 +1041,9 @@ const SEARCH_WINDOWS: usize = 4;
 const SAME_VIEW_PX: f64 = 4.0;
 
 /// A search is dropped when a frame comes more than this many seconds
-/// after its first (a dead topic, a replay that jumped): its starts are
-/// of a view long gone.
+/// after the last frame it ran on (a dead topic, a replay that jumped):
+/// its starts are of a view long gone. Counted from the last frame, not
+/// the first, so that at a few frames a second the search still ends.
 const MAX_SEARCH_AGE_S: f64 = 1.0;
 
 /// The largest change of shape, beyond a similarity (a move, a turn, a

@@ -171,7 +171,19 @@ pub fn detect_still(detector: &mut dyn CornerDetector, frame: &Frame<'_>) -> Res
         }
         result = detector.detect(frame);
     }
-    result
+    search_ended(result)
+}
+
+/// A still view's answer once its looks are done: a search that has not
+/// ended by then (it never should) is the target lost, not a search that
+/// the caller would wait on.
+pub fn search_ended(result: Result<Detection, DetectError>) -> Result<Detection, DetectError> {
+    match result {
+        Err(DetectError::Searching(reason)) => Err(DetectError::TargetLost(format!(
+            "the search did not end in {MAX_STILL_FRAMES} looks at the frame ({reason})"
+        ))),
+        other => other,
+    }
 }
 
 /// A corner detector. `&mut self` so that detectors may keep state (a

@@ -837,7 +837,7 @@ impl ServoCore {
             }
             det = self.detect(frame, &mut latency);
         }
-        self.verify(frame, det?)
+        self.verify(frame, crate::perception::search_ended(det)?)
     }
 
     /// The frame's checks, then the detector.
