@@ -138,9 +138,11 @@ fn the_shipped_model_finds_the_target_at_the_goal() {
     assert_eq!(d.input_spec().width, 160);
     for world in WorldKind::ALL.into_iter().filter(|w| *w != WorldKind::Illumination) {
         let (img, truth) = goal_view(world);
-        let det = d
-            .detect(&Frame::rgb(0.0, &img))
+        // Each world's view on its own (one detector would otherwise track
+        // the last world's print, at the same place), searched to its end.
+        let det = deep_ibvs::perception::detect_still(&mut d, &Frame::rgb(0.0, &img))
             .unwrap_or_else(|e| panic!("{world}: {e}"));
+        assert!(!d.times.tracked, "{world}: found afresh, not tracked");
         for (c, t) in det.corners.iter().zip(truth.iter()) {
             assert!((c - t).norm() < 5.0, "{world}: corner {c:?} vs truth {t:?}");
         }
