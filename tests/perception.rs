@@ -288,6 +288,17 @@ fn a_flight_is_tracked_without_the_network_and_a_lost_print_brings_it_back() {
 /// (31, 172, 287), a window (181), the edges (11, 60, 104, 183).
 const SEARCHED_VIEWS: [u64; 10] = [10, 11, 31, 60, 104, 172, 181, 183, 214, 287];
 
+/// The shipped pipeline without tracking (independent views), with
+/// `frame_steps` of the search a frame (`u32::MAX`: all in one frame).
+fn untracked(frame_steps: u32) -> CnnDetector {
+    CnnDetector::load(CnnConfig {
+        track: false,
+        frame_steps,
+        ..CnnConfig::default()
+    })
+    .unwrap()
+}
+
 fn bench_view(i: u64) -> RgbImage {
     deep_ibvs::dataset::generate_sample(&deep_ibvs::dataset::DatasetConfig::default(), 424242, i)
         .unwrap()
@@ -296,17 +307,8 @@ fn bench_view(i: u64) -> RgbImage {
 
 #[test]
 fn a_search_spread_over_frames_of_a_still_view_ends_as_it_would_in_one_frame() {
-    let mut spread = CnnDetector::load(CnnConfig {
-        track: false,
-        ..CnnConfig::default()
-    })
-    .unwrap();
-    let mut once = CnnDetector::load(CnnConfig {
-        track: false,
-        frame_steps: u32::MAX,
-        ..CnnConfig::default()
-    })
-    .unwrap();
+    let mut spread = untracked(CnnConfig::default().frame_steps);
+    let mut once = untracked(u32::MAX);
     let (mut spread_views, mut longest, mut aligned_later) = (0, 0, 0);
     for i in SEARCHED_VIEWS {
         let img = bench_view(i);
@@ -347,11 +349,7 @@ fn a_search_spread_over_frames_of_a_still_view_ends_as_it_would_in_one_frame() {
 
 #[test]
 fn an_unfinished_search_is_dropped_for_a_late_frame_another_size_or_a_new_view() {
-    let mut d = CnnDetector::load(CnnConfig {
-        track: false,
-        ..CnnConfig::default()
-    })
-    .unwrap();
+    let mut d = untracked(CnnConfig::default().frame_steps);
     let img = bench_view(60);
     let searching_on = |r: &Result<_, DetectError>, frame: usize| match r {
         Err(DetectError::Searching(reason)) => reason.contains(&format!("on frame {frame} of the search")),
@@ -394,17 +392,8 @@ fn an_unfinished_search_is_dropped_for_a_late_frame_another_size_or_a_new_view()
 
 #[test]
 fn an_alignment_the_search_found_frames_ago_is_measured_again_on_the_frame_it_answers() {
-    let mut spread = CnnDetector::load(CnnConfig {
-        track: false,
-        ..CnnConfig::default()
-    })
-    .unwrap();
-    let mut once = CnnDetector::load(CnnConfig {
-        track: false,
-        frame_steps: u32::MAX,
-        ..CnnConfig::default()
-    })
-    .unwrap();
+    let mut spread = untracked(CnnConfig::default().frame_steps);
+    let mut once = untracked(u32::MAX);
     // The drone drifts on the search's last frame: the print moves a
     // pixel to the right.
     let shift = 1u32;

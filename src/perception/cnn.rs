@@ -430,14 +430,7 @@ impl CnnDetector {
     /// frame.
     pub fn detect_still(&mut self, raw: &RawImage<'_>) -> Result<Detection, DetectError> {
         self.start_over();
-        let mut result = self.detect_raw(raw);
-        for _ in 1..super::MAX_STILL_FRAMES {
-            if !matches!(result, Err(DetectError::Searching(_))) {
-                break;
-            }
-            result = self.detect_raw(raw);
-        }
-        super::search_ended(result)
+        super::until_the_search_ends(|| self.detect_raw(raw))
     }
 
     /// Drops everything carried from one frame to the next: the tracked
@@ -539,11 +532,19 @@ impl CnnDetector {
                     // One corner far off (hidden, washed out, drawn to
                     // clutter) can put the start outside the alignment's
                     // reach: the search starts again from corners rebuilt
-                    // from the other three.
-                    Err(e) => Err((
-                        e,
-                        rebuilt_starts(aligner, &pyramid, &det.corners, self.config.completion.as_ref()),
-                    )),
+                    // from the other three (ranked only for a new search:
+                    // one going on has its own).
+                    Err(e) => {
+                        let continued = pending
+                            .as_ref()
+                            .is_some_and(|p| p.same_view(FirstFailure::NotAligned, &det));
+                        let starts = if continued {
+                            Vec::new()
+                        } else {
+                            rebuilt_starts(aligner, &pyramid, &det.corners, self.config.completion.as_ref())
+                        };
+                        Err((e, starts))
+                    }
                 })
             }
         };
@@ -972,14 +973,14 @@ enum Phase {
 }
 
 impl Search {
-    /// Whether `self`, a search this frame's first look would start, is
-    /// the one `other` started: the network's corners as implausible, or
-    /// the alignment from them failing, the same way and within
-    /// [`SAME_VIEW_PX`] of where they were.
-    fn same_view(&self, other: &Search) -> bool {
-        self.first_failure == other.first_failure
+    /// Whether a first look that failed as `failure` with the network's
+    /// corners of `det` saw the view this search started from: the same
+    /// way of failing, and the corners within [`SAME_VIEW_PX`] of where
+    /// they were.
+    fn same_view(&self, failure: FirstFailure, det: &Detection) -> bool {
+        self.first_failure == failure
             && (0..4).all(|i| {
-                let (a, b) = (self.det.corners[i], other.det.corners[i]);
+                let (a, b) = (det.corners[i], self.det.corners[i]);
                 // NaN where NaN was (a network answering NaN is the same
                 // view as far as it can tell).
                 let near = |u: f64, v: f64| (u - v).abs() <= SAME_VIEW_PX || (u.is_nan() && v.is_nan());
@@ -991,7 +992,7 @@ impl Search {
     /// the view it started from; else `self`, a new search.
     fn or_continue(self, pending: Option<Search>) -> Search {
         match pending {
-            Some(mut p) if self.same_view(&p) => {
+            Some(mut p) if p.same_view(self.first_failure, &self.det) => {
                 p.frames += 1;
                 p
             }

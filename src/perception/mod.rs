@@ -164,20 +164,23 @@ pub const MAX_STILL_FRAMES: usize = 16;
 /// hovering drone sees it), at most [`MAX_STILL_FRAMES`] times.
 pub fn detect_still(detector: &mut dyn CornerDetector, frame: &Frame<'_>) -> Result<Detection, DetectError> {
     detector.start_over();
-    let mut result = detector.detect(frame);
+    until_the_search_ends(|| detector.detect(frame))
+}
+
+/// `look` at a still view again while it answers
+/// [`DetectError::Searching`], at most [`MAX_STILL_FRAMES`] times; a
+/// search that has not ended by then (it never should) is the target
+/// lost, not a search that the caller would wait on.
+pub fn until_the_search_ends(
+    mut look: impl FnMut() -> Result<Detection, DetectError>,
+) -> Result<Detection, DetectError> {
+    let mut result = look();
     for _ in 1..MAX_STILL_FRAMES {
         if !matches!(result, Err(DetectError::Searching(_))) {
             break;
         }
-        result = detector.detect(frame);
+        result = look();
     }
-    search_ended(result)
-}
-
-/// A still view's answer once its looks are done: a search that has not
-/// ended by then (it never should) is the target lost, not a search that
-/// the caller would wait on.
-pub fn search_ended(result: Result<Detection, DetectError>) -> Result<Detection, DetectError> {
     match result {
         Err(DetectError::Searching(reason)) => Err(DetectError::TargetLost(format!(
             "the search did not end in {MAX_STILL_FRAMES} looks at the frame ({reason})"

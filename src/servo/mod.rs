@@ -830,14 +830,8 @@ impl ServoCore {
     pub fn perceive(&mut self, frame: &Frame<'_>) -> Result<Detection, DetectError> {
         self.detector.start_over();
         let mut latency = StageLatency::default();
-        let mut det = self.detect(frame, &mut latency);
-        for _ in 1..crate::perception::MAX_STILL_FRAMES {
-            if !matches!(det, Err(DetectError::Searching(_))) {
-                break;
-            }
-            det = self.detect(frame, &mut latency);
-        }
-        self.verify(frame, crate::perception::search_ended(det)?)
+        let det = crate::perception::until_the_search_ends(|| self.detect(frame, &mut latency))?;
+        self.verify(frame, det)
     }
 
     /// The frame's checks, then the detector.
