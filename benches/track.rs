@@ -42,6 +42,76 @@ fn view(g: &[u8]) -> GrayView<'_> {
     }
 }
 
+/// Moves of the camera between two frames at 30 Hz (up to 0.45 m/s and
+/// 15 deg/s): along and across the wall, up, and turning, alone and
+/// together.
+const MOVES: [([f64; 3], f64); 12] = [
+    ([0.01, 0.0, 0.0], 0.3),
+    ([-0.01, 0.0, 0.0], -0.3),
+    ([0.0, 0.01, 0.0], 0.0),
+    ([0.0, -0.015, 0.0], 0.0),
+    ([0.0, 0.0, 0.01], 0.0),
+    ([0.0, 0.0, -0.01], 0.2),
+    ([0.005, 0.005, 0.0], 0.0),
+    ([0.0, 0.0, 0.0], 0.5),
+    ([0.0, 0.0, 0.0], -0.5),
+    ([0.01, -0.01, 0.005], 0.3),
+    ([-0.005, 0.01, -0.005], -0.2),
+    ([0.003, 0.0, 0.0], 0.1),
+];
+
+/// The tracked alignment after each of [`MOVES`] from `at`: median time
+/// over all moves and runs, ms, the mean iterations, the worst corner's
+/// distance from the truth, px, and the moves whose tracking failed.
+fn over_moves(
+    aligner: &PrintAligner,
+    camera: &PinholeCamera,
+    world: &World,
+    at: Vector3<f64>,
+    runs: usize,
+) -> (f64, f64, f64, usize) {
+    let (mut times, mut iterations, mut worst, mut failed) = (Vec::new(), 0usize, 0.0f64, 0);
+    let before = camera_pose(at, FRAC_PI_2);
+    let corners_at = |pose: &Isometry3<f64>| {
+        world
+            .target_corners_in_camera(pose)
+            .map(|p| camera.project(&p).unwrap_or(Point2::new(f64::NAN, f64::NAN)))
+    };
+    let mut frame = RgbImage::new(camera.width, camera.height);
+    render(world, camera, &before, 2.0, &mut frame).unwrap_or_else(|e| panic!("{e}"));
+    let first = gray(&frame);
+    let Ok(last) = aligner.align(&GrayPyramid::new(view(&first), 4), &corners_at(&before)) else {
+        return (f64::NAN, f64::NAN, f64::NAN, MOVES.len());
+    };
+    for (step, yaw_deg) in MOVES {
+        let after = camera_pose(at + Vector3::from(step), FRAC_PI_2 + yaw_deg.to_radians());
+        render(world, camera, &after, 2.0, &mut frame).unwrap_or_else(|e| panic!("{e}"));
+        let g = gray(&frame);
+        let pyramid = GrayPyramid::new(view(&g), 4);
+        for _ in 0..runs {
+            let t = Instant::now();
+            black_box(aligner.track(black_box(&pyramid), &last).is_ok());
+            times.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        match aligner.track(&pyramid, &last) {
+            Ok(a) => {
+                iterations += a.iterations;
+                let truth = corners_at(&after);
+                worst = worst.max((0..4).map(|i| (a.corners[i] - truth[i]).norm()).fold(0.0, f64::max));
+            }
+            Err(_) => failed += 1,
+        }
+    }
+    times.sort_by(f64::total_cmp);
+    let tracked = (MOVES.len() - failed).max(1);
+    (
+        times[times.len() / 2],
+        iterations as f64 / tracked as f64,
+        worst,
+        failed,
+    )
+}
+
 fn main() {
     let camera = PinholeCamera::paper();
     let aligner = PrintAligner::load(std::path::Path::new("models/target_print.png"), AlignConfig::default())
@@ -90,6 +160,9 @@ fn main() {
                 .collect();
             times.sort_by(f64::total_cmp);
             let result = aligner.track(&pyramid, &last);
+            let truth_after = world
+                .target_corners_in_camera(&after)
+                .map(|p| camera.project(&p).unwrap_or(Point2::new(f64::NAN, f64::NAN)));
             let raw = RawImage::rgb8(camera.width, camera.height, &frames[1].data);
             let corners = result.as_ref().map_or(last.corners, |a| a.corners);
             let mut test: Vec<f64> = (0..runs)
@@ -107,13 +180,37 @@ fn main() {
                 times[runs / 2],
                 times[0],
                 match result {
-                    Ok(a) => format!("{} iterations", a.iterations),
+                    Ok(a) => format!(
+                        "{} iterations, {:.3} px off the truth",
+                        a.iterations,
+                        (0..4)
+                            .map(|i| (a.corners[i] - truth_after[i]).norm())
+                            .fold(0.0, f64::max)
+                    ),
                     Err(e) => format!("fails: {e}"),
                 },
                 test[runs / 2],
                 test[0],
                 displacement.displaced,
                 displacement.judged
+            );
+        }
+    }
+    let move_runs = runs.min(20);
+    println!(
+        "over {} moves of one frame at 30 Hz, median of {move_runs} runs each, ms; mean iterations; worst corner off the truth:",
+        MOVES.len()
+    );
+    for kind in [WorldKind::Ideal, WorldKind::Occlusion] {
+        let world = World::new(kind);
+        for (name, at) in [
+            ("start", Vector3::new(-1.0, -2.5, 1.5)),
+            ("goal", Vector3::new(0.0, -0.8, 1.0)),
+        ] {
+            let (median, iterations, worst, failed) = over_moves(&aligner, &camera, &world, at, move_runs);
+            println!(
+                "{:<16} {median:>6.3}  {iterations:.1} iterations, {worst:.2} px off the truth, {failed} failed",
+                format!("{kind}_{name}")
             );
         }
     }
