@@ -95,9 +95,16 @@ fn over_moves(
         }
         match aligner.track(&pyramid, &last) {
             Ok(a) => {
-                iterations += a.iterations;
                 let truth = corners_at(&after);
-                worst = worst.max((0..4).map(|i| (a.corners[i] - truth[i]).norm()).fold(0.0, f64::max));
+                let off = (0..4).map(|i| (a.corners[i] - truth[i]).norm()).fold(0.0, f64::max);
+                // A corner the camera cannot project has no truth to
+                // judge by: counted as failed, not as 0 px.
+                if (0..4).all(|i| truth[i].x.is_finite() && truth[i].y.is_finite()) {
+                    iterations += a.iterations;
+                    worst = worst.max(off);
+                } else {
+                    failed += 1;
+                }
             }
             Err(_) => failed += 1,
         }

@@ -47,9 +47,11 @@ fn worst(a: &Corners, b: &Corners) -> f64 {
 
 /// The print tracked from its alignment at `from` to the frame after the
 /// camera moved by `step` and turned `yaw_deg`: its worst corner's
-/// distance from the truth there, px, and that of the first frame's
-/// alignment (the renders' own offset, which the tracked one keeps).
-fn tracked_after(from: Pose4, step: Vector3<f64>, yaw_deg: f64) -> (f64, f64) {
+/// distance from the truth there, px, that of the free fit alone
+/// (`PrintAligner::track_freely`; infinite where it fails), and that of
+/// the first frame's alignment (the renders' own offset, which the tracked
+/// one keeps).
+fn tracked_after(from: Pose4, step: Vector3<f64>, yaw_deg: f64) -> (f64, f64, f64) {
     let aligner = PrintAligner::load(Path::new("models/target_print.png"), AlignConfig::default()).expect("the print");
     let (first, truth) = frame(from);
     let last = aligner.align(&pyramid(&first), &truth).expect("the first frame aligns");
@@ -59,17 +61,26 @@ fn tracked_after(from: Pose4, step: Vector3<f64>, yaw_deg: f64) -> (f64, f64) {
         yaw: from.yaw + yaw_deg.to_radians(),
     };
     let (next, truth) = frame(to);
-    let tracked = aligner.track(&pyramid(&next), &last).expect("tracked");
-    (worst(&tracked.corners, &truth), offset)
+    let frame = pyramid(&next);
+    let tracked = aligner.track(&frame, &last).expect("tracked");
+    let free = aligner
+        .track_freely(&frame, &last)
+        .map_or(f64::INFINITY, |a| worst(&a.corners, &truth));
+    (worst(&tracked.corners, &truth), free, offset)
 }
 
 #[test]
 fn a_print_tracked_through_a_quick_turn_at_the_start_keeps_its_shape() {
-    // The paper's start, the print 58 px wide, turned 0.5 degrees (15
+    // The paper's start, the print 58 px wide, turned -0.5 degrees (15
     // degrees a second): the free fit left the right side on the wall's
     // edge, the print 6 px wider, 6.4 px off the truth, and passed the
     // servo's checks.
-    let (off, offset) = tracked_after(Pose4::paper_start(), Vector3::zeros(), -0.5);
+    let (off, free, offset) = tracked_after(Pose4::paper_start(), Vector3::zeros(), -0.5);
+    // The case still shows what it is for: the free fit runs off.
+    assert!(
+        free > offset + 3.0,
+        "the free fit is {free:.2} px off: pick another case"
+    );
     assert!(
         off < offset + 0.5,
         "{off:.2} px off the truth (the first frame {offset:.2})"
@@ -85,7 +96,11 @@ fn a_print_tracked_through_a_climb_at_the_goal_stays_on_the_print() {
         (Vector3::new(0.0, 0.0, 0.01), 0.0),
         (Vector3::new(0.0, 0.0, -0.01), 0.2),
     ] {
-        let (off, offset) = tracked_after(Pose4::paper_goal(), step, yaw);
+        let (off, free, offset) = tracked_after(Pose4::paper_goal(), step, yaw);
+        assert!(
+            free > offset + 5.0,
+            "{step:?}: the free fit is {free:.2} px off: pick another case"
+        );
         assert!(
             off < offset + 0.3,
             "{step:?}, {yaw} deg: {off:.2} px off the truth (the first frame {offset:.2})"

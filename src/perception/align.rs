@@ -1104,18 +1104,23 @@ impl PrintAligner {
     /// fraction of a pixel beyond a move, a turn and a scale. A fit whose
     /// shape changed more than [`SHAPE_JUMP_PX`] has run off: one side of
     /// the print held on an edge of the wall while the other followed
-    /// (the paper's start, turned 0.5 degrees: the print 6 px wider than
+    /// (the paper's start, turned -0.5 degrees: the print 6 px wider than
     /// it is, and the servo's checks passed it). It is aligned again,
     /// first keeping the last frame's shape, then freely from there, as
     /// is a fit that diverged or collapsed; if that too changes the
-    /// shape, [`AlignError::ShapeJump`].
+    /// shape, [`AlignError::ShapeJump`]. Only shapes the frames pin are
+    /// judged ([`Alignment::shape_pinned`], this frame's and the last).
     pub fn track(&self, frame: &GrayPyramid<'_>, last: &Alignment) -> Result<Alignment, AlignError> {
         let shape_change = |now: &Corners| crate::ibvs::predict::similarity_misfit(&last.corners, now, &[0, 1, 2, 3]);
+        // A shape the frame does not pin (a plain occluder over much of
+        // the print, or a fifth of it unseen) is not judged, in this frame
+        // or as the last one: `CnnDetector::track` keeps an occluded
+        // print's shape, and the servo believes an unpinned one's only
+        // beyond a deadband (`ServoCore`'s corner filter); a last shape
+        // kept through an occlusion is seconds old.
+        let judged = |a: &Alignment| last.shape_pinned() && a.shape_pinned();
         let plain = match self.track_freely(frame, last) {
-            // A print whose shape the frame does not pin (a plain occluder
-            // over much of it) is the caller's to keep
-            // (`CnnDetector::track` fits only its move, turn and scale).
-            Ok(plain) if !plain.shape_pinned() || shape_change(&plain.corners) <= SHAPE_JUMP_PX => return Ok(plain),
+            Ok(plain) if !judged(&plain) || shape_change(&plain.corners) <= SHAPE_JUMP_PX => return Ok(plain),
             Ok(plain) => plain.iterations,
             // Run off so far that the fit fell apart: the same again.
             Err(AlignError::Diverged(_) | AlignError::Collapsed) => 0,
@@ -1130,18 +1135,26 @@ impl PrintAligner {
         let jump = shape_change(&again.corners);
         // NaN or infinite (no similarity fits) is a jump too.
         let kept_its_shape = jump <= SHAPE_JUMP_PX;
-        if again.shape_pinned() && !kept_its_shape {
+        if judged(&again) && !kept_its_shape {
             return Err(AlignError::ShapeJump(jump));
         }
-        again.iterations += plain + near.iterations;
+        // Two fits, each bounded from its own start: the whole move is
+        // bounded from the last frame's print as one fit's is.
         again.moved_px = (0..4)
             .map(|i| (again.corners[i] - last.corners[i]).norm())
             .fold(0.0, f64::max);
+        let across = ((last.corners[1] - last.corners[0]).norm() + (last.corners[2] - last.corners[3]).norm()) / 2.0;
+        if again.moved_px > self.config.max_shift_share * across + self.config.max_shift_px {
+            return Err(AlignError::Diverged(again.moved_px));
+        }
+        again.iterations += plain + near.iterations;
         Ok(again)
     }
 
-    /// [`PrintAligner::track`] without the test of the print's shape.
-    fn track_freely(&self, frame: &GrayPyramid<'_>, last: &Alignment) -> Result<Alignment, AlignError> {
+    /// [`PrintAligner::track`] without the test of the print's shape: the
+    /// free fit from the last frame's print, which `track` judges (public
+    /// so that tests and benches can show what the test changes).
+    pub fn track_freely(&self, frame: &GrayPyramid<'_>, last: &Alignment) -> Result<Alignment, AlignError> {
         match self.align_from(frame, &last.corners, Some(last.blur_variant), false, true) {
             Err(_) if last.blur_variant != 0 => self.align_from(frame, &last.corners, None, false, true),
             result => result,
