@@ -72,11 +72,7 @@ fn over_moves(
 ) -> (f64, f64, f64, usize) {
     let (mut times, mut iterations, mut worst, mut failed) = (Vec::new(), 0usize, 0.0f64, 0);
     let before = camera_pose(at, FRAC_PI_2);
-    let corners_at = |pose: &Isometry3<f64>| {
-        world
-            .target_corners_in_camera(pose)
-            .map(|p| camera.project(&p).unwrap_or(Point2::new(f64::NAN, f64::NAN)))
-    };
+    let corners_at = |pose: &Isometry3<f64>| truth_at(world, camera, pose);
     let mut frame = RgbImage::new(camera.width, camera.height);
     render(world, camera, &before, 2.0, &mut frame).unwrap_or_else(|e| panic!("{e}"));
     let first = gray(&frame);
@@ -119,6 +115,14 @@ fn over_moves(
     )
 }
 
+/// The print's true corners in the frame from `pose` (NaN for a corner
+/// the camera cannot project).
+fn truth_at(world: &World, camera: &PinholeCamera, pose: &Isometry3<f64>) -> [Point2<f64>; 4] {
+    world
+        .target_corners_in_camera(pose)
+        .map(|p| camera.project(&p).unwrap_or(Point2::new(f64::NAN, f64::NAN)))
+}
+
 fn main() {
     let camera = PinholeCamera::paper();
     let aligner = PrintAligner::load(std::path::Path::new("models/target_print.png"), AlignConfig::default())
@@ -149,9 +153,7 @@ fn main() {
             let time = 2.0;
             render(&world, &camera, &before, time, &mut frames[0]).unwrap_or_else(|e| panic!("{e}"));
             render(&world, &camera, &after, time, &mut frames[1]).unwrap_or_else(|e| panic!("{e}"));
-            let truth = world
-                .target_corners_in_camera(&before)
-                .map(|p| camera.project(&p).unwrap_or(Point2::new(f64::NAN, f64::NAN)));
+            let truth = truth_at(&world, &camera, &before);
             let grays = [gray(&frames[0]), gray(&frames[1])];
             let Ok(last) = aligner.align(&GrayPyramid::new(view(&grays[0]), 4), &truth) else {
                 println!("{kind}_{name}: the first frame does not align; skipped");
@@ -167,9 +169,7 @@ fn main() {
                 .collect();
             times.sort_by(f64::total_cmp);
             let result = aligner.track(&pyramid, &last);
-            let truth_after = world
-                .target_corners_in_camera(&after)
-                .map(|p| camera.project(&p).unwrap_or(Point2::new(f64::NAN, f64::NAN)));
+            let truth_after = truth_at(&world, &camera, &after);
             let raw = RawImage::rgb8(camera.width, camera.height, &frames[1].data);
             let corners = result.as_ref().map_or(last.corners, |a| a.corners);
             let mut test: Vec<f64> = (0..runs)

@@ -153,6 +153,11 @@ impl Default for AlignConfig {
 /// the print changed it 0.02-0.61 px; the ones that had run off, 1.1-17.7.
 pub const SHAPE_JUMP_PX: f64 = 1.0;
 
+/// The print's width in the frame: the mean of its top and bottom sides.
+fn width_across(corners: &Corners) -> f64 {
+    ((corners[1] - corners[0]).norm() + (corners[2] - corners[3]).norm()) / 2.0
+}
+
 /// A successful alignment.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Alignment {
@@ -1067,7 +1072,7 @@ impl PrintAligner {
         let Ok(h) = crate::ibvs::depth::homography_from_points(&self.print_corners(), start) else {
             return f64::NAN;
         };
-        let across = ((start[1] - start[0]).norm() + (start[2] - start[3]).norm()) / 2.0;
+        let across = width_across(start);
         let level = self.schedule(frame, across)[0];
         let scale = level_scale(level);
         let k = self.nearest_level(across / (1usize << level) as f64);
@@ -1143,12 +1148,17 @@ impl PrintAligner {
         again.moved_px = (0..4)
             .map(|i| (again.corners[i] - last.corners[i]).norm())
             .fold(0.0, f64::max);
-        let across = ((last.corners[1] - last.corners[0]).norm() + (last.corners[2] - last.corners[3]).norm()) / 2.0;
-        if again.moved_px > self.config.max_shift_share * across + self.config.max_shift_px {
+        if again.moved_px > self.max_shift(width_across(&last.corners)) {
             return Err(AlignError::Diverged(again.moved_px));
         }
         again.iterations += plain + near.iterations;
         Ok(again)
+    }
+
+    /// How far a corner may move from its start in one alignment of a
+    /// print `across` px wide.
+    fn max_shift(&self, across: f64) -> f64 {
+        self.config.max_shift_share * across + self.config.max_shift_px
     }
 
     /// [`PrintAligner::track`] without the test of the print's shape: the
@@ -1179,11 +1189,11 @@ impl PrintAligner {
         }
         let mut h = crate::ibvs::depth::homography_from_points(&self.print_corners(), start)
             .map_err(|_| AlignError::Degenerate)?;
-        let across = ((start[1] - start[0]).norm() + (start[2] - start[3]).norm()) / 2.0;
+        let across = width_across(start);
         if across < cfg.min_template_width as f64 {
             return Err(AlignError::TooSmall(across));
         }
-        let max_shift = cfg.max_shift_share * across + cfg.max_shift_px;
+        let max_shift = self.max_shift(across);
         let schedule = self.schedule(frame, across);
         let mut iterations = 0;
         let mut final_variant = 0;
