@@ -309,7 +309,7 @@ fn bench_view(i: u64) -> RgbImage {
 fn a_search_spread_over_frames_of_a_still_view_ends_as_it_would_in_one_frame() {
     let mut spread = untracked(CnnConfig::default().frame_steps);
     let mut once = untracked(u32::MAX);
-    let (mut spread_views, mut longest, mut aligned_later) = (0, 0, 0);
+    let (mut spread_views, mut longest, mut aligned_later, mut continued_alignments) = (0, 0, 0, 0);
     for i in SEARCHED_VIEWS {
         let img = bench_view(i);
         let raw = RawImage::rgb8(img.width, img.height, &img.data);
@@ -328,6 +328,15 @@ fn a_search_spread_over_frames_of_a_still_view_ends_as_it_would_in_one_frame() {
             frames += 1;
             assert!(frames <= deep_ibvs::perception::MAX_STILL_FRAMES, "view {i}: no end");
             got = spread.detect_raw(&raw);
+            // A frame that goes on with the search from the same view
+            // runs one step of it, not the first look's alignment again
+            // (which fails as it did: the view is the same).
+            assert!(
+                spread.times.alignments <= 1,
+                "view {i}, frame {frames}: {} alignments",
+                spread.times.alignments
+            );
+            continued_alignments += spread.times.alignments;
         }
         assert!(!spread.searching());
         assert_eq!(got, expected, "view {i}, after {frames} frames");
@@ -344,6 +353,10 @@ fn a_search_spread_over_frames_of_a_still_view_ends_as_it_would_in_one_frame() {
     assert!(
         aligned_later >= 3,
         "{aligned_later} searches aligned the print after their first frame"
+    );
+    assert!(
+        continued_alignments >= 10,
+        "{continued_alignments} alignments on the searches' later frames"
     );
 }
 

@@ -131,7 +131,7 @@ pub fn main(args: &BenchArgs, stdout: &mut dyn Write) -> Result<(), String> {
         ];
         let mut stages: Vec<Vec<f64>> = vec![Vec::new(); names.len()];
         // (total, infer, align, view, outcome) of every timed frame.
-        let mut outcomes: Vec<(f64, f64, f64, usize, String)> = Vec::new();
+        let mut outcomes: Vec<(f64, f64, f64, u32, usize, String)> = Vec::new();
         // Per view: the frames and the time its answer took.
         let mut answers: Vec<(usize, f64)> = Vec::new();
         // Each view is held still while the detector's search goes on (a
@@ -165,7 +165,7 @@ pub fn main(args: &BenchArgs, stdout: &mut dyn Write) -> Result<(), String> {
                     Ok(d) => d.source.to_string(),
                     Err(e) => format!("rejected: {e}"),
                 };
-                outcomes.push((total, s.infer_ms, s.align_ms, i % frames.len(), outcome));
+                outcomes.push((total, s.infer_ms, s.align_ms, s.alignments, i % frames.len(), outcome));
             }
             let v = [
                 s.preprocess.convert_ms,
@@ -223,12 +223,12 @@ pub fn main(args: &BenchArgs, stdout: &mut dyn Write) -> Result<(), String> {
         )
         .map_err(w)?;
         outcomes.sort_by(|a, b| b.0.total_cmp(&a.0));
-        for (total, infer, align, frame, outcome) in outcomes.iter().take(args.slowest) {
+        for (total, infer, align, alignments, frame, outcome) in outcomes.iter().take(args.slowest) {
             let truth = &samples[*frame];
             let seen = truth.visible.iter().filter(|v| **v).count();
             writeln!(
                 stdout,
-                "slowest, {name}: frame {frame} ({}, {seen} of 4 corners in view): total {total:.2}, infer {infer:.2}, align {align:.2} ms: {outcome}",
+                "slowest, {name}: frame {frame} ({}, {seen} of 4 corners in view): total {total:.2}, infer {infer:.2}, align {align:.2} ms ({alignments} alignments): {outcome}",
                 truth.world.as_str()
             )
             .map_err(w)?;
@@ -280,11 +280,22 @@ mod tests {
         assert!(totals.windows(2).all(|w| w[0] >= w[1]), "{totals:?}");
         for line in &slowest {
             assert!(line.contains(" of 4 corners in view): total "), "{line}");
-            let outcome = line.rsplit(" ms: ").next().unwrap();
+            let outcome = line.rsplit(" alignments): ").next().unwrap();
             assert!(
                 outcome.starts_with("aligned") || outcome.starts_with("edges") || outcome.starts_with("rejected"),
                 "{line}"
             );
+            // An aligned print took at least one alignment.
+            let alignments: u32 = line
+                .split(" ms (")
+                .nth(1)
+                .unwrap()
+                .split(' ')
+                .next()
+                .unwrap()
+                .parse()
+                .unwrap();
+            assert!(!outcome.starts_with("aligned") || alignments >= 1, "{line}");
         }
         // Without the option, no such lines.
         let mut out = Vec::new();

@@ -797,6 +797,40 @@ impl Robust {
     }
 }
 
+/// How an alignment starts and what it fits ([`PrintAligner::align_from`]).
+#[derive(Debug, Clone, Copy)]
+struct Fit {
+    /// The blur variant the last frame ended with.
+    tracked_blur: Option<usize>,
+    /// The start's shape kept: only a move, a turn and a scale fitted.
+    similarity: bool,
+    /// From the last frame's print, within a pixel or so (the occluder's
+    /// rim is left out, see `iteration`).
+    tracking: bool,
+    /// A level before the finest that moves the print less than its
+    /// tolerance leaves it where it started: for a print the last frame
+    /// pinned (seen whole, no occluder). Under the occlusion world's box a
+    /// tracked print crept 0.8-1.3 px off the truth with it (`sim --world
+    /// occlusion --gain adaptive`, at 18.8 s): there the coarse level's
+    /// small moves are the ones the finest level does not make alone.
+    coarse_rests: bool,
+}
+
+impl Fit {
+    /// From the network's corners (or any start a few pixels off).
+    const FRESH: Fit = Fit {
+        tracked_blur: None,
+        similarity: false,
+        tracking: false,
+        coarse_rests: false,
+    };
+    /// From the last frame's print.
+    const TRACKED: Fit = Fit {
+        tracking: true,
+        ..Fit::FRESH
+    };
+}
+
 impl PrintAligner {
     /// Prepares an RGB8 print (tightly packed, top-left corner of the
     /// target first).
@@ -1048,7 +1082,7 @@ impl PrintAligner {
     /// Aligns the print to `frame` from `start` (the print's corners in the
     /// frame's pixels, TL, TR, BR, BL).
     pub fn align(&self, frame: &GrayPyramid<'_>, start: &Corners) -> Result<Alignment, AlignError> {
-        self.align_from(frame, start, None, false, false)
+        self.align_from(frame, start, Fit::FRESH)
     }
 
     /// [`PrintAligner::align`] keeping the start's shape: only a move, a
@@ -1058,7 +1092,14 @@ impl PrintAligner {
     /// occlusion world's print ran 1.5-3 px out), while between two frames
     /// 33 ms apart the print's shape changes by a fraction of a pixel.
     pub fn align_keeping_shape(&self, frame: &GrayPyramid<'_>, start: &Corners) -> Result<Alignment, AlignError> {
-        self.align_from(frame, start, None, true, true)
+        self.align_from(
+            frame,
+            start,
+            Fit {
+                similarity: true,
+                ..Fit::TRACKED
+            },
+        )
     }
 
     /// How well the sharp print correlates with the frame where `start`
@@ -1135,8 +1176,23 @@ impl PrintAligner {
         // from there (on `cargo bench --bench track`'s 48 moves: the two
         // prints that had run off, 6.4 and 37 px, ended 1.1 and 0.1 px
         // off the truth, and the one that had collapsed 0.1 px).
-        let near = self.align_from(frame, &last.corners, Some(last.blur_variant), true, true)?;
-        let mut again = self.align_from(frame, &near.corners, Some(near.blur_variant), false, true)?;
+        let near = self.align_from(
+            frame,
+            &last.corners,
+            Fit {
+                tracked_blur: Some(last.blur_variant),
+                similarity: true,
+                ..Fit::TRACKED
+            },
+        )?;
+        let mut again = self.align_from(
+            frame,
+            &near.corners,
+            Fit {
+                tracked_blur: Some(near.blur_variant),
+                ..Fit::TRACKED
+            },
+        )?;
         let jump = shape_change(&again.corners);
         // NaN or infinite (no similarity fits) is a jump too.
         let kept_its_shape = jump <= SHAPE_JUMP_PX;
@@ -1165,24 +1221,34 @@ impl PrintAligner {
     /// free fit from the last frame's print, which `track` judges (public
     /// so that tests and benches can show what the test changes).
     pub fn track_freely(&self, frame: &GrayPyramid<'_>, last: &Alignment) -> Result<Alignment, AlignError> {
-        match self.align_from(frame, &last.corners, Some(last.blur_variant), false, true) {
-            Err(_) if last.blur_variant != 0 => self.align_from(frame, &last.corners, None, false, true),
+        // A print the last frame pinned lets a coarse level rest where it
+        // finds the print in place (see `align_from`).
+        let fit = Fit {
+            tracked_blur: Some(last.blur_variant),
+            coarse_rests: last.shape_pinned(),
+            ..Fit::TRACKED
+        };
+        match self.align_from(frame, &last.corners, fit) {
+            Err(_) if last.blur_variant != 0 => self.align_from(
+                frame,
+                &last.corners,
+                Fit {
+                    tracked_blur: None,
+                    ..fit
+                },
+            ),
             result => result,
         }
     }
 
-    /// The alignment from `start`, coarse to fine; `tracked_blur`: the
-    /// blur variant the last frame ended with; `similarity`: the start's
-    /// shape kept; `tracking`: from the last frame's print, within a pixel
-    /// or so (the occluder's rim is left out, see `iteration`).
-    fn align_from(
-        &self,
-        frame: &GrayPyramid<'_>,
-        start: &Corners,
-        tracked_blur: Option<usize>,
-        similarity: bool,
-        tracking: bool,
-    ) -> Result<Alignment, AlignError> {
+    /// The alignment from `start`, coarse to fine, as `fit` says.
+    fn align_from(&self, frame: &GrayPyramid<'_>, start: &Corners, fit: Fit) -> Result<Alignment, AlignError> {
+        let Fit {
+            tracked_blur,
+            similarity,
+            tracking,
+            coarse_rests,
+        } = fit;
         let cfg = &self.config;
         if !is_convex(start) || signed_area(start).abs() < 16.0 {
             return Err(AlignError::Degenerate);
@@ -1220,6 +1286,7 @@ impl PrintAligner {
                 _ => self.blur_variant(frame, level, k, &(scale * h)),
             };
             let pause_tolerance = PAUSE_TOLERANCE_PX.max(cfg.tolerance_px);
+            let level_start = h;
             for _pass in 0..3 {
                 let template = self.variant(k, variant);
                 let mut pass = LevelPass::default();
@@ -1262,6 +1329,16 @@ impl PrintAligner {
             }
             if finest {
                 final_variant = variant;
+            } else if coarse_rests && self.within_tolerance(&level_start, &h, level) {
+                // A level before the finest need only bring the print
+                // within the finest level's reach; one that moved it less
+                // than its own tolerance found it there already, and its
+                // own optimum (another template, resampled and blurred
+                // differently) lies a tenth of its pixel or so off the
+                // finest level's: kept, it cost a still tracked print at
+                // the paper's goal three more iterations there, every
+                // frame, to take it back.
+                h = level_start;
             }
         }
         let corners = self.corners_of(&h).ok_or(AlignError::Collapsed)?;
@@ -1332,6 +1409,19 @@ impl PrintAligner {
             occluded: occluded_path,
             hidden_share,
         })
+    }
+
+    /// Whether the print moved less from `before` to `after` than a level
+    /// before the finest must bring it (`coarse_tolerance_px`, in the
+    /// pixels of pyramid level `level`).
+    fn within_tolerance(&self, before: &Matrix3<f64>, after: &Matrix3<f64>, level: usize) -> bool {
+        let tolerance = self.config.coarse_tolerance_px.max(self.config.tolerance_px);
+        match (self.corners_of(before), self.corners_of(after)) {
+            (Some(a), Some(b)) => {
+                (0..4).map(|i| (a[i] - b[i]).norm()).fold(0.0, f64::max) / ((1usize << level) as f64) < tolerance
+            }
+            _ => false,
+        }
     }
 
     /// The print at template level `k`: sharp (variant 0) or blurred
@@ -2134,6 +2224,61 @@ mod tests {
             tracked.iterations,
             fresh.iterations
         );
+    }
+
+    #[test]
+    fn a_still_print_on_two_levels_is_left_where_it_was_by_the_coarse_one() {
+        // A print wide enough for two levels, aligned, then tracked on the
+        // same frame again and again (a hover): the coarse level finds it
+        // in place (it moves it less than its tolerance) and leaves it
+        // there, so the finest level starts from the last frame's print;
+        // kept, the coarse level's own optimum (another template) moved it
+        // a tenth of a pixel or more, and the finest level took it back
+        // on every frame.
+        let aligner = aligner();
+        for half_w in [80.0, 110.0] {
+            let truth = quad(320.0, 240.0, half_w, half_w * 0.05);
+            let mut img = wall([150, 140, 120]);
+            warp_onto(&mut img, &print(), &truth, 4, 1.0);
+            let g = gray(&img);
+            let frame = pyramid_of(&g);
+            let schedule = aligner.schedule(&frame, half_w * 2.0);
+            assert_eq!(schedule.len(), 2, "half width {half_w}");
+            let mut last = aligner.align(&frame, &perturbed(&truth, 2.0, 7)).unwrap();
+            last = aligner.track(&frame, &last).unwrap();
+            let coarse = schedule[0];
+            let coarse_move = |a: &Alignment| {
+                let scale = level_scale(coarse);
+                let mut pass = LevelPass::default();
+                let mut h = crate::ibvs::depth::homography_from_points(&aligner.print_corners(), &a.corners).unwrap();
+                let before = h;
+                let k = aligner.nearest_level(half_w * 2.0 / (1usize << coarse) as f64);
+                let template = aligner.variant(k, 0);
+                let mut light = (f64::NAN, f64::NAN);
+                let tolerance = aligner.config.coarse_tolerance_px;
+                aligner
+                    .align_level(
+                        &frame, coarse, template, &scale, &mut h, &a.corners, 100.0, tolerance, &mut light, false,
+                        true, &mut pass,
+                    )
+                    .unwrap();
+                (aligner.within_tolerance(&before, &h, coarse), h != before)
+            };
+            // The coarse level, run alone, does move the print, if less
+            // than its tolerance.
+            assert_eq!(coarse_move(&last), (true, true), "half width {half_w}");
+            for _ in 0..3 {
+                let again = aligner.track(&frame, &last).unwrap();
+                let moved = max_error(&again.corners, &last.corners);
+                assert!(moved < 0.03, "half width {half_w}: moved {moved:.3} px");
+                assert!(
+                    again.iterations <= 3,
+                    "half width {half_w}: {} iterations for a still print",
+                    again.iterations
+                );
+                last = again;
+            }
+        }
     }
 
     #[test]

@@ -186,6 +186,9 @@ pub struct CnnTimes {
     pub decode_ms: f64,
     pub refine_ms: f64,
     pub align_ms: f64,
+    /// Alignments of the print run on the frame (tracked, from the
+    /// network's corners, the search's): what its `align_ms` is made of.
+    pub alignments: u32,
     /// The frame's print was tracked from the last frame's (no inference).
     pub tracked: bool,
 }
@@ -469,6 +472,7 @@ impl CnnDetector {
         let pyramid = GrayPyramid::window(view, origin, PYRAMID_LEVELS).ok_or(CnnError::Preprocess(
             PreprocessError::OpenCv(format!("tracking window at {origin:?} is off the pyramid's grid")),
         ))?;
+        self.times.alignments += 1;
         let mut result = aligner.track(&pyramid, last);
         // When only the occluded score accepts the print (a plain occluder
         // over much of it), the print's shape is kept from the last frame,
@@ -480,6 +484,7 @@ impl CnnDetector {
         // alignment failed, it scaled a print in the background bag 7 %
         // too large, 4.6 px off, and passed.)
         if matches!(&result, Ok(a) if a.occluded) {
+            self.times.alignments += 1;
             if let Ok(mut kept) = aligner.align_keeping_shape(&pyramid, prior) {
                 // Its shape is the last frame's, not measured: the servo
                 // takes only its move, turn and scale.
@@ -522,7 +527,23 @@ impl CnnDetector {
             let search = self.new_search(raw, det, Phase::Windows { next: 0, best: None }, None, Some(e));
             return self.run_search(raw, search.or_continue(pending), FIRST_LOOK_STEPS);
         }
+        // A search going on from this very view (the network's corners
+        // where they were, and the alignment from them failed there): the
+        // alignment from them is not run again. On a still view it fails
+        // exactly as it did (the search ends as it would in one frame),
+        // and it was the half of such a frame's time (`bench-perception
+        // --slowest`); a print that moved into view moves the corners.
+        // The frame's share of the search is that of a first look with
+        // its alignment, so the frame is that much shorter.
+        let pending = match pending {
+            Some(mut search) if self.aligner.is_some() && search.same_view(FirstFailure::NotAligned, &det) => {
+                search.frames += 1;
+                return self.run_search(raw, search, FIRST_LOOK_STEPS);
+            }
+            other => other,
+        };
         let t = Instant::now();
+        self.times.alignments += u32::from(self.aligner.is_some());
         let first = match &self.aligner {
             None => None,
             Some(aligner) => {
@@ -532,19 +553,12 @@ impl CnnDetector {
                     // One corner far off (hidden, washed out, drawn to
                     // clutter) can put the start outside the alignment's
                     // reach: the search starts again from corners rebuilt
-                    // from the other three (ranked only for a new search:
-                    // one going on has its own).
-                    Err(e) => {
-                        let continued = pending
-                            .as_ref()
-                            .is_some_and(|p| p.same_view(FirstFailure::NotAligned, &det));
-                        let starts = if continued {
-                            Vec::new()
-                        } else {
-                            rebuilt_starts(aligner, &pyramid, &det.corners, self.config.completion.as_ref())
-                        };
-                        Err((e, starts))
-                    }
+                    // from the other three (a search going on from this
+                    // view has its own and did not get here).
+                    Err(e) => Err((
+                        e,
+                        rebuilt_starts(aligner, &pyramid, &det.corners, self.config.completion.as_ref()),
+                    )),
                 })
             }
         };
@@ -705,6 +719,7 @@ impl CnnDetector {
                 let start = starts[*next];
                 *next += 1;
                 let mut found = false;
+                self.times.alignments += u32::from(self.aligner.is_some());
                 if let Some(aligner) = &self.aligner {
                     let pyramid = GrayPyramid::new(self.gray_view()?, PYRAMID_LEVELS);
                     if let Ok(a) = aligner.align(&pyramid, &start) {
@@ -768,6 +783,7 @@ impl CnnDetector {
             let t = Instant::now();
             let view = self.gray_view()?;
             let result = aligner.align(&GrayPyramid::new(view, PYRAMID_LEVELS), &det.corners);
+            self.times.alignments += 1;
             self.times.align_ms += t.elapsed().as_secs_f64() * 1000.0;
             if let Ok(a) = result {
                 if check(&aligned_detection(&a), raw.width, raw.height, &self.config.sanity).is_ok() {
@@ -817,6 +833,7 @@ impl CnnDetector {
         let t = Instant::now();
         let pyramid = GrayPyramid::new(self.gray_view()?, PYRAMID_LEVELS);
         let again = aligner.align(&pyramid, &a.corners).ok();
+        self.times.alignments += 1;
         self.times.align_ms += t.elapsed().as_secs_f64() * 1000.0;
         Ok(again)
     }
@@ -865,10 +882,12 @@ impl CnnDetector {
         };
         let det = self.infer(&RawImage::rgb8(cw as u32, ch as u32, &crop))?;
         let mut found = None;
+        let mut aligned = 0;
         if check(&det, cw as u32, ch as u32, &self.config.sanity).is_ok() {
             let start = det.corners.map(|p| p + nalgebra::Vector2::new(x0 as f64, y0 as f64));
             if let Some(aligner) = &self.aligner {
                 let pyramid = GrayPyramid::new(self.gray_view()?, PYRAMID_LEVELS);
+                aligned = 1;
                 if let Ok(a) = aligner.align(&pyramid, &start) {
                     if check(&aligned_detection(&a), raw.width, raw.height, &self.config.sanity).is_ok() {
                         found = Some(a);
@@ -880,6 +899,7 @@ impl CnnDetector {
         // window's inference and alignment count as alignment time.
         self.times = CnnTimes {
             align_ms: first.align_ms + t.elapsed().as_secs_f64() * 1000.0,
+            alignments: first.alignments + aligned,
             ..first
         };
         Ok(found)
