@@ -7,6 +7,9 @@
 //! aligned corners put it (`PrintTemplate::displaced_cells`, which the
 //! aligner and the servo each run on every aligned frame).
 //!
+//! A second table tracks the print through 12 moves of a frame, a third
+//! the same frame again and again (a hover).
+//!
 //! `cargo bench --bench track`
 
 use std::f64::consts::FRAC_PI_2;
@@ -218,6 +221,50 @@ fn main() {
             println!(
                 "{:<16} {median:>6.3}  {iterations:.1} iterations, {worst:.2} px off the truth, {failed} failed",
                 format!("{kind}_{name}")
+            );
+        }
+    }
+    println!("a still view (a hover: the same frame tracked again and again), median of {runs} frames, ms; iterations a frame:");
+    for kind in [WorldKind::Ideal, WorldKind::Occlusion] {
+        let world = World::new(kind);
+        for (name, at) in [
+            ("start", Vector3::new(-1.0, -2.5, 1.5)),
+            ("goal", Vector3::new(0.0, -0.8, 1.0)),
+        ] {
+            let pose = camera_pose(at, FRAC_PI_2);
+            let mut frame = RgbImage::new(camera.width, camera.height);
+            render(&world, &camera, &pose, 2.0, &mut frame).unwrap_or_else(|e| panic!("{e}"));
+            let g = gray(&frame);
+            let pyramid = GrayPyramid::new(view(&g), 4);
+            let Ok(mut last) = aligner.align(&pyramid, &truth_at(&world, &camera, &pose)) else {
+                println!("{kind}_{name}: the frame does not align; skipped");
+                continue;
+            };
+            let (mut times, mut iterations) = (Vec::new(), Vec::new());
+            for _ in 0..runs {
+                let t = Instant::now();
+                let tracked = aligner.track(black_box(&pyramid), &last);
+                times.push(t.elapsed().as_secs_f64() * 1e3);
+                match tracked {
+                    Ok(a) => {
+                        iterations.push(a.iterations);
+                        last = a;
+                    }
+                    Err(e) => {
+                        println!("{kind}_{name}: tracking fails: {e}");
+                        break;
+                    }
+                }
+            }
+            times.sort_by(f64::total_cmp);
+            iterations.sort_unstable();
+            println!(
+                "{:<16} {:>6.3}  {} iterations (median; {}-{})",
+                format!("{kind}_{name}"),
+                times[times.len() / 2],
+                iterations.get(iterations.len() / 2).copied().unwrap_or(0),
+                iterations.first().copied().unwrap_or(0),
+                iterations.last().copied().unwrap_or(0)
             );
         }
     }

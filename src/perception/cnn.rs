@@ -83,13 +83,17 @@ pub struct CnnConfig {
     /// align (the rebuilt starts, the second look's windows, the edges)
     /// one frame may run; the rest continues on the next frames, which
     /// answer [`DetectError::Searching`] meanwhile (the drone hovers, so
-    /// they show the same view). In steps: every frame's first look
-    /// (network and alignment) counts [`FIRST_LOOK_STEPS`], a rebuilt
-    /// start 1, a window (network and alignment) 2, the edges 2; the
-    /// search's steps run while they fit, and at least one always runs
-    /// (so the default, 3, is one step a frame). Done in one frame, a
-    /// failing search took 15-60 ms (`bench-perception --slowest`);
-    /// `u32::MAX` runs it in one frame again.
+    /// they show the same view). In steps: a run of the network counts 1
+    /// and an alignment 1, so every frame's first look (the network, and
+    /// the alignment from its corners unless the search already failed
+    /// it on this view) counts 1 or [`FIRST_LOOK_STEPS`], a rebuilt start
+    /// 1, a window (network and alignment) 2, the edges 2. The search's
+    /// steps run while they fit; on the frames after its first at least
+    /// one always runs, so that it ends. The default, 2, is the first look
+    /// alone on the search's first frame and one step on each frame after
+    /// it. Done in one frame, a failing search took 15-60 ms
+    /// (`bench-perception --slowest`); `u32::MAX` runs it in one frame
+    /// again.
     pub frame_steps: u32,
     /// Align the print from the last frame's aligned corners first, and
     /// run the network only when that fails (needs `align`): between two
@@ -525,7 +529,7 @@ impl CnnDetector {
                 return Err(e);
             }
             let search = self.new_search(raw, det, Phase::Windows { next: 0, best: None }, None, Some(e));
-            return self.run_search(raw, search.or_continue(pending), FIRST_LOOK_STEPS);
+            return self.run_search(raw, search.or_continue(pending), 1);
         }
         // A search going on from this very view (the network's corners
         // where they were, and the alignment from them failed there): the
@@ -533,12 +537,11 @@ impl CnnDetector {
         // exactly as it did (the search ends as it would in one frame),
         // and it was the half of such a frame's time (`bench-perception
         // --slowest`); a print that moved into view moves the corners.
-        // The frame's share of the search is that of a first look with
-        // its alignment, so the frame is that much shorter.
+        // The frame counts the network alone of its share.
         let pending = match pending {
             Some(mut search) if self.aligner.is_some() && search.same_view(FirstFailure::NotAligned, &det) => {
                 search.frames += 1;
-                return self.run_search(raw, search, FIRST_LOOK_STEPS);
+                return self.run_search(raw, search, 1);
             }
             other => other,
         };
@@ -618,9 +621,9 @@ impl CnnDetector {
     }
 
     /// Runs the search's steps while this frame's share lasts (`spent`:
-    /// the steps the frame already used; at least one step runs), then
-    /// its answer, or [`DetectError::Searching`] with the search kept for
-    /// the next frame.
+    /// the steps the frame already used; on a frame after the search's
+    /// first at least one step runs), then its answer, or
+    /// [`DetectError::Searching`] with the search kept for the next frame.
     fn run_search(&mut self, raw: &RawImage<'_>, mut search: Search, mut spent: u32) -> Result<Detection, DetectError> {
         search.stamp = self.stamp;
         let mut rgb_ready = false;
@@ -630,7 +633,8 @@ impl CnnDetector {
                 return answer;
             }
             let cost = search.phase.steps();
-            if ran > 0 && spent.saturating_add(cost) > self.config.frame_steps {
+            let must_step = ran == 0 && search.frames > 1;
+            if !must_step && spent.saturating_add(cost) > self.config.frame_steps {
                 break;
             }
             if matches!(search.phase, Phase::Windows { .. }) && !rgb_ready {
@@ -1042,15 +1046,18 @@ impl Phase {
 }
 
 /// What the first look (the network and the alignment from its corners)
-/// counts of a frame's [`CnnConfig::frame_steps`].
+/// counts of a frame's [`CnnConfig::frame_steps`]; the network alone
+/// counts 1.
 pub const FIRST_LOOK_STEPS: u32 = 2;
 
-/// The default [`CnnConfig::frame_steps`]: every frame's first look and
-/// one step of the search (a rebuilt start, a window or the edges; 1 and
-/// 2 do the same, a step always runs; 4 allows a second rebuilt start).
-/// Measured with `bench-perception`: per frame p99 14 ms, the whole
-/// search in up to 8 frames.
-pub const DEFAULT_FRAME_STEPS: u32 = 3;
+/// The default [`CnnConfig::frame_steps`]: the search's first frame is its
+/// first look alone (whose failed alignment already took that frame's
+/// time: a rebuilt start after it made the slowest frames of
+/// `bench-perception`, 12-19 ms), every later frame the network and one
+/// step (a rebuilt start, a window or the edges). 3 runs a rebuilt start
+/// or a window on the first frame too, and two rebuilt starts on a later
+/// one.
+pub const DEFAULT_FRAME_STEPS: u32 = 2;
 
 /// The windows of the second look.
 const SEARCH_WINDOWS: usize = 4;

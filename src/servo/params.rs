@@ -174,9 +174,10 @@ pub struct ServoParams {
     /// network again on four windows of the frame.
     pub second_look: bool,
     /// How much of the search for a print the first look did not align
-    /// one frame may run (`CnnConfig::frame_steps`: the first look counts
-    /// 2, a rebuilt start 1, a window or the edges 2); the rest goes on on
-    /// the next frames, which hover. At least 1.
+    /// one frame may run (`CnnConfig::frame_steps`: the network counts 1,
+    /// an alignment 1, a rebuilt start 1, a window or the edges 2; a frame
+    /// after the search's first runs at least one step); the rest goes on
+    /// on the next frames, which hover. At least 1.
     pub search_frame_steps: i64,
     /// Align the print from the last flown frame's corners first and run
     /// the network only when that fails.
