@@ -88,6 +88,15 @@ pub struct AlignConfig {
     pub max_pixels: usize,
     /// Iterations per level.
     pub max_iterations: usize,
+    /// Iterations per level of an alignment the search runs after the
+    /// first look failed ([`PrintAligner::align_in_search`]: a rebuilt
+    /// start, a window's corners, the edges' corners). Such starts that
+    /// had not converged by then were the slowest frames of
+    /// `bench-perception` (one alignment of 8-14 ms), and the independent
+    /// scenes and the held-out renders barely tell the difference (README,
+    /// *Perception latency*, session 20).
+    #[serde(default = "default_search_max_iterations")]
+    pub search_max_iterations: usize,
     /// The finest level has converged when no corner moves more than
     /// this, in its pixels.
     pub tolerance_px: f64,
@@ -124,7 +133,7 @@ pub struct AlignConfig {
 impl Default for AlignConfig {
     /// Templates 24-192 px wide, the 3000 strongest-gradient pixels, 30
     /// iterations per level to 0.02 px (a level before the finest to 0.15
-    /// px), corners within 50 % of the print's
+    /// px; 18 for the search's starts), corners within 50 % of the print's
     /// width + 6 px of the start, grey levels 0-2 and 253-255 clipped, and a
     /// final median cell ZNCC >= 0.5 (scored with the print about 64 px across) over >= 60 % of it (values measured on the
     /// independent scenes: README, *Perception outside the renderer*).
@@ -134,6 +143,7 @@ impl Default for AlignConfig {
             min_template_width: 24,
             max_pixels: 3000,
             max_iterations: 30,
+            search_max_iterations: default_search_max_iterations(),
             tolerance_px: 0.02,
             coarse_tolerance_px: 0.15,
             max_shift_share: 0.5,
@@ -145,6 +155,11 @@ impl Default for AlignConfig {
             match_blur: true,
         }
     }
+}
+
+/// The default [`AlignConfig::search_max_iterations`].
+fn default_search_max_iterations() -> usize {
+    18
 }
 
 /// The most a tracked print's shape may change between two frames, px
@@ -660,6 +675,9 @@ struct LevelPass {
     around: AroundCache,
     /// Converged to the configured tolerance, or stopped by a worse step.
     ended: bool,
+    /// The pass runs at most this many iterations (and at most the
+    /// configured count).
+    until: usize,
 }
 
 impl Default for LevelPass {
@@ -670,6 +688,7 @@ impl Default for LevelPass {
             best: None,
             around: AroundCache::default(),
             ended: false,
+            until: usize::MAX,
         }
     }
 }
@@ -814,6 +833,8 @@ struct Fit {
     /// occlusion --gain adaptive`, at 18.8 s): there the coarse level's
     /// small moves are the ones the finest level does not make alone.
     coarse_rests: bool,
+    /// One of the search's starts: at most `search_max_iterations` a level.
+    searching: bool,
 }
 
 impl Fit {
@@ -823,6 +844,7 @@ impl Fit {
         similarity: false,
         tracking: false,
         coarse_rests: false,
+        searching: false,
     };
     /// From the last frame's print.
     const TRACKED: Fit = Fit {
@@ -846,6 +868,7 @@ impl PrintAligner {
             || config.max_template_width < config.min_template_width
             || config.max_pixels < 64
             || config.max_iterations == 0
+            || config.search_max_iterations == 0
             || config.tolerance_px.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater)
             || config.coarse_tolerance_px.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater)
             || !(0.0..=1.0).contains(&config.min_zncc)
@@ -1085,6 +1108,20 @@ impl PrintAligner {
         self.align_from(frame, start, Fit::FRESH)
     }
 
+    /// [`PrintAligner::align`] for a start of the search that runs after
+    /// the first look failed: at most
+    /// [`AlignConfig::search_max_iterations`] a level.
+    pub fn align_in_search(&self, frame: &GrayPyramid<'_>, start: &Corners) -> Result<Alignment, AlignError> {
+        self.align_from(
+            frame,
+            start,
+            Fit {
+                searching: true,
+                ..Fit::FRESH
+            },
+        )
+    }
+
     /// [`PrintAligner::align`] keeping the start's shape: only a move, a
     /// turn and a scale of the print (in its own coordinates) are fitted.
     /// For tracking under an occluder: with half of the print hidden the
@@ -1248,6 +1285,7 @@ impl PrintAligner {
             similarity,
             tracking,
             coarse_rests,
+            searching,
         } = fit;
         let cfg = &self.config;
         if !is_convex(start) || signed_area(start).abs() < 16.0 {
@@ -1289,7 +1327,14 @@ impl PrintAligner {
             let level_start = h;
             for _pass in 0..3 {
                 let template = self.variant(k, variant);
-                let mut pass = LevelPass::default();
+                let mut pass = LevelPass {
+                    until: if searching {
+                        cfg.search_max_iterations
+                    } else {
+                        usize::MAX
+                    },
+                    ..LevelPass::default()
+                };
                 let run = |h: &mut Matrix3<f64>, light: &mut (f64, f64), pass: &mut LevelPass, tolerance: f64| {
                     self.align_level(
                         frame, level, template, &scale, h, start, max_shift, tolerance, light, similarity, tracking,
@@ -1507,11 +1552,12 @@ impl PrintAligner {
             best,
             around,
             ended,
+            until,
         } = pass;
         if *ended {
             return Ok(0);
         }
-        for k in *first..cfg.max_iterations {
+        for k in *first..cfg.max_iterations.min(*until) {
             iterations += 1;
             *first = k + 1;
             // Huber while the scale of the residuals is still that of the
@@ -2781,12 +2827,52 @@ mod tests {
     }
 
     #[test]
+    fn the_searchs_starts_run_at_most_their_own_iterations_a_level() {
+        // A start 6 px off a print 90 px wide (one level): the full
+        // alignment takes more iterations than a search's start may, which
+        // then stops where it stands (and is judged there).
+        let truth = quad(320.0, 240.0, 45.0, 2.0);
+        let mut img = wall([150, 140, 120]);
+        warp_onto(&mut img, &print(), &truth, 4, 1.0);
+        let g = gray(&img);
+        let frame = pyramid_of(&g);
+        let start = perturbed(&truth, 6.0, 5);
+        let full = aligner().align(&frame, &start).unwrap();
+        let cap = 3;
+        let capped = aligner_with(AlignConfig {
+            search_max_iterations: cap,
+            ..AlignConfig::default()
+        })
+        .unwrap();
+        assert_eq!(capped.align(&frame, &start).unwrap().iterations, full.iterations);
+        let levels = capped.schedule(&frame, 90.0).len();
+        assert!(full.iterations > cap * levels, "{} iterations", full.iterations);
+        let searched = capped.align_in_search(&frame, &start);
+        // At most `cap` a pass: three blur passes a level at most.
+        let iterations = match &searched {
+            Ok(a) => a.iterations,
+            Err(e) => panic!("{e}"),
+        };
+        assert!(iterations <= cap * 3 * levels, "{iterations} iterations");
+        assert!(iterations < full.iterations, "{iterations} against {}", full.iterations);
+        // With the default cap the search's start ends as the full one on
+        // a start this near.
+        let default = aligner().align_in_search(&frame, &start).unwrap();
+        assert!(max_error(&default.corners, &full.corners) < 0.05);
+    }
+
+    #[test]
     fn rejects_a_degenerate_start_and_bad_settings() {
         let img = wall([100, 100, 100]);
         let line = [(10.0, 10.0), (100.0, 10.0), (200.0, 10.0), (300.0, 10.0)].map(|(x, y)| Point2::new(x, y));
         assert_eq!(align_on(&img, &line), Err(AlignError::Degenerate));
         assert!(aligner_with(AlignConfig {
             max_iterations: 0,
+            ..AlignConfig::default()
+        })
+        .is_err());
+        assert!(aligner_with(AlignConfig {
+            search_max_iterations: 0,
             ..AlignConfig::default()
         })
         .is_err());

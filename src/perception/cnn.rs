@@ -726,7 +726,7 @@ impl CnnDetector {
                 self.times.alignments += u32::from(self.aligner.is_some());
                 if let Some(aligner) = &self.aligner {
                     let pyramid = GrayPyramid::new(self.gray_view()?, PYRAMID_LEVELS);
-                    if let Ok(a) = aligner.align(&pyramid, &start) {
+                    if let Ok(a) = aligner.align_in_search(&pyramid, &start) {
                         if best.map_or(true, |b| a.score > b.score) {
                             *best = Some(a);
                             found = true;
@@ -786,7 +786,7 @@ impl CnnDetector {
         if let (Some(aligner), Some(_)) = (&self.aligner, align_error) {
             let t = Instant::now();
             let view = self.gray_view()?;
-            let result = aligner.align(&GrayPyramid::new(view, PYRAMID_LEVELS), &det.corners);
+            let result = aligner.align_in_search(&GrayPyramid::new(view, PYRAMID_LEVELS), &det.corners);
             self.times.alignments += 1;
             self.times.align_ms += t.elapsed().as_secs_f64() * 1000.0;
             if let Ok(a) = result {
@@ -892,7 +892,7 @@ impl CnnDetector {
             if let Some(aligner) = &self.aligner {
                 let pyramid = GrayPyramid::new(self.gray_view()?, PYRAMID_LEVELS);
                 aligned = 1;
-                if let Ok(a) = aligner.align(&pyramid, &start) {
+                if let Ok(a) = aligner.align_in_search(&pyramid, &start) {
                     if check(&aligned_detection(&a), raw.width, raw.height, &self.config.sanity).is_ok() {
                         found = Some(a);
                     }
