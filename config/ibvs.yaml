@@ -26,10 +26,11 @@ align_target: true
 second_look: true
 # The share of a frame the search for a print the first look did not align
 # may take (the network counts 1 and an alignment 1: the first look 2, a
-# rebuilt start 1, a window of the second look or the edges 2; at least 1;
-# every frame after the search's first runs one step at least); the rest
-# goes on on the next frames, which hover with status "still searching".
-# 2: the first look alone on the search's first frame, one step a frame after.
+# rebuilt start 1, a window of the second look 2, the edges 1, or 0 without
+# an alignment; every frame after a searching one runs one step at least);
+# the rest goes on on the next frames, which hover with status "still
+# searching". The value is at least 1. 2: the first look alone on the
+# search's first frame, one step a frame after.
 search_frame_steps: 2
 track_print: true
 verify_target: true

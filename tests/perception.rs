@@ -361,6 +361,59 @@ fn a_search_spread_over_frames_of_a_still_view_ends_as_it_would_in_one_frame() {
 }
 
 #[test]
+fn a_search_on_a_view_that_keeps_changing_still_runs_a_step_every_frame() {
+    // The drone drifts 8 px a frame while the first look fails: every
+    // frame's network's corners are elsewhere, so every frame starts a new
+    // search; each one after a searching frame still runs a step of it
+    // (an alignment more than the first look's), where a search's very
+    // first frame runs the first look alone.
+    let mut d = untracked(CnnConfig::default().frame_steps);
+    let mut checked = 0;
+    for i in SEARCHED_VIEWS {
+        let img = bench_view(i);
+        let shifted = |dx: u32| {
+            let mut moved = img.clone();
+            for y in 0..img.height {
+                for x in 0..img.width {
+                    moved.put(x, y, img.get(x.saturating_sub(dx), y).unwrap());
+                }
+            }
+            moved
+        };
+        d.start_over();
+        let first = d.detect_raw(&RawImage::rgb8(img.width, img.height, &img.data));
+        let fresh_search = |r: &Result<_, DetectError>| matches!(r, Err(DetectError::Searching(reason)) if reason.contains("on frame 2 of the search"));
+        if !fresh_search(&first) {
+            continue;
+        }
+        let first_alignments = d.times.alignments;
+        assert!(
+            first_alignments <= 1,
+            "view {i}: the first frame ran {first_alignments} alignments"
+        );
+        for (k, dx) in [8u32, 16, 24].into_iter().enumerate() {
+            let moved = shifted(dx);
+            let r = d.detect_raw(&RawImage::rgb8(moved.width, moved.height, &moved.data));
+            if !d.searching() {
+                break;
+            }
+            // A new search (the view moved) whose first look aligned
+            // from the network's corners and failed: one step after it.
+            if fresh_search(&r) && d.times.alignments >= 1 {
+                assert!(
+                    d.times.alignments >= 2,
+                    "view {i}, frame {}: {} alignments, no step of the new search ran",
+                    k + 2,
+                    d.times.alignments
+                );
+                checked += 1;
+            }
+        }
+    }
+    assert!(checked >= 2, "{checked} frames of a changing view checked");
+}
+
+#[test]
 fn an_unfinished_search_is_dropped_for_a_late_frame_another_size_or_a_new_view() {
     let mut d = untracked(CnnConfig::default().frame_steps);
     let img = bench_view(60);

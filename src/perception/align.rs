@@ -88,8 +88,8 @@ pub struct AlignConfig {
     pub max_pixels: usize,
     /// Iterations per level.
     pub max_iterations: usize,
-    /// Iterations per level of an alignment the search runs after the
-    /// first look failed ([`PrintAligner::align_in_search`]: a rebuilt
+    /// Iterations per pass (up to three a level, one per blur variant) of
+    /// an alignment the search runs after the first look failed ([`PrintAligner::align_in_search`]: a rebuilt
     /// start, a window's corners, the edges' corners). Such starts that
     /// had not converged by then were the slowest frames of
     /// `bench-perception` (one alignment of 8-14 ms), and the independent
@@ -833,7 +833,7 @@ struct Fit {
     /// occlusion --gain adaptive`, at 18.8 s): there the coarse level's
     /// small moves are the ones the finest level does not make alone.
     coarse_rests: bool,
-    /// One of the search's starts: at most `search_max_iterations` a level.
+    /// One of the search's starts: at most `search_max_iterations` a pass.
     searching: bool,
 }
 
@@ -1110,7 +1110,7 @@ impl PrintAligner {
 
     /// [`PrintAligner::align`] for a start of the search that runs after
     /// the first look failed: at most
-    /// [`AlignConfig::search_max_iterations`] a level.
+    /// [`AlignConfig::search_max_iterations`] a pass.
     pub fn align_in_search(&self, frame: &GrayPyramid<'_>, start: &Corners) -> Result<Alignment, AlignError> {
         self.align_from(
             frame,

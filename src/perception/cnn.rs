@@ -87,11 +87,14 @@ pub struct CnnConfig {
     /// and an alignment 1, so every frame's first look (the network, and
     /// the alignment from its corners unless the search already failed
     /// it on this view) counts 1 or [`FIRST_LOOK_STEPS`], a rebuilt start
-    /// 1, a window (network and alignment) 2, the edges 2. The search's
-    /// steps run while they fit; on the frames after its first at least
-    /// one always runs, so that it ends. The default, 2, is the first look
-    /// alone on the search's first frame and one step on each frame after
-    /// it. Done in one frame, a failing search took 15-60 ms
+    /// 1, a window (network and alignment) 2, the edges 1 with an
+    /// alignment from their corners and 0 without. The search's steps run
+    /// while they fit; on a frame after a searching one at least one
+    /// always runs, so that a search ends and one on a view that keeps
+    /// changing still tries its starts. The default, 2, is the first look
+    /// alone on the search's first frame (and the edges, when they need
+    /// no alignment) and one step on each frame after it; 1 does the
+    /// same. At least 1. Done in one frame, a failing search took 15-60 ms
     /// (`bench-perception --slowest`); `u32::MAX` runs it in one frame
     /// again.
     pub frame_steps: u32,
@@ -190,8 +193,10 @@ pub struct CnnTimes {
     pub decode_ms: f64,
     pub refine_ms: f64,
     pub align_ms: f64,
-    /// Alignments of the print run on the frame (tracked, from the
-    /// network's corners, the search's): what its `align_ms` is made of.
+    /// Calls of the aligner on the frame (tracked, from the network's
+    /// corners, the search's): what its `align_ms` is made of. One call
+    /// may fit the print several times (a tracked print's retry, the blur
+    /// passes).
     pub alignments: u32,
     /// The frame's print was tracked from the last frame's (no inference).
     pub tracked: bool,
@@ -514,10 +519,18 @@ impl CnnDetector {
     /// frame's first look fails as that frame's did, from the same
     /// corners ([`Search::same_view`]): the view has not changed (on a
     /// still view the look is the same, so the search ends as it would in
-    /// one frame), else a new search starts from this frame.
+    /// one frame), else a new search starts from this frame. When the
+    /// network's corners are where the search's first look failed to
+    /// align from, that alignment is not run again: on a drifting view
+    /// (within [`SAME_VIEW_PX`]) the print is then found by the search's
+    /// own steps, measured on the frame it answers.
     fn detect_untracked(&mut self, raw: &RawImage<'_>, pending: Option<Search>) -> Result<Detection, DetectError> {
         // A failed tracking attempt's time stays in `align_ms`.
         let det = self.infer(raw)?;
+        // The last frame searched too: this frame runs a step at least,
+        // of that search or of a new one (a view that keeps changing
+        // starts a new search every frame).
+        let searched_last_frame = pending.is_some();
         if self.aligner.is_some() || self.config.refine.is_some() {
             self.update_gray()?;
         }
@@ -529,7 +542,7 @@ impl CnnDetector {
                 return Err(e);
             }
             let search = self.new_search(raw, det, Phase::Windows { next: 0, best: None }, None, Some(e));
-            return self.run_search(raw, search.or_continue(pending), 1);
+            return self.run_search(raw, search.or_continue(pending), 1, searched_last_frame);
         }
         // A search going on from this very view (the network's corners
         // where they were, and the alignment from them failed there): the
@@ -539,9 +552,9 @@ impl CnnDetector {
         // --slowest`); a print that moved into view moves the corners.
         // The frame counts the network alone of its share.
         let pending = match pending {
-            Some(mut search) if self.aligner.is_some() && search.same_view(FirstFailure::NotAligned, &det) => {
+            Some(mut search) if search.same_view(FirstFailure::NotAligned, &det) => {
                 search.frames += 1;
-                return self.run_search(raw, search, 1);
+                return self.run_search(raw, search, 1, true);
             }
             other => other,
         };
@@ -587,7 +600,7 @@ impl CnnDetector {
             ),
         };
         let search = self.new_search(raw, det, phase, align_error, None);
-        self.run_search(raw, search.or_continue(pending), FIRST_LOOK_STEPS)
+        self.run_search(raw, search.or_continue(pending), FIRST_LOOK_STEPS, searched_last_frame)
     }
 
     fn new_search(
@@ -621,10 +634,17 @@ impl CnnDetector {
     }
 
     /// Runs the search's steps while this frame's share lasts (`spent`:
-    /// the steps the frame already used; on a frame after the search's
-    /// first at least one step runs), then its answer, or
+    /// the steps the frame already used; at least one step runs on a
+    /// frame after the search's first and on any frame after a searching
+    /// one, `after_searching`), then its answer, or
     /// [`DetectError::Searching`] with the search kept for the next frame.
-    fn run_search(&mut self, raw: &RawImage<'_>, mut search: Search, mut spent: u32) -> Result<Detection, DetectError> {
+    fn run_search(
+        &mut self,
+        raw: &RawImage<'_>,
+        mut search: Search,
+        mut spent: u32,
+        after_searching: bool,
+    ) -> Result<Detection, DetectError> {
         search.stamp = self.stamp;
         let mut rgb_ready = false;
         let mut ran = 0;
@@ -632,8 +652,8 @@ impl CnnDetector {
             if let Some(answer) = self.settle(raw, &mut search) {
                 return answer;
             }
-            let cost = search.phase.steps();
-            let must_step = ran == 0 && search.frames > 1;
+            let cost = search.step_cost();
+            let must_step = ran == 0 && (search.frames > 1 || after_searching);
             if !must_step && spent.saturating_add(cost) > self.config.frame_steps {
                 break;
             }
@@ -1013,7 +1033,11 @@ impl Search {
     }
 
     /// The search `pending` one frame on, if this frame's first look saw
-    /// the view it started from; else `self`, a new search.
+    /// the view it started from; else `self`, a new search. (A search
+    /// whose first look did not align from the same corners is continued
+    /// before the alignment, in `detect_untracked`: here it is one whose
+    /// network's corners were implausible or whose aligned print the
+    /// checks refused.)
     fn or_continue(self, pending: Option<Search>) -> Search {
         match pending {
             Some(mut p) if p.same_view(self.first_failure, &self.det) => {
@@ -1025,15 +1049,23 @@ impl Search {
     }
 }
 
-impl Phase {
-    /// The share of a frame its next step takes ([`CnnConfig::frame_steps`]).
-    fn steps(&self) -> u32 {
-        match self {
+impl Search {
+    /// The share of a frame its next step takes ([`CnnConfig::frame_steps`]):
+    /// a rebuilt start 1 (an alignment), a window 2 (the network and an
+    /// alignment), the edges 1 when the print is aligned from the edges'
+    /// corners after (the first look's alignment failed), else 0 (the
+    /// edge refinement alone: a first look whose aligned print the checks
+    /// refused ends on its frame).
+    fn step_cost(&self) -> u32 {
+        match self.phase {
             Phase::Rebuilt { .. } => 1,
-            Phase::Windows { .. } | Phase::Edges => 2,
+            Phase::Windows { .. } => 2,
+            Phase::Edges => u32::from(self.align_error.is_some()),
         }
     }
+}
 
+impl Phase {
     fn describe(&self) -> String {
         match self {
             Phase::Rebuilt { starts, next, .. } => {
@@ -1054,9 +1086,10 @@ pub const FIRST_LOOK_STEPS: u32 = 2;
 /// first look alone (whose failed alignment already took that frame's
 /// time: a rebuilt start after it made the slowest frames of
 /// `bench-perception`, 12-19 ms), every later frame the network and one
-/// step (a rebuilt start, a window or the edges). 3 runs a rebuilt start
-/// or a window on the first frame too, and two rebuilt starts on a later
-/// one.
+/// step (a rebuilt start, a window or the edges). 1 does the same; 3 runs
+/// a rebuilt start (or, after an implausible look, a window) on the first
+/// frame too, as before session 20, and up to two rebuilt starts on a
+/// later one.
 pub const DEFAULT_FRAME_STEPS: u32 = 2;
 
 /// The windows of the second look.

@@ -175,9 +175,9 @@ pub struct ServoParams {
     pub second_look: bool,
     /// How much of the search for a print the first look did not align
     /// one frame may run (`CnnConfig::frame_steps`: the network counts 1,
-    /// an alignment 1, a rebuilt start 1, a window or the edges 2; a frame
-    /// after the search's first runs at least one step); the rest goes on
-    /// on the next frames, which hover. At least 1.
+    /// an alignment 1, a rebuilt start 1, a window 2, the edges 1 or 0; a
+    /// frame after a searching one runs at least one step); the rest goes
+    /// on on the next frames, which hover. The value is at least 1.
     pub search_frame_steps: i64,
     /// Align the print from the last flown frame's corners first and run
     /// the network only when that fails.
