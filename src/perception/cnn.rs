@@ -635,8 +635,8 @@ impl CnnDetector {
 
     /// Runs the search's steps while this frame's share lasts (`spent`:
     /// the steps the frame already used; at least one step runs on a
-    /// frame after the search's first and on any frame after a searching
-    /// one, `after_searching`), then its answer, or
+    /// frame after a searching one, `after_searching`: that covers every
+    /// frame of a search after its first), then its answer, or
     /// [`DetectError::Searching`] with the search kept for the next frame.
     fn run_search(
         &mut self,
@@ -653,7 +653,7 @@ impl CnnDetector {
                 return answer;
             }
             let cost = search.step_cost();
-            let must_step = ran == 0 && (search.frames > 1 || after_searching);
+            let must_step = ran == 0 && after_searching;
             if !must_step && spent.saturating_add(cost) > self.config.frame_steps {
                 break;
             }
@@ -1032,6 +1032,20 @@ impl Search {
             })
     }
 
+    /// The share of a frame its next step takes ([`CnnConfig::frame_steps`]):
+    /// a rebuilt start 1 (an alignment), a window 2 (the network and an
+    /// alignment), the edges 1 when the print is aligned from the edges'
+    /// corners after (the first look's alignment failed), else 0 (the
+    /// edge refinement alone: a first look whose aligned print the checks
+    /// refused ends on its frame).
+    fn step_cost(&self) -> u32 {
+        match self.phase {
+            Phase::Rebuilt { .. } => 1,
+            Phase::Windows { .. } => 2,
+            Phase::Edges => u32::from(self.align_error.is_some()),
+        }
+    }
+
     /// The search `pending` one frame on, if this frame's first look saw
     /// the view it started from; else `self`, a new search. (A search
     /// whose first look did not align from the same corners is continued
@@ -1045,22 +1059,6 @@ impl Search {
                 p
             }
             _ => self,
-        }
-    }
-}
-
-impl Search {
-    /// The share of a frame its next step takes ([`CnnConfig::frame_steps`]):
-    /// a rebuilt start 1 (an alignment), a window 2 (the network and an
-    /// alignment), the edges 1 when the print is aligned from the edges'
-    /// corners after (the first look's alignment failed), else 0 (the
-    /// edge refinement alone: a first look whose aligned print the checks
-    /// refused ends on its frame).
-    fn step_cost(&self) -> u32 {
-        match self.phase {
-            Phase::Rebuilt { .. } => 1,
-            Phase::Windows { .. } => 2,
-            Phase::Edges => u32::from(self.align_error.is_some()),
         }
     }
 }
