@@ -454,25 +454,24 @@ impl<'a> GrayPyramid<'a> {
             }
             let mut out = vec![0f32; nw * nh];
             match coarse.last() {
+                // Row by row over slices, so that the sums vectorize (the
+                // same sums in the same order as pixel by pixel).
                 None => {
-                    let d = base.data;
-                    for y in 0..nh {
-                        let (r0, r1) = (2 * y * w, (2 * y + 1) * w);
-                        for x in 0..nw {
-                            let s = d[r0 + 2 * x] as u32
-                                + d[r0 + 2 * x + 1] as u32
-                                + d[r1 + 2 * x] as u32
-                                + d[r1 + 2 * x + 1] as u32;
-                            out[y * nw + x] = s as f32 * 0.25;
+                    for (y, row) in out.chunks_exact_mut(nw).enumerate() {
+                        let top = &base.data[2 * y * w..][..2 * nw];
+                        let bottom = &base.data[(2 * y + 1) * w..][..2 * nw];
+                        for ((o, a), b) in row.iter_mut().zip(top.chunks_exact(2)).zip(bottom.chunks_exact(2)) {
+                            let s = a[0] as u32 + a[1] as u32 + b[0] as u32 + b[1] as u32;
+                            *o = s as f32 * 0.25;
                         }
                     }
                 }
                 Some((_, _, d)) => {
-                    for y in 0..nh {
-                        let (r0, r1) = (2 * y * w, (2 * y + 1) * w);
-                        for x in 0..nw {
-                            out[y * nw + x] =
-                                (d[r0 + 2 * x] + d[r0 + 2 * x + 1] + d[r1 + 2 * x] + d[r1 + 2 * x + 1]) * 0.25;
+                    for (y, row) in out.chunks_exact_mut(nw).enumerate() {
+                        let top = &d[2 * y * w..][..2 * nw];
+                        let bottom = &d[(2 * y + 1) * w..][..2 * nw];
+                        for ((o, a), b) in row.iter_mut().zip(top.chunks_exact(2)).zip(bottom.chunks_exact(2)) {
+                            *o = (a[0] + a[1] + b[0] + b[1]) * 0.25;
                         }
                     }
                 }
@@ -491,6 +490,7 @@ impl<'a> GrayPyramid<'a> {
 impl GrayPyramid<'_> {
     /// Bilinear brightness at a level's pixel position (the frame's
     /// positions); `None` outside the frame or the window.
+    #[inline]
     fn sample(&self, level: usize, x: f64, y: f64) -> Option<f64> {
         let (x, y) = (x - (self.origin.0 >> level) as f64, y - (self.origin.1 >> level) as f64);
         let v = match level {
@@ -516,6 +516,79 @@ impl GrayPyramid<'_> {
             }
         }
     }
+
+    /// The level's brightness `reach` of its pixels left, right, above
+    /// and below where `hl` puts each of `qs` (four per point, in that
+    /// order; NaN where unseen or where the warp does not project), into
+    /// `out`: the level and the warp's entries resolved once for all
+    /// points (sampled one by one through [`GrayPyramid::sample`] they were
+    /// a quarter of a fresh alignment's time, `perf` of `bench-perception`).
+    fn sample_around(&self, level: usize, hl: &Matrix3<f64>, qs: &[[f64; 2]], reach: f64, out: &mut Vec<f64>) {
+        let origin = ((self.origin.0 >> level) as f64, (self.origin.1 >> level) as f64);
+        match level {
+            0 => warped_around(
+                self.base.data,
+                (self.base.width, self.base.height),
+                origin,
+                hl,
+                qs,
+                reach,
+                out,
+            ),
+            l => {
+                let (w, h, data) = &self.coarse[l - 1];
+                warped_around(data, (*w, *h), origin, hl, qs, reach, out)
+            }
+        }
+    }
+}
+
+/// A warp's entries row by row, read once for a batch of points, not
+/// through nalgebra's checked indexing at every point (the same products
+/// in the same order as `project`).
+fn entries(m: &Matrix3<f64>) -> [f64; 9] {
+    [
+        m[(0, 0)],
+        m[(0, 1)],
+        m[(0, 2)],
+        m[(1, 0)],
+        m[(1, 1)],
+        m[(1, 2)],
+        m[(2, 0)],
+        m[(2, 1)],
+        m[(2, 2)],
+    ]
+}
+
+/// The samples of [`GrayPyramid::sample_around`] on one level's image
+/// (see [`warped`] for `origin` and `m`), into `out`.
+fn warped_around<T: Copy + Into<f64>>(
+    data: &[T],
+    (w, h): (usize, usize),
+    origin: (f64, f64),
+    m: &Matrix3<f64>,
+    qs: &[[f64; 2]],
+    reach: f64,
+    out: &mut Vec<f64>,
+) {
+    let [m00, m01, m02, m10, m11, m12, m20, m21, m22] = entries(m);
+    out.clear();
+    out.reserve(4 * qs.len());
+    for q in qs {
+        let z = m20 * q[0] + m21 * q[1] + m22;
+        if z.abs() <= 1e-9 {
+            out.extend([f64::NAN; 4]);
+            continue;
+        }
+        let x = (m00 * q[0] + m01 * q[1] + m02) / z;
+        let y = (m10 * q[0] + m11 * q[1] + m12) / z;
+        // The position's offset first, then the window's origin: the same
+        // sums as `GrayPyramid::sample` at (x + dx, y + dy).
+        out.extend(
+            [(-reach, 0.0), (reach, 0.0), (0.0, -reach), (0.0, reach)]
+                .map(|(dx, dy)| bilinear(data, w, h, (x + dx) - origin.0, (y + dy) - origin.1)),
+        );
+    }
 }
 
 /// Bilinear samples of a `w` x `h` image whose top-left pixel is the
@@ -528,19 +601,7 @@ fn warped<T: Copy + Into<f64>>(
     m: &Matrix3<f64>,
     qs: &[[f64; 2]],
 ) -> Vec<f64> {
-    // The matrix's entries read once, not through nalgebra's checked
-    // indexing at every point (the same products in the same order).
-    let [m00, m01, m02, m10, m11, m12, m20, m21, m22] = [
-        m[(0, 0)],
-        m[(0, 1)],
-        m[(0, 2)],
-        m[(1, 0)],
-        m[(1, 1)],
-        m[(1, 2)],
-        m[(2, 0)],
-        m[(2, 1)],
-        m[(2, 2)],
-    ];
+    let [m00, m01, m02, m10, m11, m12, m20, m21, m22] = entries(m);
     qs.iter()
         .map(|q| {
             let z = m20 * q[0] + m21 * q[1] + m22;
@@ -628,19 +689,7 @@ impl AroundCache {
         if !self.still_fresh(corners) {
             match of {
                 Neighbours::Template => self.values = frame.sample_warped(level, hl, &template.reach_q),
-                Neighbours::Frame => {
-                    let reach = FLAT_REACH as f64;
-                    self.values.clear();
-                    for q in &template.q {
-                        match project(hl, *q) {
-                            Some((x, y)) => self.values.extend(
-                                [(-reach, 0.0), (reach, 0.0), (0.0, -reach), (0.0, reach)]
-                                    .map(|(dx, dy)| frame.sample(level, x + dx, y + dy).unwrap_or(f64::NAN)),
-                            ),
-                            None => self.values.extend([f64::NAN; 4]),
-                        }
-                    }
-                }
+                Neighbours::Frame => frame.sample_around(level, hl, &template.q, FLAT_REACH as f64, &mut self.values),
             }
             self.at = corners;
         }
@@ -1711,15 +1760,29 @@ impl PrintAligner {
             best.1
         };
         let mut light_scale = f64::INFINITY;
+        let mut light_residuals: Vec<f64> = Vec::with_capacity(n);
         for _ in 0..2 {
             if !(gain.is_finite() && gain > 0.0) {
                 break;
             }
-            let scale = scale_under(&values, &template.t, (gain, bias), &mut scratch).max(2.0);
+            // The seen pixels' residuals under this light, once for its
+            // scale and its weights.
+            light_residuals.clear();
+            light_residuals.extend(
+                values
+                    .iter()
+                    .zip(&template.t)
+                    .filter(|(v, _)| v.is_finite())
+                    .map(|(v, t)| (v - bias) / gain - t),
+            );
+            scratch.clear();
+            scratch.extend(light_residuals.iter().map(|r| r.abs().to_bits()));
+            let scale = lower_scale(&mut scratch).max(2.0);
             light_scale = scale;
             let mut sums = LightSums::default();
-            for k in (0..n).filter(|k| values[*k].is_finite()) {
-                let w = Robust::Tukey.weight((values[k] - bias) / gain - template.t[k], scale);
+            let seen = (0..n).filter(|k| values[*k].is_finite());
+            for (k, r) in seen.zip(&light_residuals) {
+                let w = Robust::Tukey.weight(*r, scale);
                 if w > 0.0 {
                     sums.add(w, template.t[k], values[k]);
                 }
@@ -1758,22 +1821,29 @@ impl PrintAligner {
             }
         }
         let light_of = |k: usize| cells[template.cell[k] as usize];
-        let residual = |k: usize| {
-            let (g, b) = light_of(k);
-            (values[k] - b) / g - template.t[k]
-        };
+        // Each pixel's residual under its cell's light, once for the scale,
+        // the weights and the step (NaN where unseen).
+        let residuals: Vec<f64> = (0..n)
+            .map(|k| {
+                let (g, b) = light_of(k);
+                (values[k] - b) / g - template.t[k]
+            })
+            .collect();
         scratch.clear();
         scratch.extend(
             (0..n)
                 .filter(|k| values[*k].is_finite())
-                .map(|k| residual(k).abs().to_bits()),
+                .map(|k| residuals[k].abs().to_bits()),
         );
         let mean_abs = scratch.iter().map(|b| f64::from_bits(*b)).sum::<f64>() / scratch.len().max(1) as f64;
         *sigma = lower_scale(&mut scratch).max(2.0);
         let mut weights: Vec<f64> = (0..n)
             .map(|k| {
-                let (g, b) = light_of(k);
-                weight_of(k, g, b, *sigma)
+                if values[k].is_finite() {
+                    robust.weight(residuals[k], *sigma)
+                } else {
+                    0.0
+                }
             })
             .collect();
         if !around.is_empty() {
@@ -1832,7 +1902,7 @@ impl PrintAligner {
             if w <= 0.0 {
                 continue;
             }
-            let r = residual(k);
+            let r = residuals[k];
             let j = &template.sd[k];
             // Rank-one update of the upper triangle.
             for a in 0..8 {

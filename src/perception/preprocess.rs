@@ -195,6 +195,86 @@ pub struct StageTimes {
     pub normalize_ms: f64,
 }
 
+/// The most rows an [`area_downscale`] block may have: their sums are
+/// kept in 16 bits.
+pub const MAX_AREA_ROWS: usize = (u16::MAX / 255) as usize;
+
+/// OpenCV's `INTER_AREA` resize of a packed RGB8 frame by whole factors
+/// `(fx, fy)` (`fx` at least 2): each output pixel the mean of its
+/// block, rounded as OpenCV's area-fast path rounds it (`(sum + 2) >> 2`
+/// for 2 x 2 blocks, its SIMD path; otherwise `sum * (1 / area)` in
+/// `f32`, rounded half to even), so the network sees the same bytes as
+/// through `imgproc::resize` (the tests compare them). OpenCV runs that
+/// path for such factors in scalar code: at 640x480 to the model's
+/// 160x120 it was 0.43 ms at the median, a tenth of a network frame
+/// (`bench-perception`). `fy` is at most [`MAX_AREA_ROWS`];
+/// `column_sums` is a reusable buffer.
+pub fn area_downscale(
+    src: &[u8],
+    (width, height): (usize, usize),
+    (fx, fy): (usize, usize),
+    dst: &mut [u8],
+    column_sums: &mut Vec<u16>,
+) -> Result<(), PreprocessError> {
+    let (out_w, out_h) = (width / fx.max(1), height / fy.max(1));
+    if fx < 2
+        || !(1..=MAX_AREA_ROWS).contains(&fy)
+        || out_w * fx != width
+        || out_h * fy != height
+        || out_w == 0
+        || out_h == 0
+    {
+        return Err(PreprocessError::OpenCv(format!(
+            "{width}x{height} is not a whole multiple ({fx}, {fy}) of a frame"
+        )));
+    }
+    if src.len() != width * height * 3 || dst.len() != out_w * out_h * 3 {
+        return Err(PreprocessError::OpenCv(format!(
+            "area resize: {} bytes in, {} out, for {width}x{height} by ({fx}, {fy})",
+            src.len(),
+            dst.len()
+        )));
+    }
+    let row = width * 3;
+    let area = (fx * fy) as u32;
+    let inverse = 1.0f32 / area as f32;
+    column_sums.resize(row, 0);
+    for (oy, out_row) in dst.chunks_exact_mut(out_w * 3).enumerate() {
+        let mut lines = src[oy * fy * row..][..fy * row].chunks_exact(row);
+        if let Some(first) = lines.next() {
+            for (s, &v) in column_sums.iter_mut().zip(first) {
+                *s = v as u16;
+            }
+        }
+        for line in lines {
+            for (s, &v) in column_sums.iter_mut().zip(line) {
+                *s += v as u16;
+            }
+        }
+        for (out_px, block) in out_row.chunks_exact_mut(3).zip(column_sums.chunks_exact(3 * fx)) {
+            let mut sum = [0u32; 3];
+            for px in block.chunks_exact(3) {
+                sum[0] += px[0] as u32;
+                sum[1] += px[1] as u32;
+                sum[2] += px[2] as u32;
+            }
+            for (o, s) in out_px.iter_mut().zip(sum) {
+                *o = if area == 4 {
+                    ((s + 2) >> 2) as u8
+                } else {
+                    // Half to even, as cvRound: adding and taking away
+                    // 2^23 leaves a float under 2^23 rounded to an integer
+                    // in the default rounding mode (`round_ties_even` is a
+                    // library call without SSE4.1, five times slower).
+                    const ROUND: f32 = 8_388_608.0;
+                    (((s as f32 * inverse) + ROUND) - ROUND).min(255.0) as u8
+                };
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Reusable buffers, so that steady-state frames allocate nothing.
 #[derive(Default)]
 pub struct Preprocessor {
@@ -204,6 +284,8 @@ pub struct Preprocessor {
     luma: Mat,
     luma_eq: Mat,
     equalized: Mat,
+    /// One output row's sums down its blocks' rows ([`area_downscale`]).
+    column_sums: Vec<u16>,
     /// The last result, channels first.
     pub tensor: Vec<f32>,
     pub times: StageTimes,
@@ -308,14 +390,36 @@ impl Preprocessor {
         self.times.convert_ms = ms(t);
 
         let t = Instant::now();
-        imgproc::resize(
-            &self.rgb,
-            &mut self.small,
-            Size::new(spec.width as i32, spec.height as i32),
-            0.0,
-            0.0,
-            imgproc::INTER_AREA,
-        )?;
+        let (width, height) = (self.rgb.cols() as usize, self.rgb.rows() as usize);
+        let (out_w, out_h) = (spec.width as usize, spec.height as usize);
+        let factor = (width / out_w, height / out_h);
+        let whole = factor.0 >= 2 && factor.0 * out_w == width && factor.1 >= 1 && factor.1 * out_h == height;
+        if whole && factor.1 <= MAX_AREA_ROWS {
+            if self.small.rows() != out_h as i32 || self.small.cols() != out_w as i32 || self.small.typ() != CV_8UC3 {
+                self.small = Mat::new_rows_cols_with_default(
+                    out_h as i32,
+                    out_w as i32,
+                    CV_8UC3,
+                    opencv::core::Scalar::all(0.0),
+                )?;
+            }
+            area_downscale(
+                self.rgb.data_bytes()?,
+                (width, height),
+                factor,
+                self.small.data_bytes_mut()?,
+                &mut self.column_sums,
+            )?;
+        } else {
+            imgproc::resize(
+                &self.rgb,
+                &mut self.small,
+                Size::new(spec.width as i32, spec.height as i32),
+                0.0,
+                0.0,
+                imgproc::INTER_AREA,
+            )?;
+        }
         self.times.resize_ms = ms(t);
 
         let t = Instant::now();
@@ -361,6 +465,75 @@ impl Preprocessor {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn noise(len: usize, seed: u64) -> Vec<u8> {
+        let mut x = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        (0..len)
+            .map(|_| {
+                x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                (x >> 56) as u8
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_area_downscale_gives_opencvs_bytes_at_every_whole_factor() {
+        // Noise (every rounding case) and flat runs of 255 (the top end).
+        for (i, &((w, h), (fx, fy))) in [
+            ((640, 480), (4, 4)),
+            ((640, 480), (2, 2)),
+            ((96, 72), (3, 3)),
+            ((90, 60), (5, 2)),
+            ((64, 48), (2, 1)),
+            ((48, 48), (6, 4)),
+            ((32, 24), (8, 8)),
+        ]
+        .iter()
+        .enumerate()
+        {
+            let mut data = noise(w * h * 3, i as u64);
+            for v in data.iter_mut().take(w * 3 * fy) {
+                *v = 255;
+            }
+            let src = Mat::from_slice(&data)
+                .unwrap()
+                .reshape(3, h as i32)
+                .unwrap()
+                .try_clone()
+                .unwrap();
+            let (ow, oh) = (w / fx, h / fy);
+            let mut expected = Mat::default();
+            imgproc::resize(
+                &src,
+                &mut expected,
+                Size::new(ow as i32, oh as i32),
+                0.0,
+                0.0,
+                imgproc::INTER_AREA,
+            )
+            .unwrap();
+            let mut got = vec![0u8; ow * oh * 3];
+            area_downscale(&data, (w, h), (fx, fy), &mut got, &mut Vec::new()).unwrap();
+            let expected = expected.data_bytes().unwrap();
+            let differing = got.iter().zip(expected).filter(|(a, b)| a != b).count();
+            assert_eq!(
+                differing,
+                0,
+                "{w}x{h} by ({fx}, {fy}): {differing} of {} bytes differ",
+                got.len()
+            );
+        }
+    }
+
+    #[test]
+    fn the_area_downscale_refuses_a_frame_that_is_not_a_whole_multiple() {
+        let data = vec![0u8; 30 * 20 * 3];
+        let mut out = vec![0u8; 7 * 5 * 3];
+        assert!(area_downscale(&data, (30, 20), (4, 4), &mut out, &mut Vec::new()).is_err());
+        assert!(area_downscale(&data, (30, 20), (1, 1), &mut out, &mut Vec::new()).is_err());
+        let mut short = vec![0u8; 10];
+        assert!(area_downscale(&data, (30, 20), (2, 2), &mut short, &mut Vec::new()).is_err());
+    }
 
     fn gradient(width: u32, height: u32, channels: usize) -> Vec<u8> {
         (0..width as usize * height as usize * channels)
