@@ -523,21 +523,27 @@ impl GrayPyramid<'_> {
     /// `out`: the level and the warp's entries resolved once for all
     /// points (sampled one by one through [`GrayPyramid::sample`] they were
     /// a quarter of a fresh alignment's time, `perf` of `bench-perception`).
-    fn sample_around(&self, level: usize, hl: &Matrix3<f64>, qs: &[[f64; 2]], reach: f64, out: &mut Vec<f64>) {
+    ///
+    /// Where left and right already differ by `settled_span` or more,
+    /// above and below are not sampled (NaN): a test of whether the frame
+    /// is flat around the point, whose span those two already settle, is
+    /// the same without them, and on a textured print that saves most of
+    /// their samples.
+    fn sample_around(
+        &self,
+        level: usize,
+        hl: &Matrix3<f64>,
+        qs: &[[f64; 2]],
+        (reach, settled_span): (f64, f64),
+        out: &mut Vec<f64>,
+    ) {
         let origin = ((self.origin.0 >> level) as f64, (self.origin.1 >> level) as f64);
+        let size = (self.base.width, self.base.height);
         match level {
-            0 => warped_around(
-                self.base.data,
-                (self.base.width, self.base.height),
-                origin,
-                hl,
-                qs,
-                reach,
-                out,
-            ),
+            0 => warped_around(self.base.data, size, origin, hl, qs, (reach, settled_span), out),
             l => {
                 let (w, h, data) = &self.coarse[l - 1];
-                warped_around(data, (*w, *h), origin, hl, qs, reach, out)
+                warped_around(data, (*w, *h), origin, hl, qs, (reach, settled_span), out)
             }
         }
     }
@@ -568,7 +574,7 @@ fn warped_around<T: Copy + Into<f64>>(
     origin: (f64, f64),
     m: &Matrix3<f64>,
     qs: &[[f64; 2]],
-    reach: f64,
+    (reach, settled_span): (f64, f64),
     out: &mut Vec<f64>,
 ) {
     let [m00, m01, m02, m10, m11, m12, m20, m21, m22] = entries(m);
@@ -584,10 +590,15 @@ fn warped_around<T: Copy + Into<f64>>(
         let y = (m10 * q[0] + m11 * q[1] + m12) / z;
         // The position's offset first, then the window's origin: the same
         // sums as `GrayPyramid::sample` at (x + dx, y + dy).
-        out.extend(
-            [(-reach, 0.0), (reach, 0.0), (0.0, -reach), (0.0, reach)]
-                .map(|(dx, dy)| bilinear(data, w, h, (x + dx) - origin.0, (y + dy) - origin.1)),
-        );
+        let at = |dx: f64, dy: f64| bilinear(data, w, h, (x + dx) - origin.0, (y + dy) - origin.1);
+        let (left, right) = (at(-reach, 0.0), at(reach, 0.0));
+        out.extend([left, right]);
+        // NaN fails the comparison: above and below are then sampled.
+        if (left - right).abs() >= settled_span {
+            out.extend([f64::NAN; 2]);
+        } else {
+            out.extend([at(0.0, -reach), at(0.0, reach)]);
+        }
     }
 }
 
@@ -689,7 +700,13 @@ impl AroundCache {
         if !self.still_fresh(corners) {
             match of {
                 Neighbours::Template => self.values = frame.sample_warped(level, hl, &template.reach_q),
-                Neighbours::Frame => frame.sample_around(level, hl, &template.q, FLAT_REACH as f64, &mut self.values),
+                Neighbours::Frame => frame.sample_around(
+                    level,
+                    hl,
+                    &template.q,
+                    (FLAT_REACH as f64, FLAT_RANGE),
+                    &mut self.values,
+                ),
             }
             self.at = corners;
         }
@@ -2486,7 +2503,7 @@ mod tests {
             let t = Matrix3::new(1.0, 0.0, d.0, 0.0, 1.0, d.1, 0.0, 0.0, 1.0);
             frame.sample_warped(0, &(t * h_at(dx)), &template.q)
         };
-        let reference = |dx: f64| {
+        let all_four = |dx: f64| {
             let sides: Vec<Vec<f64>> = [(-reach, 0.0), (reach, 0.0), (0.0, -reach), (0.0, reach)]
                 .iter()
                 .map(|d| shifted(dx, *d))
@@ -2496,6 +2513,42 @@ mod tests {
                 .map(|(k, d)| sides[d][k])
                 .collect::<Vec<f64>>()
         };
+        // Above and below are left out where left and right differ by
+        // FLAT_RANGE already.
+        let reference = |dx: f64| {
+            let mut all = all_four(dx);
+            for four in all.chunks_exact_mut(4) {
+                if (four[0] - four[1]).abs() >= FLAT_RANGE {
+                    four[2] = f64::NAN;
+                    four[3] = f64::NAN;
+                }
+            }
+            all
+        };
+        // The flat test's span (over the point and its neighbours seen) is
+        // under FLAT_RANGE at the same points with the two left out as
+        // with all four.
+        let centre = frame.sample_warped(0, &h_at(0.0), &template.q);
+        let flat_at = |around: &[f64]| -> Vec<bool> {
+            centre
+                .iter()
+                .zip(around.chunks_exact(4))
+                .map(|(v, four)| {
+                    let (lo, hi) = four
+                        .iter()
+                        .filter(|u| u.is_finite())
+                        .fold((*v, *v), |(a, b), u| (a.min(*u), b.max(*u)));
+                    hi - lo < FLAT_RANGE
+                })
+                .collect()
+        };
+        let lazy = reference(0.0);
+        let left_out = lazy.chunks_exact(4).filter(|f| f[2].is_nan()).count();
+        let sampled = lazy.chunks_exact(4).filter(|f| f[2].is_finite()).count();
+        assert!(left_out > 0 && sampled > 0, "{left_out} points left out, {sampled} sampled");
+        let flat = flat_at(&lazy);
+        assert_eq!(flat, flat_at(&all_four(0.0)));
+        assert!(flat.iter().any(|f| *f) && flat.iter().any(|f| !*f));
         let close = |a: &[f64], b: &[f64]| {
             a.len() == b.len()
                 && a.iter()
@@ -2507,7 +2560,7 @@ mod tests {
         assert_eq!(first.len(), 4 * template.q.len());
         assert!(close(&first, &reference(0.0)));
         let kept = cross_at(0.1);
-        assert_eq!(kept, first);
+        assert!(same(&kept, &first));
         assert!(!close(&kept, &reference(0.1)), "a tenth of a pixel changes the samples");
         let again = cross_at(0.3);
         assert!(close(&again, &reference(0.3)));
