@@ -2545,7 +2545,10 @@ mod tests {
         let lazy = reference(0.0);
         let left_out = lazy.chunks_exact(4).filter(|f| f[2].is_nan()).count();
         let sampled = lazy.chunks_exact(4).filter(|f| f[2].is_finite()).count();
-        assert!(left_out > 0 && sampled > 0, "{left_out} points left out, {sampled} sampled");
+        assert!(
+            left_out > 0 && sampled > 0,
+            "{left_out} points left out, {sampled} sampled"
+        );
         let flat = flat_at(&lazy);
         assert_eq!(flat, flat_at(&all_four(0.0)));
         assert!(flat.iter().any(|f| *f) && flat.iter().any(|f| !*f));
