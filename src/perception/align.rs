@@ -1856,10 +1856,12 @@ impl PrintAligner {
         *sigma = lower_scale(&mut scratch).max(2.0);
         let mut weights: Vec<f64> = (0..n)
             .map(|k| {
-                if values[k].is_finite() {
-                    robust.weight(residuals[k], *sigma)
-                } else {
+                if !values[k].is_finite() {
                     0.0
+                } else if !sigma.is_finite() {
+                    1.0
+                } else {
+                    robust.weight(residuals[k], *sigma)
                 }
             })
             .collect();

@@ -195,6 +195,21 @@ pub struct StageTimes {
     pub normalize_ms: f64,
 }
 
+/// The whole factor from `from` to `to` pixels when OpenCV's `INTER_AREA`
+/// takes its area-fast path for it (which [`area_downscale`] repeats):
+/// `from` a multiple of `to` whose factor, computed as OpenCV computes it
+/// (`1 / (to / from)` in doubles), comes out whole. It does not for some
+/// factors (49, 93, 98, ...), which OpenCV resizes with its general area
+/// weights instead (found in review: bytes differed at 49 and 98).
+pub fn area_fast_factor(from: usize, to: usize) -> Option<usize> {
+    if to == 0 || from % to != 0 {
+        return None;
+    }
+    let factor = from / to;
+    let scale = 1.0 / (to as f64 / from as f64);
+    ((scale - factor as f64).abs() < f64::EPSILON).then_some(factor)
+}
+
 /// The most rows an [`area_downscale`] block may have: their sums are
 /// kept in 16 bits.
 pub const MAX_AREA_ROWS: usize = (u16::MAX / 255) as usize;
@@ -202,7 +217,8 @@ pub const MAX_AREA_ROWS: usize = (u16::MAX / 255) as usize;
 /// OpenCV's `INTER_AREA` resize of a packed RGB8 frame by whole factors
 /// `(fx, fy)` (`fx` at least 2): each output pixel the mean of its
 /// block, rounded as OpenCV's area-fast path rounds it (`(sum + 2) >> 2`
-/// for 2 x 2 blocks, its SIMD path; otherwise `sum * (1 / area)` in
+/// for 2 x 2 blocks, its SIMD path, and only those: a 4 x 1 block is
+/// rounded as the rest, found in review; otherwise `sum * (1 / area)` in
 /// `f32`, rounded half to even), so the network sees the same bytes as
 /// through `imgproc::resize` (the tests compare them). OpenCV runs that
 /// path for such factors in scalar code: at 640x480 to the model's
@@ -217,7 +233,9 @@ pub fn area_downscale(
     column_sums: &mut Vec<u16>,
 ) -> Result<(), PreprocessError> {
     let (out_w, out_h) = (width / fx.max(1), height / fy.max(1));
-    if fx < 2
+    let fast = area_fast_factor(width, out_w) == Some(fx) && area_fast_factor(height, out_h) == Some(fy);
+    if !fast
+        || fx < 2
         || !(1..=MAX_AREA_ROWS).contains(&fy)
         || out_w * fx != width
         || out_h * fy != height
@@ -259,7 +277,7 @@ pub fn area_downscale(
                 sum[2] += px[2] as u32;
             }
             for (o, s) in out_px.iter_mut().zip(sum) {
-                *o = if area == 4 {
+                *o = if (fx, fy) == (2, 2) {
                     ((s + 2) >> 2) as u8
                 } else {
                     // Half to even, as cvRound: adding and taking away
@@ -392,9 +410,9 @@ impl Preprocessor {
         let t = Instant::now();
         let (width, height) = (self.rgb.cols() as usize, self.rgb.rows() as usize);
         let (out_w, out_h) = (spec.width as usize, spec.height as usize);
-        let factor = (width / out_w, height / out_h);
-        let whole = factor.0 >= 2 && factor.0 * out_w == width && factor.1 >= 1 && factor.1 * out_h == height;
-        if whole && factor.1 <= MAX_AREA_ROWS {
+        let factor = (area_fast_factor(width, out_w), area_fast_factor(height, out_h));
+        if let (Some(fx @ 2..), Some(fy @ 1..=MAX_AREA_ROWS)) = factor {
+            let factor = (fx, fy);
             if self.small.rows() != out_h as i32 || self.small.cols() != out_w as i32 || self.small.typ() != CV_8UC3 {
                 self.small = Mat::new_rows_cols_with_default(
                     out_h as i32,
@@ -476,6 +494,28 @@ mod tests {
             .collect()
     }
 
+    /// `imgproc::resize` with `INTER_AREA` of a packed RGB8 frame.
+    fn opencv_area(data: &[u8], (w, h): (usize, usize), (ow, oh): (usize, usize)) -> Vec<u8> {
+        let src = Mat::from_slice(data)
+            .unwrap()
+            .reshape(3, h as i32)
+            .unwrap()
+            .try_clone()
+            .unwrap();
+        assert_eq!(src.cols() as usize, w);
+        let mut out = Mat::default();
+        imgproc::resize(
+            &src,
+            &mut out,
+            Size::new(ow as i32, oh as i32),
+            0.0,
+            0.0,
+            imgproc::INTER_AREA,
+        )
+        .unwrap();
+        out.data_bytes().unwrap().to_vec()
+    }
+
     #[test]
     fn the_area_downscale_gives_opencvs_bytes_at_every_whole_factor() {
         // Noise (every rounding case) and flat runs of 255 (the top end).
@@ -485,6 +525,8 @@ mod tests {
             ((96, 72), (3, 3)),
             ((90, 60), (5, 2)),
             ((64, 48), (2, 1)),
+            ((64, 48), (4, 1)),
+            ((96, 48), (48, 2)),
             ((48, 48), (6, 4)),
             ((32, 24), (8, 8)),
         ]
@@ -495,27 +537,11 @@ mod tests {
             for v in data.iter_mut().take(w * 3 * fy) {
                 *v = 255;
             }
-            let src = Mat::from_slice(&data)
-                .unwrap()
-                .reshape(3, h as i32)
-                .unwrap()
-                .try_clone()
-                .unwrap();
             let (ow, oh) = (w / fx, h / fy);
-            let mut expected = Mat::default();
-            imgproc::resize(
-                &src,
-                &mut expected,
-                Size::new(ow as i32, oh as i32),
-                0.0,
-                0.0,
-                imgproc::INTER_AREA,
-            )
-            .unwrap();
+            let expected = opencv_area(&data, (w, h), (ow, oh));
             let mut got = vec![0u8; ow * oh * 3];
             area_downscale(&data, (w, h), (fx, fy), &mut got, &mut Vec::new()).unwrap();
-            let expected = expected.data_bytes().unwrap();
-            let differing = got.iter().zip(expected).filter(|(a, b)| a != b).count();
+            let differing = got.iter().zip(&expected).filter(|(a, b)| a != b).count();
             assert_eq!(
                 differing,
                 0,
@@ -523,6 +549,56 @@ mod tests {
                 got.len()
             );
         }
+    }
+
+    #[test]
+    fn factors_opencv_resizes_otherwise_are_left_to_opencv() {
+        assert_eq!(area_fast_factor(640, 160), Some(4));
+        assert_eq!(area_fast_factor(480, 120), Some(4));
+        assert_eq!(area_fast_factor(640, 161), None);
+        assert_eq!(area_fast_factor(640, 0), None);
+        for f in 1..=48 {
+            assert_eq!(area_fast_factor(2 * f, 2), Some(f), "factor {f}");
+        }
+        // OpenCV's factor 1 / (1 / 49) is not whole in doubles: its
+        // general path, whose bytes differ.
+        assert_eq!(area_fast_factor(98, 2), None);
+        let (w, h, oh) = (98usize, 800usize, 400usize);
+        let data = noise(w * h * 3, 9);
+        let mut out = vec![0u8; 2 * oh * 3];
+        assert!(area_downscale(&data, (w, h), (49, 2), &mut out, &mut Vec::new()).is_err());
+        // Through the pipeline such a frame is resized by OpenCV.
+        let raw = RawImage {
+            width: w as u32,
+            height: h as u32,
+            step: w * 3,
+            encoding: Encoding::Rgb8,
+            data: &data,
+        };
+        let spec = InputSpec {
+            width: 2,
+            height: oh as u32,
+            equalize: false,
+            ..InputSpec::default()
+        };
+        let mut pre = Preprocessor::new();
+        pre.run(&raw, &spec).unwrap();
+        let expected = opencv_area(&data, (w, h), (2, oh));
+        assert_eq!(pre.small.data_bytes().unwrap(), expected);
+        // And there OpenCV's bytes are not the blocks' rounded means: the
+        // fast path would have given others.
+        let mean_of_block = |ox: usize, oy: usize, c: usize| {
+            let sum: u32 = (0..2)
+                .flat_map(|dy| (0..49).map(move |dx| (dx, dy)))
+                .map(|(dx, dy)| data[((2 * oy + dy) * w + 49 * ox + dx) * 3 + c] as u32)
+                .sum();
+            (sum as f32 * (1.0 / 98.0)).round_ties_even() as u8
+        };
+        let differing = (0..oh)
+            .flat_map(|oy| (0..2).flat_map(move |ox| (0..3).map(move |c| (ox, oy, c))))
+            .filter(|&(ox, oy, c)| mean_of_block(ox, oy, c) != expected[(oy * 2 + ox) * 3 + c])
+            .count();
+        assert!(differing > 0, "OpenCV's general path gave the fast path's bytes");
     }
 
     #[test]
