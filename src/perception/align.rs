@@ -1735,15 +1735,17 @@ impl PrintAligner {
         }
         // Weights of the previous residuals' scale (all 1 on the first
         // iteration of a level), then the photometric fit under them.
-        let weight_of = |k: usize, gain: f64, bias: f64, sigma: f64| -> f64 {
-            let v = values[k];
-            if !v.is_finite() {
+        let weight_of_residual = |k: usize, r: f64, sigma: f64| -> f64 {
+            if !values[k].is_finite() {
                 return 0.0;
             }
             if !sigma.is_finite() {
                 return 1.0;
             }
-            robust.weight((v - bias) / gain - template.t[k], sigma)
+            robust.weight(r, sigma)
+        };
+        let weight_of = |k: usize, gain: f64, bias: f64, sigma: f64| -> f64 {
+            weight_of_residual(k, (values[k] - bias) / gain - template.t[k], sigma)
         };
         // The light: from the last iteration's (the first iteration of an
         // alignment starts from the best of a plain least-squares fit over
@@ -1854,17 +1856,7 @@ impl PrintAligner {
         );
         let mean_abs = scratch.iter().map(|b| f64::from_bits(*b)).sum::<f64>() / scratch.len().max(1) as f64;
         *sigma = lower_scale(&mut scratch).max(2.0);
-        let mut weights: Vec<f64> = (0..n)
-            .map(|k| {
-                if !values[k].is_finite() {
-                    0.0
-                } else if !sigma.is_finite() {
-                    1.0
-                } else {
-                    robust.weight(residuals[k], *sigma)
-                }
-            })
-            .collect();
+        let mut weights: Vec<f64> = (0..n).map(|k| weight_of_residual(k, residuals[k], *sigma)).collect();
         if !around.is_empty() {
             // The rim of an occluder: its edge covers the pixels along it
             // partly (and the frame's blur mixes it in), so they show

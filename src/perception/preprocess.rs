@@ -233,15 +233,10 @@ pub fn area_downscale(
     column_sums: &mut Vec<u16>,
 ) -> Result<(), PreprocessError> {
     let (out_w, out_h) = (width / fx.max(1), height / fy.max(1));
+    // A whole factor (not 0, `width` a multiple of `out_w`) OpenCV takes
+    // its area-fast path for.
     let fast = area_fast_factor(width, out_w) == Some(fx) && area_fast_factor(height, out_h) == Some(fy);
-    if !fast
-        || fx < 2
-        || !(1..=MAX_AREA_ROWS).contains(&fy)
-        || out_w * fx != width
-        || out_h * fy != height
-        || out_w == 0
-        || out_h == 0
-    {
+    if !fast || fx < 2 || fy > MAX_AREA_ROWS {
         return Err(PreprocessError::OpenCv(format!(
             "{width}x{height} is not a whole multiple ({fx}, {fy}) of a frame"
         )));
