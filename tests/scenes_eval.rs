@@ -150,3 +150,55 @@ fn the_second_look_finds_prints_the_first_look_missed_and_only_where_they_are() 
         "the second look found none of the {missed} prints the first look missed"
     );
 }
+
+/// Small prints (40-90 px wide) that neither the network's look at the
+/// whole frame nor its four quadrants place well enough for the
+/// alignment: a hotspot beside one, a yellow print on a yellow petal, an
+/// occluder on a corner. Close up (`CnnConfig::zoom`) each aligns where it
+/// is; without, none does.
+#[test]
+fn small_prints_the_whole_frames_look_misses_are_aligned_close_up() {
+    use deep_ibvs::dataset::scenes::SceneCategory;
+    let photos = photos();
+    let print = deep_ibvs::cli::detect::load_rgb(&deep_ibvs::perception::verify::default_template_path()).unwrap();
+    let camera = deep_ibvs::ibvs::PinholeCamera::paper();
+    let config = CnnConfig {
+        track: false,
+        ..CnnConfig::default()
+    };
+    let mut far = CnnDetector::load(CnnConfig {
+        zoom: false,
+        ..config.clone()
+    })
+    .unwrap();
+    let mut close = CnnDetector::load(config).unwrap();
+    for (category, i) in [
+        (SceneCategory::Bright, 4),
+        (SceneCategory::Clutter, 3),
+        (SceneCategory::Occluded, 16),
+    ] {
+        let s = deep_ibvs::dataset::scenes::scene(&photos, &print, &camera, category, 7000, i).unwrap();
+        let raw = RawImage::rgb8(640, 480, &s.image.data);
+        let worst = |d: &deep_ibvs::perception::Detection| {
+            (0..4).map(|k| (d.corners[k] - s.corners[k]).norm()).fold(0.0, f64::max)
+        };
+        let aligned_within = |got: &Result<deep_ibvs::perception::Detection, _>, px: f64| matches!(got, Ok(d) if matches!(d.source, CornerSource::Aligned { .. }) && worst(d) < px);
+        let width = (0..4).map(|k| s.corners[k].x).fold(f64::NEG_INFINITY, f64::max)
+            - (0..4).map(|k| s.corners[k].x).fold(f64::INFINITY, f64::min);
+        assert!(
+            width < 100.0,
+            "{category} {i}: the print is {width:.0} px wide, not small"
+        );
+        let from_far = far.detect_still(&raw);
+        assert!(
+            !aligned_within(&from_far, 3.0),
+            "{category} {i}: aligned without the zoom ({from_far:?}): the scene no longer tests it"
+        );
+        let from_close = close.detect_still(&raw);
+        assert!(
+            aligned_within(&from_close, 2.0),
+            "{category} {i}: {from_close:?} (truth {:?})",
+            s.corners
+        );
+    }
+}

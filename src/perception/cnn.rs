@@ -79,6 +79,15 @@ pub struct CnnConfig {
     /// align from them, run it again on four windows of the frame
     /// (the search's windows, see [`CnnConfig::frame_steps`]; needs `align`).
     pub second_look: bool,
+    /// In the second look, run the network close up on a small print a
+    /// look found but could not align (a window of the frame's shape four
+    /// times the print's size around it, [`zoom_window`]; needs
+    /// `second_look`): at 40-70 px wide on a 640x480 frame the network
+    /// places its corners too far off for the alignment, closer up not.
+    /// Up to [`MAX_ZOOMS`] a search, each a network run and an alignment,
+    /// and up to [`MAX_REBUILT_STARTS`] alignments from its rebuilt
+    /// corners when it aligns poorly or not at all.
+    pub zoom: bool,
     /// How much of the search for a print that the first look did not
     /// align (the rebuilt starts, the second look's windows, the edges)
     /// one frame may run; the rest continues on the next frames, which
@@ -125,6 +134,7 @@ impl Default for CnnConfig {
             align: Some(AlignConfig::default()),
             template: super::verify::default_template_path(),
             second_look: true,
+            zoom: true,
             frame_steps: DEFAULT_FRAME_STEPS,
             track: true,
             cuda: false,
@@ -541,7 +551,8 @@ impl CnnDetector {
             if !self.looks_again() {
                 return Err(e);
             }
-            let search = self.new_search(raw, det, Phase::Windows { next: 0, best: None }, None, Some(e));
+            let phase = Phase::windows(self.config.zoom.then_some(&det.corners), raw.width, raw.height);
+            let search = self.new_search(raw, det, phase, None, Some(e));
             return self.run_search(raw, search.or_continue(pending), 1, searched_last_frame);
         }
         // A search going on from this very view (the network's corners
@@ -705,12 +716,13 @@ impl CnnDetector {
                         }
                         // It does not align on this frame: as if no start had.
                         Some(Ok(None)) | None if self.looks_again() => {
-                            search.phase = Phase::Windows { next: 0, best: None }
+                            let zoom_on = self.config.zoom.then_some(&search.det.corners);
+                            search.phase = Phase::windows(zoom_on, raw.width, raw.height)
                         }
                         Some(Ok(None)) | None => search.phase = Phase::Edges,
                     }
                 }
-                Phase::Windows { next, best } if *next >= SEARCH_WINDOWS => {
+                Phase::Windows { looks, next, best } if *next >= looks.len() => {
                     match best.take().map(|a| self.on_this_frame(a, search.best_frame)) {
                         Some(Err(e)) => return Some(Err(e.into())),
                         Some(Ok(Some(a)))
@@ -739,31 +751,60 @@ impl CnnDetector {
     ) -> Result<Option<Result<Detection, DetectError>>, DetectError> {
         match &mut search.phase {
             Phase::Rebuilt { starts, next, best } => {
-                let t = Instant::now();
-                let start = starts[*next];
+                let Some(&start) = starts.get(*next) else {
+                    return Ok(None);
+                };
                 *next += 1;
                 let mut found = false;
-                self.times.alignments += u32::from(self.aligner.is_some());
-                if let Some(aligner) = &self.aligner {
-                    let pyramid = GrayPyramid::new(self.gray_view()?, PYRAMID_LEVELS);
-                    if let Ok(a) = aligner.align_in_search(&pyramid, &start) {
-                        if best.map_or(true, |b| a.score > b.score) {
-                            *best = Some(a);
-                            found = true;
-                        }
+                if let Some(a) = self.align_start(&start)? {
+                    if best.map_or(true, |b| a.score > b.score) {
+                        *best = Some(a);
+                        found = true;
                     }
                 }
                 if found {
                     search.best_frame = Some(self.fingerprint()?);
                 }
-                self.times.align_ms += t.elapsed().as_secs_f64() * 1000.0;
                 Ok(None)
             }
-            Phase::Windows { next, best } => {
-                let window = *next;
+            Phase::Windows { looks, next, best } => {
+                let Some(&step) = looks.get(*next) else { return Ok(None) };
                 *next += 1;
                 let mut found = false;
-                if let Some(a) = self.window_look(raw, window)? {
+                let aligned = match step {
+                    Look::Window(window) => {
+                        let look = self.window_look(raw, window)?;
+                        match (look.aligned, look.plausible, window) {
+                            // A zoom's print aligned, but poorly: perhaps a
+                            // corner held off by a print-coloured
+                            // background; its rebuilt starts may do better
+                            // (the search keeps the best score).
+                            (Some(a), _, Window::Zoom { .. }) if a.score < WEAK_ZOOM_SCORE => {
+                                self.push_rebuilt_starts(looks, &a.corners)?;
+                                Some(a)
+                            }
+                            (Some(a), _, _) => Some(a),
+                            // The network put a small print here that did
+                            // not align: closer up it is larger and its
+                            // corners better placed.
+                            (None, Some(corners), Window::Quadrant(_)) if self.config.zoom => {
+                                push_zoom(looks, &corners, raw.width, raw.height);
+                                None
+                            }
+                            // Close up, a corner that is hidden, washed out
+                            // or drawn to clutter is what keeps the print
+                            // from aligning: the zoom's corners rebuilt, as
+                            // the first look's are.
+                            (None, Some(corners), Window::Zoom { .. }) => {
+                                self.push_rebuilt_starts(looks, &corners)?;
+                                None
+                            }
+                            (None, _, _) => None,
+                        }
+                    }
+                    Look::Start(start) => self.align_start(&start)?,
+                };
+                if let Some(a) = aligned {
                     if best.map_or(true, |b| a.score > b.score) {
                         *best = Some(a);
                         found = true;
@@ -782,6 +823,30 @@ impl CnnDetector {
                 Ok(Some(self.finish_with_edges(raw, det, search.align_error)))
             }
         }
+    }
+
+    /// Adds the rebuilt starts of `corners` ([`rebuilt_starts`]) to the
+    /// second look's `looks`.
+    fn push_rebuilt_starts(&mut self, looks: &mut Vec<Look>, corners: &Corners) -> Result<(), CnnError> {
+        let Some(aligner) = &self.aligner else { return Ok(()) };
+        let t = Instant::now();
+        let pyramid = GrayPyramid::new(self.gray_view()?, PYRAMID_LEVELS);
+        let starts = rebuilt_starts(aligner, &pyramid, corners, self.config.completion.as_ref());
+        looks.extend(starts.into_iter().map(Look::Start));
+        self.times.align_ms += t.elapsed().as_secs_f64() * 1000.0;
+        Ok(())
+    }
+
+    /// The print aligned on the whole frame from one of the search's
+    /// starts (a rebuilt one), if it aligns.
+    fn align_start(&mut self, start: &Corners) -> Result<Option<super::align::Alignment>, CnnError> {
+        let Some(aligner) = &self.aligner else { return Ok(None) };
+        let t = Instant::now();
+        let pyramid = GrayPyramid::new(self.gray_view()?, PYRAMID_LEVELS);
+        let aligned = aligner.align_in_search(&pyramid, start).ok();
+        self.times.alignments += 1;
+        self.times.align_ms += t.elapsed().as_secs_f64() * 1000.0;
+        Ok(aligned)
     }
 
     /// Refinement and completion from the network's corners and the
@@ -869,25 +934,23 @@ impl CnnDetector {
         aligned_detection(&a)
     }
 
-    /// The second look's window `window` of [`SEARCH_WINDOWS`]: the
-    /// network once more on one of four overlapping windows of the frame
-    /// (two thirds of its width and height, at its corners), and the
-    /// print aligned on the whole frame from its corners if they are
-    /// plausible. Among look-alike patches, in a dark room or under a
-    /// hotspot the network's look at the whole frame can pick the wrong
-    /// thing, and a window shows the print larger and with fewer
-    /// distractions. Only an alignment of the print on the whole frame
-    /// counts (the search keeps the best, by its score); the servo
-    /// verifies it as any other. `search_rgb` holds the frame.
-    fn window_look(&mut self, raw: &RawImage<'_>, window: usize) -> Result<Option<super::align::Alignment>, CnnError> {
+    /// The second look at `window`: the network once more on a window of
+    /// the frame (see [`Window`]), and the print aligned on the whole
+    /// frame from its corners if they are plausible. Among look-alike
+    /// patches, in a dark room or under a hotspot the network's look at
+    /// the whole frame can pick the wrong thing or place a small print's
+    /// corners a third of its height off, and a window shows the print
+    /// larger and with fewer distractions. Only an alignment of the print
+    /// on the whole frame counts (the search keeps the best, by its
+    /// score); the servo verifies it as any other. `search_rgb` holds the
+    /// frame.
+    fn window_look(&mut self, raw: &RawImage<'_>, window: Window) -> Result<WindowLook, CnnError> {
         let t = Instant::now();
         let first = self.times;
         let (w, h) = (raw.width as usize, raw.height as usize);
-        let (cw, ch) = (w * 2 / 3, h * 2 / 3);
-        if cw < 32 || ch < 32 || window >= SEARCH_WINDOWS {
-            return Ok(None);
-        }
-        let (x0, y0) = [(0, 0), (w - cw, 0), (0, h - ch), (w - cw, h - ch)][window];
+        let Some((x0, y0, cw, ch)) = window.rect(w, h) else {
+            return Ok(WindowLook::default());
+        };
         let crop = {
             use opencv::prelude::*;
             let rgb = self
@@ -895,7 +958,7 @@ impl CnnDetector {
                 .data_bytes()
                 .map_err(|e| CnnError::Preprocess(PreprocessError::from(e)))?;
             if rgb.len() != w * h * 3 {
-                return Ok(None);
+                return Ok(WindowLook::default());
             }
             let mut crop = vec![0u8; cw * ch * 3];
             for (row, out) in crop.chunks_exact_mut(cw * 3).enumerate() {
@@ -905,16 +968,17 @@ impl CnnDetector {
             crop
         };
         let det = self.infer(&RawImage::rgb8(cw as u32, ch as u32, &crop))?;
-        let mut found = None;
+        let mut look = WindowLook::default();
         let mut aligned = 0;
         if check(&det, cw as u32, ch as u32, &self.config.sanity).is_ok() {
             let start = det.corners.map(|p| p + nalgebra::Vector2::new(x0 as f64, y0 as f64));
+            look.plausible = Some(start);
             if let Some(aligner) = &self.aligner {
                 let pyramid = GrayPyramid::new(self.gray_view()?, PYRAMID_LEVELS);
                 aligned = 1;
                 if let Ok(a) = aligner.align_in_search(&pyramid, &start) {
                     if check(&aligned_detection(&a), raw.width, raw.height, &self.config.sanity).is_ok() {
-                        found = Some(a);
+                        look.aligned = Some(a);
                     }
                 }
             }
@@ -926,7 +990,7 @@ impl CnnDetector {
             alignments: first.alignments + aligned,
             ..first
         };
-        Ok(found)
+        Ok(look)
     }
 }
 
@@ -1007,8 +1071,12 @@ enum Phase {
         next: usize,
         best: Option<super::align::Alignment>,
     },
-    /// The second look's windows; the best alignment, by its score.
+    /// The second look's windows; the best alignment, by its score. A
+    /// quadrant whose network found a small print that did not align
+    /// adds a zoom on it ([`push_zoom`]), a zoom whose print did not
+    /// align its rebuilt starts.
     Windows {
+        looks: Vec<Look>,
         next: usize,
         best: Option<super::align::Alignment>,
     },
@@ -1039,9 +1107,12 @@ impl Search {
     /// edge refinement alone: a first look whose aligned print the checks
     /// refused ends on its frame).
     fn step_cost(&self) -> u32 {
-        match self.phase {
+        match &self.phase {
             Phase::Rebuilt { .. } => 1,
-            Phase::Windows { .. } => 2,
+            Phase::Windows { looks, next, .. } => match looks.get(*next) {
+                Some(Look::Start(_)) => 1,
+                Some(Look::Window(_)) | None => 2,
+            },
             Phase::Edges => u32::from(self.align_error.is_some()),
         }
     }
@@ -1064,12 +1135,34 @@ impl Search {
 }
 
 impl Phase {
+    /// The second look after a first look whose network put the print at
+    /// `zoom_on` (`None` without [`CnnConfig::zoom`]): a zoom on it when
+    /// it is small (the first look's corners are often near a small print
+    /// but too far off for the alignment), then the four quadrants.
+    fn windows(zoom_on: Option<&Corners>, width: u32, height: u32) -> Self {
+        let mut looks = Vec::with_capacity(SEARCH_WINDOWS + MAX_ZOOMS);
+        looks.extend(zoom_on.and_then(|c| zoom_window(c, width, height)).map(Look::Window));
+        looks.extend((0..SEARCH_WINDOWS).map(|i| Look::Window(Window::Quadrant(i))));
+        Phase::Windows {
+            looks,
+            next: 0,
+            best: None,
+        }
+    }
+
     fn describe(&self) -> String {
         match self {
             Phase::Rebuilt { starts, next, .. } => {
                 format!("start {} of {} with a corner rebuilt", next + 1, starts.len())
             }
-            Phase::Windows { next, .. } => format!("the network on window {} of {SEARCH_WINDOWS}", next + 1),
+            Phase::Windows { looks, next, .. } => match looks.get(*next) {
+                Some(Look::Start(_)) => format!(
+                    "look {} of {}, a zoom's start with a corner rebuilt",
+                    next + 1,
+                    looks.len()
+                ),
+                Some(Look::Window(_)) | None => format!("the network on window {} of {}", next + 1, looks.len()),
+            },
             Phase::Edges => "the edges".into(),
         }
     }
@@ -1090,8 +1183,156 @@ pub const FIRST_LOOK_STEPS: u32 = 2;
 /// later one.
 pub const DEFAULT_FRAME_STEPS: u32 = 2;
 
-/// The windows of the second look.
+/// The most frames a search runs on a still view with the default
+/// [`CnnConfig::frame_steps`] (one step a frame after the first): the
+/// first look, its rebuilt starts, the zoom on its print and the four
+/// quadrants, two more zooms, each zoom's rebuilt starts, the edges.
+pub const LONGEST_SEARCH_FRAMES: usize =
+    1 + MAX_REBUILT_STARTS + SEARCH_WINDOWS + MAX_ZOOMS * (1 + MAX_REBUILT_STARTS) + 1;
+const _: () = assert!(LONGEST_SEARCH_FRAMES <= super::MAX_STILL_FRAMES);
+
+/// The windows of the second look at the frame's corners
+/// ([`Window::Quadrant`]).
 const SEARCH_WINDOWS: usize = 4;
+
+/// A window of the frame the second look runs the network on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Window {
+    /// One of [`SEARCH_WINDOWS`] overlapping windows of two thirds of the
+    /// frame's width and height, at its corners (top left, top right,
+    /// bottom left, bottom right).
+    Quadrant(usize),
+    /// A window of the frame's shape around a small print a look found
+    /// ([`zoom_window`]): left, top, width, height in the frame's pixels.
+    Zoom { x0: usize, y0: usize, w: usize, h: usize },
+}
+
+impl Window {
+    /// Left, top, width and height in a `w` x `h` frame; `None` for a
+    /// window too small for the network or outside the frame.
+    fn rect(self, w: usize, h: usize) -> Option<(usize, usize, usize, usize)> {
+        let rect = match self {
+            Window::Quadrant(i) => {
+                let (cw, ch) = (w * 2 / 3, h * 2 / 3);
+                let corners = [(0, 0), (w - cw, 0), (0, h - ch), (w - cw, h - ch)];
+                let (x0, y0) = *corners.get(i)?;
+                (x0, y0, cw, ch)
+            }
+            Window::Zoom { x0, y0, w, h } => (x0, y0, w, h),
+        };
+        let (x0, y0, cw, ch) = rect;
+        (cw >= 32 && ch >= 32 && x0 + cw <= w && y0 + ch <= h).then_some(rect)
+    }
+}
+
+/// One step of the second look: the network on a window and the
+/// alignment from its corners (a step of 2, [`CnnConfig::frame_steps`]),
+/// or an alignment from a zoom's rebuilt start (1).
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Look {
+    Window(Window),
+    Start(Corners),
+}
+
+/// What one window of the second look gave: the print aligned on the
+/// whole frame, and the network's corners there (in the frame) when they
+/// were plausible.
+#[derive(Default)]
+struct WindowLook {
+    aligned: Option<super::align::Alignment>,
+    plausible: Option<Corners>,
+}
+
+/// A zoom's alignment scoring under this (median cell ZNCC) tries its
+/// rebuilt starts too. The zooms' prints aligned where they are scored
+/// 0.74 (under a hotspot) to 0.97 in the scenes looked at (session 22); a
+/// yellow print on a yellow petal aligned with a corner 9 px out scored
+/// 0.60, and 0.85 from its true corners.
+const WEAK_ZOOM_SCORE: f64 = 0.75;
+
+/// The most zoom windows one second look runs ([`push_zoom`]; the first
+/// look's counts).
+const MAX_ZOOMS: usize = 3;
+
+/// A zoom window spans this many times the print's extent: the print
+/// then fills a quarter of the window's width. (Windows of 3.4 and 5
+/// times the print, centred on it, both gave corners the alignment
+/// reaches for the five small prints the whole frame's look missed at
+/// seed 7000.)
+const ZOOM_SPAN: f64 = 4.0;
+
+/// Only a print of at most this share of the frame's width (or, scaled
+/// to it, height) is zoomed on: a larger one is as large in a quadrant.
+const ZOOM_MAX_PRINT_SHARE: f64 = 0.25;
+
+/// A zoom window is at least this share of the frame (for a 640x480
+/// frame 160x120, the network's own input: no window is enlarged) and at
+/// most half of it.
+const ZOOM_MIN_SHARE: f64 = 0.25;
+const ZOOM_MAX_SHARE: f64 = 0.5;
+
+/// The window of a `width` x `height` frame's shape centred on the
+/// quadrilateral `corners`, [`ZOOM_SPAN`] times its extent; `None` when
+/// the corners are not all finite, their centre is outside the frame or
+/// they are too large to gain from a zoom ([`ZOOM_MAX_PRINT_SHARE`]).
+fn zoom_window(corners: &Corners, width: u32, height: u32) -> Option<Window> {
+    let (w, h) = (f64::from(width), f64::from(height));
+    if !corners.iter().all(|p| p.x.is_finite() && p.y.is_finite()) || width < 32 || height < 32 {
+        return None;
+    }
+    let fold =
+        |f: fn(f64, f64) -> f64, init: f64, axis: fn(&Point2<f64>) -> f64| corners.iter().map(axis).fold(init, f);
+    let (x_min, x_max) = (
+        fold(f64::min, f64::INFINITY, |p| p.x),
+        fold(f64::max, f64::NEG_INFINITY, |p| p.x),
+    );
+    let (y_min, y_max) = (
+        fold(f64::min, f64::INFINITY, |p| p.y),
+        fold(f64::max, f64::NEG_INFINITY, |p| p.y),
+    );
+    let (cx, cy) = ((x_min + x_max) / 2.0, (y_min + y_max) / 2.0);
+    let extent = (x_max - x_min).max((y_max - y_min) * w / h);
+    if extent > w * ZOOM_MAX_PRINT_SHARE || !(0.0..w).contains(&cx) || !(0.0..h).contains(&cy) {
+        return None;
+    }
+    let zw = (extent * ZOOM_SPAN)
+        .clamp(w * ZOOM_MIN_SHARE, w * ZOOM_MAX_SHARE)
+        .round();
+    let zh = (zw * h / w).round().min(h);
+    let x0 = (cx - zw / 2.0).clamp(0.0, w - zw).round();
+    let y0 = (cy - zh / 2.0).clamp(0.0, h - zh).round();
+    Some(Window::Zoom {
+        x0: x0 as usize,
+        y0: y0 as usize,
+        w: zw as usize,
+        h: zh as usize,
+    })
+}
+
+/// Adds the zoom window on `corners` (a quadrant's plausible print that
+/// did not align) to `looks`, unless [`MAX_ZOOMS`] already run or one
+/// of them already shows the whole quadrilateral.
+fn push_zoom(looks: &mut Vec<Look>, corners: &Corners, width: u32, height: u32) {
+    let zooms: Vec<(usize, usize, usize, usize)> = looks
+        .iter()
+        .filter_map(|l| match *l {
+            Look::Window(Window::Zoom { x0, y0, w, h }) => Some((x0, y0, w, h)),
+            _ => None,
+        })
+        .collect();
+    if zooms.len() >= MAX_ZOOMS {
+        return;
+    }
+    let shown = |&(x0, y0, w, h): &(usize, usize, usize, usize)| {
+        corners
+            .iter()
+            .all(|p| p.x >= x0 as f64 && p.x <= (x0 + w) as f64 && p.y >= y0 as f64 && p.y <= (y0 + h) as f64)
+    };
+    if zooms.iter().any(shown) {
+        return;
+    }
+    looks.extend(zoom_window(corners, width, height).map(Look::Window));
+}
 
 /// A frame's first look sees the view a search started from when the
 /// network's corners are within this many pixels of where they were
@@ -1302,5 +1543,89 @@ mod tests {
         assert!(!keeps_its_shape(&prior, &distorted));
         let nan = prior.map(|_| Point2::new(f64::NAN, 0.0));
         assert!(!keeps_its_shape(&prior, &nan));
+    }
+
+    fn quad(x0: f64, y0: f64, w: f64, h: f64) -> Corners {
+        [(x0, y0), (x0 + w, y0), (x0 + w, y0 + h), (x0, y0 + h)].map(|(x, y)| Point2::new(x, y))
+    }
+
+    fn rect_of(window: Option<Window>) -> (usize, usize, usize, usize) {
+        match window {
+            Some(Window::Zoom { x0, y0, w, h }) => (x0, y0, w, h),
+            other => panic!("not a zoom: {other:?}"),
+        }
+    }
+
+    #[test]
+    fn a_zoom_window_has_the_frames_shape_four_times_the_print_around_it() {
+        // A 60 x 40 px print centred at (300, 200): 240 x 180 around it.
+        assert_eq!(
+            rect_of(zoom_window(&quad(270.0, 180.0, 60.0, 40.0), 640, 480)),
+            (180, 110, 240, 180)
+        );
+        // A tall print counts by its height in the frame's shape.
+        assert_eq!(
+            rect_of(zoom_window(&quad(290.0, 170.0, 20.0, 60.0), 640, 480)),
+            (140, 80, 320, 240)
+        );
+        // A tiny one: the network's own input size, never enlarged.
+        assert_eq!(
+            rect_of(zoom_window(&quad(300.0, 200.0, 8.0, 6.0), 640, 480)),
+            (224, 143, 160, 120)
+        );
+        // At the frame's corner the window stops at the edges.
+        let (x0, y0, w, h) = rect_of(zoom_window(&quad(600.0, 450.0, 30.0, 20.0), 640, 480));
+        assert_eq!((x0 + w, y0 + h), (640, 480));
+        // Another frame size: the same shape as the frame.
+        let (_, _, w, h) = rect_of(zoom_window(&quad(400.0, 200.0, 50.0, 30.0), 856, 480));
+        assert!((w as f64 / h as f64 - 856.0 / 480.0).abs() < 0.01, "{w} x {h}");
+        // Large prints, corners not all finite, a centre off the frame: none.
+        assert!(zoom_window(&quad(100.0, 100.0, 200.0, 120.0), 640, 480).is_none());
+        let mut nan = quad(270.0, 180.0, 60.0, 40.0);
+        nan[2].x = f64::NAN;
+        assert!(zoom_window(&nan, 640, 480).is_none());
+        assert!(zoom_window(&quad(700.0, 100.0, 30.0, 20.0), 640, 480).is_none());
+        // Every zoom window is inside the frame and large enough for the network.
+        for (x, y) in [(0.0, 0.0), (-10.0, 470.0), (635.0, -5.0), (320.0, 240.0)] {
+            let window = zoom_window(&quad(x, y, 12.0, 9.0), 640, 480);
+            if let Some(w) = window {
+                assert!(w.rect(640, 480).is_some(), "{w:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_zoom_is_added_once_for_a_print_and_at_most_max_zooms_times() {
+        let first = quad(270.0, 180.0, 60.0, 40.0);
+        let Phase::Windows { mut looks, .. } = Phase::windows(Some(&first), 640, 480) else {
+            panic!()
+        };
+        assert_eq!(looks.len(), 1 + SEARCH_WINDOWS);
+        assert!(matches!(looks[0], Look::Window(Window::Zoom { .. })));
+        // Without zoom: the four quadrants alone.
+        let Phase::Windows { looks: plain, .. } = Phase::windows(None, 640, 480) else {
+            panic!()
+        };
+        assert_eq!(
+            plain,
+            (0..SEARCH_WINDOWS)
+                .map(|i| Look::Window(Window::Quadrant(i)))
+                .collect::<Vec<_>>()
+        );
+        // A quadrant's print inside the first zoom's window: not again.
+        push_zoom(&mut looks, &quad(275.0, 185.0, 50.0, 35.0), 640, 480);
+        assert_eq!(looks.len(), 1 + SEARCH_WINDOWS);
+        // Elsewhere: a zoom each, up to MAX_ZOOMS in all.
+        for x in [20.0, 120.0, 420.0, 560.0] {
+            push_zoom(&mut looks, &quad(x, 400.0, 40.0, 30.0), 640, 480);
+        }
+        let zooms = looks
+            .iter()
+            .filter(|l| matches!(l, Look::Window(Window::Zoom { .. })))
+            .count();
+        assert_eq!(zooms, MAX_ZOOMS);
+        // A quadrant's window is where it always was.
+        assert_eq!(Window::Quadrant(3).rect(640, 480), Some((214, 160, 426, 320)));
+        assert_eq!(Window::Quadrant(4).rect(640, 480), None);
     }
 }

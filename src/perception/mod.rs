@@ -155,9 +155,9 @@ pub struct Detection {
 }
 
 /// A single image looks at a still view at most this many times
-/// ([`detect_still`]; the CNN's search takes at most 9 steps, so fewer
-/// frames).
-pub const MAX_STILL_FRAMES: usize = 16;
+/// ([`detect_still`]; the CNN's longest search,
+/// [`cnn::LONGEST_SEARCH_FRAMES`], takes fewer frames).
+pub const MAX_STILL_FRAMES: usize = 24;
 
 /// The answer for a single image, from scratch: the detector started
 /// over and the frame looked at as often as its search takes (as a

@@ -107,6 +107,9 @@ pub struct ServoConfig {
     /// verified among clutter, dark and bright scenes, at 4 more
     /// inferences on those frames.
     pub second_look: bool,
+    /// The second look also runs the network close up on small prints a
+    /// look found but could not align (`CnnConfig::zoom`).
+    pub zoom_look: bool,
     /// The share of a frame the CNN's search for a print its first look
     /// did not align may take (`CnnConfig::frame_steps`); the rest goes on
     /// on the next frames, which hover.
@@ -155,6 +158,7 @@ impl ServoConfig {
             template: crate::perception::verify::default_template_path(),
             align: Some(AlignConfig::default()),
             second_look: true,
+            zoom_look: true,
             search_frame_steps: crate::perception::cnn::DEFAULT_FRAME_STEPS,
             track_print: true,
             verify: Some(VerifyConfig::default()),
@@ -597,6 +601,7 @@ pub fn load_detector(config: &ServoConfig) -> Result<BoxedDetector, ServoError> 
                 completion: config.complete_corners.then(|| completion_for(config, &config.camera)),
                 align: config.align,
                 second_look: config.second_look,
+                zoom: config.zoom_look,
                 frame_steps: config.search_frame_steps,
                 track: config.track_print,
                 template: config.template.clone(),

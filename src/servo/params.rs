@@ -173,6 +173,10 @@ pub struct ServoParams {
     /// When the print does not align from the network's corners, run the
     /// network again on four windows of the frame.
     pub second_look: bool,
+    /// In the second look, also run the network close up on a small
+    /// print a look found but could not align (a window four times its
+    /// size around it).
+    pub zoom_look: bool,
     /// How much of the search for a print the first look did not align
     /// one frame may run (`CnnConfig::frame_steps`: the network counts 1,
     /// an alignment 1, a rebuilt start 1, a window 2, the edges 1 or 0; a
@@ -264,6 +268,7 @@ impl Default for ServoParams {
             min_target_score: VerifyConfig::default().min_score,
             align_target: true,
             second_look: true,
+            zoom_look: true,
             search_frame_steps: crate::perception::cnn::DEFAULT_FRAME_STEPS as i64,
             track_print: true,
             frame_timeout: 0.07,
@@ -373,6 +378,7 @@ impl ServoParams {
             template: self.template_path(),
             align: self.align_target.then(crate::perception::align::AlignConfig::default),
             second_look: self.second_look,
+            zoom_look: self.zoom_look,
             search_frame_steps: match u32::try_from(self.search_frame_steps) {
                 Ok(steps) if steps >= 1 => steps,
                 _ => {
