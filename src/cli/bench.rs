@@ -38,7 +38,8 @@ pub struct BenchArgs {
     #[arg(long)]
     pub without_alignment: bool,
     /// Also time the first model without the second look (the network
-    /// again on four windows of a frame whose print did not align).
+    /// again on four windows of a frame whose print did not align, and
+    /// close up on small prints).
     #[arg(long)]
     pub without_second_look: bool,
     /// Also time the first model with the search for a print that the

@@ -77,16 +77,19 @@ pub struct CnnConfig {
     pub template: PathBuf,
     /// When the network's corners are implausible or the print does not
     /// align from them, run it again on four windows of the frame
-    /// (the search's windows, see [`CnnConfig::frame_steps`]; needs `align`).
+    /// (the search's windows, see [`CnnConfig::frame_steps`]; needs
+    /// `align`), and with [`CnnConfig::zoom`] close up on small prints.
     pub second_look: bool,
     /// In the second look, run the network close up on a small print a
-    /// look found but could not align (a window of the frame's shape four
-    /// times the print's size around it, [`zoom_window`]; needs
-    /// `second_look`): at 40-70 px wide on a 640x480 frame the network
-    /// places its corners too far off for the alignment, closer up not.
-    /// Up to [`MAX_ZOOMS`] a search, each a network run and an alignment,
-    /// and up to [`MAX_REBUILT_STARTS`] alignments from its rebuilt
-    /// corners when it aligns poorly or not at all.
+    /// look found but could not align: the first look's plausible
+    /// quadrilateral, or a quadrant's (a window of the frame's shape four
+    /// times the print's size around it; needs `second_look`). At 40-90 px
+    /// wide on a 640x480 frame the network placed such prints' corners too
+    /// far off for the alignment, closer up not. Up to 3 a search, each a
+    /// network run and an alignment, and up to 3 alignments from its
+    /// corners rebuilt (as the first look's) when it aligns poorly or not
+    /// at all: a failing search then takes up to [`LONGEST_SEARCH_FRAMES`]
+    /// frames instead of 9.
     pub zoom: bool,
     /// How much of the search for a print that the first look did not
     /// align (the rebuilt starts, the second look's windows, the edges)
@@ -104,8 +107,8 @@ pub struct CnnConfig {
     /// alone on the search's first frame (and the edges, when they need
     /// no alignment) and one step on each frame after it; 1 does the
     /// same. At least 1. Done in one frame, a failing search took 15-60 ms
-    /// (`bench-perception --slowest`); `u32::MAX` runs it in one frame
-    /// again.
+    /// before the zooms (`bench-perception --slowest`), more with them;
+    /// `u32::MAX` runs it in one frame again.
     pub frame_steps: u32,
     /// Align the print from the last frame's aligned corners first, and
     /// run the network only when that fails (needs `align`): between two
@@ -551,7 +554,9 @@ impl CnnDetector {
             if !self.looks_again() {
                 return Err(e);
             }
-            let phase = Phase::windows(self.config.zoom.then_some(&det.corners), raw.width, raw.height);
+            // No zoom on corners the checks refused: on frames without the
+            // print that is the usual look, and they show no small print.
+            let phase = Phase::windows(None, raw.width, raw.height);
             let search = self.new_search(raw, det, phase, None, Some(e));
             return self.run_search(raw, search.or_continue(pending), 1, searched_last_frame);
         }
@@ -802,8 +807,12 @@ impl CnnDetector {
                             (None, _, _) => None,
                         }
                     }
-                    Look::Start(start) => self.align_start(&start)?,
+                    // Checked as a window's alignment is, before it competes.
+                    Look::Start(start) => self
+                        .align_start(&start)?
+                        .filter(|a| check(&aligned_detection(a), raw.width, raw.height, &self.config.sanity).is_ok()),
                 };
+                debug_assert!(looks.len() <= SEARCH_WINDOWS + MAX_ZOOMS * (1 + MAX_REBUILT_STARTS));
                 if let Some(a) = aligned {
                     if best.map_or(true, |b| a.score > b.score) {
                         *best = Some(a);
@@ -1025,7 +1034,8 @@ fn rebuilt_starts(
 /// A look for the print that its first frame did not finish
 /// ([`CnnConfig::frame_steps`]): what is left to try, continued on the
 /// next frames while their first look fails the same way. On a still view
-/// it ends exactly as it would in one frame, a few frames later.
+/// it ends exactly as it would in one frame, up to
+/// [`LONGEST_SEARCH_FRAMES`] frames later.
 struct Search {
     /// The first look's detection: the network's corners, where the
     /// edges start from.
@@ -1218,10 +1228,15 @@ impl Window {
                 let (x0, y0) = *corners.get(i)?;
                 (x0, y0, cw, ch)
             }
-            Window::Zoom { x0, y0, w, h } => (x0, y0, w, h),
+            Window::Zoom {
+                x0,
+                y0,
+                w: zoom_w,
+                h: zoom_h,
+            } => (x0, y0, zoom_w, zoom_h),
         };
         let (x0, y0, cw, ch) = rect;
-        (cw >= 32 && ch >= 32 && x0 + cw <= w && y0 + ch <= h).then_some(rect)
+        (cw >= MIN_WINDOW_PX && ch >= MIN_WINDOW_PX && x0 + cw <= w && y0 + ch <= h).then_some(rect)
     }
 }
 
@@ -1233,6 +1248,9 @@ enum Look {
     Window(Window),
     Start(Corners),
 }
+
+/// The smallest window side the second look runs the network on.
+const MIN_WINDOW_PX: usize = 32;
 
 /// What one window of the second look gave: the print aligned on the
 /// whole frame, and the network's corners there (in the frame) when they
@@ -1266,8 +1284,9 @@ const ZOOM_SPAN: f64 = 4.0;
 const ZOOM_MAX_PRINT_SHARE: f64 = 0.25;
 
 /// A zoom window is at least this share of the frame (for a 640x480
-/// frame 160x120, the network's own input: no window is enlarged) and at
-/// most half of it.
+/// frame 160x120, the shipped network's own input, so that it is not
+/// enlarged there; a smaller frame's windows are) and at most half of it;
+/// and at least [`MIN_WINDOW_PX`] on each side.
 const ZOOM_MIN_SHARE: f64 = 0.25;
 const ZOOM_MAX_SHARE: f64 = 0.5;
 
@@ -1299,6 +1318,9 @@ fn zoom_window(corners: &Corners, width: u32, height: u32) -> Option<Window> {
         .clamp(w * ZOOM_MIN_SHARE, w * ZOOM_MAX_SHARE)
         .round();
     let zh = (zw * h / w).round().min(h);
+    if zw < MIN_WINDOW_PX as f64 || zh < MIN_WINDOW_PX as f64 {
+        return None;
+    }
     let x0 = (cx - zw / 2.0).clamp(0.0, w - zw).round();
     let y0 = (cy - zh / 2.0).clamp(0.0, h - zh).round();
     Some(Window::Zoom {
@@ -1585,11 +1607,21 @@ mod tests {
         nan[2].x = f64::NAN;
         assert!(zoom_window(&nan, 640, 480).is_none());
         assert!(zoom_window(&quad(700.0, 100.0, 30.0, 20.0), 640, 480).is_none());
-        // Every zoom window is inside the frame and large enough for the network.
-        for (x, y) in [(0.0, 0.0), (-10.0, 470.0), (635.0, -5.0), (320.0, 240.0)] {
-            let window = zoom_window(&quad(x, y, 12.0, 9.0), 640, 480);
+        // Every zoom window is inside the frame and large enough for the
+        // network; a centre off the frame gives none, and so does a frame
+        // whose windows would be under MIN_WINDOW_PX.
+        for ((x, y), size, width, height, expected) in [
+            ((0.0, 0.0), 12.0, 640, 480, true),
+            ((320.0, 240.0), 12.0, 640, 480, true),
+            ((-10.0, 470.0), 12.0, 640, 480, false),
+            ((635.0, -5.0), 12.0, 640, 480, false),
+            ((50.0, 40.0), 6.0, 200, 150, true),
+            ((50.0, 40.0), 6.0, 120, 90, false),
+        ] {
+            let window = zoom_window(&quad(x, y, size, size * 0.75), width, height);
+            assert_eq!(window.is_some(), expected, "({x}, {y}) in {width}x{height}: {window:?}");
             if let Some(w) = window {
-                assert!(w.rect(640, 480).is_some(), "{w:?}");
+                assert!(w.rect(width as usize, height as usize).is_some(), "{w:?}");
             }
         }
     }
@@ -1615,15 +1647,23 @@ mod tests {
         // A quadrant's print inside the first zoom's window: not again.
         push_zoom(&mut looks, &quad(275.0, 185.0, 50.0, 35.0), 640, 480);
         assert_eq!(looks.len(), 1 + SEARCH_WINDOWS);
-        // Elsewhere: a zoom each, up to MAX_ZOOMS in all.
-        for x in [20.0, 120.0, 420.0, 560.0] {
+        let zooms = |looks: &[Look]| {
+            looks
+                .iter()
+                .filter(|l| matches!(l, Look::Window(Window::Zoom { .. })))
+                .count()
+        };
+        // Elsewhere: a zoom each ...
+        push_zoom(&mut looks, &quad(20.0, 400.0, 40.0, 30.0), 640, 480);
+        assert_eq!(zooms(&looks), 2);
+        // ... but not for one the last zoom's window (0, 355, 160, 120) shows ...
+        push_zoom(&mut looks, &quad(110.0, 420.0, 40.0, 30.0), 640, 480);
+        assert_eq!(zooms(&looks), 2);
+        // ... and up to MAX_ZOOMS in all.
+        for x in [220.0, 420.0, 560.0] {
             push_zoom(&mut looks, &quad(x, 400.0, 40.0, 30.0), 640, 480);
         }
-        let zooms = looks
-            .iter()
-            .filter(|l| matches!(l, Look::Window(Window::Zoom { .. })))
-            .count();
-        assert_eq!(zooms, MAX_ZOOMS);
+        assert_eq!(zooms(&looks), MAX_ZOOMS);
         // A quadrant's window is where it always was.
         assert_eq!(Window::Quadrant(3).rect(640, 480), Some((214, 160, 426, 320)));
         assert_eq!(Window::Quadrant(4).rect(640, 480), None);

@@ -105,7 +105,7 @@ pub struct ServoConfig {
     /// The CNN looks again at four windows of a frame whose print it could
     /// not align (see `CnnConfig::second_look`): one frame in 20-40 more
     /// verified among clutter, dark and bright scenes, at 4 more
-    /// inferences on those frames.
+    /// inferences on those frames (up to 7 with the zooms, `zoom_look`).
     pub second_look: bool,
     /// The second look also runs the network close up on small prints a
     /// look found but could not align (`CnnConfig::zoom`).

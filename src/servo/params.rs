@@ -171,7 +171,8 @@ pub struct ServoParams {
     /// of its whole appearance); false: edge refinement only.
     pub align_target: bool,
     /// When the print does not align from the network's corners, run the
-    /// network again on four windows of the frame.
+    /// network again on four windows of the frame (and close up, with
+    /// `zoom_look`).
     pub second_look: bool,
     /// In the second look, also run the network close up on a small
     /// print a look found but could not align (a window four times its
