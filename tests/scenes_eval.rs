@@ -154,12 +154,16 @@ fn the_second_look_finds_prints_the_first_look_missed_and_only_where_they_are() 
 /// Small prints (40-90 px wide) that neither the network's look at the
 /// whole frame nor its four quadrants place well enough for the
 /// alignment: a hotspot beside one, a yellow print on a yellow petal, an
-/// occluder on a corner. Close up (`CnnConfig::zoom`) each aligns where it
-/// is; without, none does.
+/// occluder on a corner (the pinned set's photographs; the zoom on the
+/// first look's print), and a dark room whose first look is far off but
+/// whose top-left quadrant finds the print 20 px off (all the evaluation
+/// photographs; the zoom on a quadrant's print). Close up
+/// (`CnnConfig::zoom`) each aligns where it is; without, none does.
 #[test]
 fn small_prints_the_whole_frames_look_misses_are_aligned_close_up() {
     use deep_ibvs::dataset::scenes::SceneCategory;
-    let photos = photos();
+    let pinned = photos();
+    let all = PhotoLibrary::load(PhotoSplit::Evaluation, None).unwrap();
     let print = deep_ibvs::cli::detect::load_rgb(&deep_ibvs::perception::verify::default_template_path()).unwrap();
     let camera = deep_ibvs::ibvs::PinholeCamera::paper();
     let config = CnnConfig {
@@ -172,12 +176,13 @@ fn small_prints_the_whole_frames_look_misses_are_aligned_close_up() {
     })
     .unwrap();
     let mut close = CnnDetector::load(config).unwrap();
-    for (category, i) in [
-        (SceneCategory::Bright, 4),
-        (SceneCategory::Clutter, 3),
-        (SceneCategory::Occluded, 16),
+    for (photos, category, i) in [
+        (&pinned, SceneCategory::Bright, 4),
+        (&pinned, SceneCategory::Clutter, 3),
+        (&pinned, SceneCategory::Occluded, 16),
+        (&all, SceneCategory::Dark, 31),
     ] {
-        let s = deep_ibvs::dataset::scenes::scene(&photos, &print, &camera, category, 7000, i).unwrap();
+        let s = deep_ibvs::dataset::scenes::scene(photos, &print, &camera, category, 7000, i).unwrap();
         let raw = RawImage::rgb8(640, 480, &s.image.data);
         let worst = |d: &deep_ibvs::perception::Detection| {
             (0..4).map(|k| (d.corners[k] - s.corners[k]).norm()).fold(0.0, f64::max)
