@@ -760,14 +760,7 @@ impl CnnDetector {
                     return Ok(None);
                 };
                 *next += 1;
-                let mut found = false;
-                if let Some(a) = self.align_start(&start)? {
-                    if best.map_or(true, |b| a.score > b.score) {
-                        *best = Some(a);
-                        found = true;
-                    }
-                }
-                if found {
+                if self.align_start(&start)?.is_some_and(|a| keep_best(best, a)) {
                     search.best_frame = Some(self.fingerprint()?);
                 }
                 Ok(None)
@@ -775,7 +768,6 @@ impl CnnDetector {
             Phase::Windows { looks, next, best } => {
                 let Some(&step) = looks.get(*next) else { return Ok(None) };
                 *next += 1;
-                let mut found = false;
                 let aligned = match step {
                     Look::Window(window) => {
                         let look = self.window_look(raw, window)?;
@@ -813,13 +805,7 @@ impl CnnDetector {
                         .filter(|a| check(&aligned_detection(a), raw.width, raw.height, &self.config.sanity).is_ok()),
                 };
                 debug_assert!(looks.len() <= SEARCH_WINDOWS + MAX_ZOOMS * (1 + MAX_REBUILT_STARTS));
-                if let Some(a) = aligned {
-                    if best.map_or(true, |b| a.score > b.score) {
-                        *best = Some(a);
-                        found = true;
-                    }
-                }
-                if found {
+                if aligned.is_some_and(|a| keep_best(best, a)) {
                     search.best_frame = Some(self.fingerprint()?);
                 }
                 Ok(None)
@@ -1029,6 +1015,16 @@ fn rebuilt_starts(
     }
     starts.sort_by(|a, b| b.0.total_cmp(&a.0));
     starts.into_iter().take(MAX_REBUILT_STARTS).map(|(_, s)| s).collect()
+}
+
+/// Keeps `a` as the search phase's `best` if it scores higher; whether it
+/// did.
+fn keep_best(best: &mut Option<super::align::Alignment>, a: super::align::Alignment) -> bool {
+    let better = best.map_or(true, |b| a.score > b.score);
+    if better {
+        *best = Some(a);
+    }
+    better
 }
 
 /// A look for the print that its first frame did not finish
@@ -1296,21 +1292,9 @@ const ZOOM_MAX_SHARE: f64 = 0.5;
 /// they are too large to gain from a zoom ([`ZOOM_MAX_PRINT_SHARE`]).
 fn zoom_window(corners: &Corners, width: u32, height: u32) -> Option<Window> {
     let (w, h) = (f64::from(width), f64::from(height));
-    if !corners.iter().all(|p| p.x.is_finite() && p.y.is_finite()) || width < 32 || height < 32 {
-        return None;
-    }
-    let fold =
-        |f: fn(f64, f64) -> f64, init: f64, axis: fn(&Point2<f64>) -> f64| corners.iter().map(axis).fold(init, f);
-    let (x_min, x_max) = (
-        fold(f64::min, f64::INFINITY, |p| p.x),
-        fold(f64::max, f64::NEG_INFINITY, |p| p.x),
-    );
-    let (y_min, y_max) = (
-        fold(f64::min, f64::INFINITY, |p| p.y),
-        fold(f64::max, f64::NEG_INFINITY, |p| p.y),
-    );
-    let (cx, cy) = ((x_min + x_max) / 2.0, (y_min + y_max) / 2.0);
-    let extent = (x_max - x_min).max((y_max - y_min) * w / h);
+    let (lo, hi) = finite_bounds(corners)?;
+    let (cx, cy) = ((lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0);
+    let extent = (hi[0] - lo[0]).max((hi[1] - lo[1]) * w / h);
     if extent > w * ZOOM_MAX_PRINT_SHARE || !(0.0..w).contains(&cx) || !(0.0..h).contains(&cy) {
         return None;
     }
@@ -1426,14 +1410,7 @@ const TRACK_MARGIN_PX: f64 = 32.0;
 /// its origin on the pyramid's grid. `None` (read the whole frame) for a
 /// prior that is not finite.
 fn tracking_window(prior: &Corners, width: u32, height: u32) -> Option<(u32, u32, u32, u32)> {
-    if !prior.iter().all(|p| p.x.is_finite() && p.y.is_finite()) {
-        return None;
-    }
-    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
-    for p in prior {
-        lo = [lo[0].min(p.x), lo[1].min(p.y)];
-        hi = [hi[0].max(p.x), hi[1].max(p.y)];
-    }
+    let (lo, hi) = finite_bounds(prior)?;
     let across = ((prior[1] - prior[0]).norm() + (prior[2] - prior[3]).norm()) / 2.0;
     let margin = (TRACK_MARGIN_SHARE * across).max(TRACK_MARGIN_PX);
     let grid = (1u32 << PYRAMID_LEVELS) as f64;
@@ -1445,6 +1422,20 @@ fn tracking_window(prior: &Corners, width: u32, height: u32) -> Option<(u32, u32
     // A print off the frame leaves nothing to read: the whole frame
     // fails to align as well, and says so.
     (x1 > x0 + 8 && y1 > y0 + 8).then_some((x0, y0, x1 - x0, y1 - y0))
+}
+
+/// The corners' bounding box, `([x_min, y_min], [x_max, y_max])`; `None`
+/// unless every corner is finite.
+fn finite_bounds(corners: &Corners) -> Option<([f64; 2], [f64; 2])> {
+    if !corners.iter().all(|p| p.x.is_finite() && p.y.is_finite()) {
+        return None;
+    }
+    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+    for p in corners {
+        lo = [lo[0].min(p.x), lo[1].min(p.y)];
+        hi = [hi[0].max(p.x), hi[1].max(p.y)];
+    }
+    Some((lo, hi))
 }
 
 /// The detection of an alignment. Every corner comes from the whole
