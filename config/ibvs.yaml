@@ -17,7 +17,9 @@ cuda: false
 # edge refinement only); second_look: when it does not align, run the
 # network again on four windows of the frame; zoom_look: and close up (a
 # window four times its size) on a small print a look found but could not
-# align; track_print: align the print
+# align; refusal_search: when the verification refuses the print aligned
+# from the network's corners, search the next frame of the same view for
+# another (once per view); track_print: align the print
 # from the last flown frame's corners first, and run the network only when
 # that fails (most frames of a flight cost no inference); verify_target: a
 # frame flies
@@ -27,6 +29,7 @@ template: ""
 align_target: true
 second_look: true
 zoom_look: true
+refusal_search: true
 # The share of a frame the search for a print the first look did not align
 # may take (the network counts 1 and an alignment 1: the first look 2, a
 # rebuilt start 1, a window of the second look 2, the edges 1, or 0 without

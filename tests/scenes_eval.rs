@@ -207,3 +207,95 @@ fn small_prints_the_whole_frames_look_misses_are_aligned_close_up() {
         );
     }
 }
+
+/// Prints whose first alignment lands a few pixels off and passes the
+/// aligner, which the servo's verification then refuses (the print's
+/// content sits off the corners): seed 7100's occluded frame 22 (an
+/// occluder on a corner) and dark frame 9 (a dark room). Without the
+/// search after a refusal (`ServoConfig::refusal_search`) both are lost,
+/// frame after frame on a still view; with it both are verified where
+/// they are. The dark one's search also aligns a poor fit with a corner
+/// 36 px off (ZNCC 0.59) that passes the servo's checks: the bar on a
+/// search's answer after a refusal (0.7) keeps it out, and the print is
+/// found at 0.75.
+#[test]
+fn a_print_the_servo_refused_is_searched_for_again_away_from_the_refused_corners() {
+    use deep_ibvs::dataset::scenes::SceneCategory;
+    use deep_ibvs::perception::Frame;
+    let all = PhotoLibrary::load(PhotoSplit::Evaluation, None).unwrap();
+    let print = deep_ibvs::cli::detect::load_rgb(&deep_ibvs::perception::verify::default_template_path()).unwrap();
+    let camera = deep_ibvs::ibvs::PinholeCamera::paper();
+    let mut config = deep_ibvs::servo::ServoConfig::paper();
+    config.track = None;
+    let mut searching = deep_ibvs::servo::ServoCore::new(config.clone()).unwrap();
+    let mut without = deep_ibvs::servo::ServoCore::new(deep_ibvs::servo::ServoConfig {
+        refusal_search: false,
+        ..config
+    })
+    .unwrap();
+    for (category, i) in [(SceneCategory::Occluded, 22), (SceneCategory::Dark, 9)] {
+        let s = deep_ibvs::dataset::scenes::scene(&all, &print, &camera, category, 7100, i).unwrap();
+        let frame = Frame::rgb(0.0, &s.image);
+        let refused = without.perceive(&frame);
+        assert!(
+            matches!(&refused, Err(e) if e.to_string().contains("corners misplaced")),
+            "{category} {i}: {refused:?}: the scene no longer tests a refusal"
+        );
+        let worst = |d: &deep_ibvs::perception::Detection| {
+            (0..4).map(|k| (d.corners[k] - s.corners[k]).norm()).fold(0.0, f64::max)
+        };
+        let found = searching.perceive(&frame);
+        assert!(
+            matches!(&found, Ok(d) if worst(d) < 1.0),
+            "{category} {i}: {found:?} (truth {:?})",
+            s.corners
+        );
+    }
+}
+
+/// The search after a refusal runs once per view: when its answer is
+/// refused too (the servo's call here), the first look's print is
+/// answered as it is on the next frames, without another search, until
+/// the view changes; a detector that starts over forgets the refusal.
+#[test]
+fn the_search_after_a_refusal_runs_once_per_view() {
+    use deep_ibvs::dataset::scenes::SceneCategory;
+    use deep_ibvs::perception::DetectError;
+    let all = PhotoLibrary::load(PhotoSplit::Evaluation, None).unwrap();
+    let print = deep_ibvs::cli::detect::load_rgb(&deep_ibvs::perception::verify::default_template_path()).unwrap();
+    let camera = deep_ibvs::ibvs::PinholeCamera::paper();
+    let s = deep_ibvs::dataset::scenes::scene(&all, &print, &camera, SceneCategory::Occluded, 7100, 22).unwrap();
+    let raw = RawImage::rgb8(640, 480, &s.image.data);
+    let mut cnn = CnnDetector::load(CnnConfig {
+        track: false,
+        ..CnnConfig::default()
+    })
+    .unwrap();
+    let first = cnn.detect_raw(&raw).unwrap();
+    assert!(matches!(first.source, CornerSource::Aligned { .. }), "{}", first.source);
+    assert!(cnn.refused(&first), "a refused aligned print is searched for again");
+    // The next frames of the still view run the search to its answer.
+    let mut frames = 0;
+    let answer = loop {
+        frames += 1;
+        match cnn.detect_raw(&raw) {
+            Err(DetectError::Searching(_)) if frames < 30 => continue,
+            other => break other.unwrap(),
+        }
+    };
+    assert!(frames > 1, "the search took {frames} frame");
+    assert!(
+        (0..4).any(|k| (answer.corners[k] - first.corners[k]).norm() > 4.0),
+        "the search answered with the refused print"
+    );
+    // Refused too: no second search on this view.
+    assert!(!cnn.refused(&answer));
+    let again = cnn.detect_raw(&raw).unwrap();
+    assert_eq!(again.corners, first.corners, "the first look's print, as it is");
+    assert!(!cnn.refused(&again));
+    // Started over (a view unrelated to the last), the refusal is forgotten.
+    cnn.start_over();
+    let fresh = cnn.detect_raw(&raw).unwrap();
+    assert_eq!(fresh.corners, first.corners);
+    assert!(cnn.refused(&fresh));
+}

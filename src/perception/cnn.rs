@@ -91,6 +91,18 @@ pub struct CnnConfig {
     /// at all: a failing search then takes up to [`LONGEST_SEARCH_FRAMES`]
     /// frames instead of 9.
     pub zoom: bool,
+    /// When the servo refuses the print aligned from the network's corners
+    /// (its verification: the print does not match there, or its content
+    /// sits off the corners), search the next frame of the same view as
+    /// for a print that did not align (the rebuilt starts, the second
+    /// look), away from the refused corners ([`CornerDetector::refused`];
+    /// needs `second_look`). An alignment drawn a few pixels off by an
+    /// occluder or a look-alike passes the aligner's own checks, and the
+    /// network's corners bring it back there on every frame: without the
+    /// search a still view is refused frame after frame. Once per view:
+    /// a search whose answer is refused too is not run again until the
+    /// view changes.
+    pub refusal_search: bool,
     /// How much of the search for a print that the first look did not
     /// align (the rebuilt starts, the second look's windows, the edges)
     /// one frame may run; the rest continues on the next frames, which
@@ -138,6 +150,7 @@ impl Default for CnnConfig {
             template: super::verify::default_template_path(),
             second_look: true,
             zoom: true,
+            refusal_search: true,
             frame_steps: DEFAULT_FRAME_STEPS,
             track: true,
             cuda: false,
@@ -229,6 +242,10 @@ pub struct CnnDetector {
     fresh: Option<super::align::Alignment>,
     /// The search a frame left unfinished, continued on the next.
     search: Option<Search>,
+    /// The aligned print the servo last refused ([`CnnConfig::refusal_search`]).
+    refused: Option<RefusedView>,
+    /// Whether this frame's answer ended a search after a refusal.
+    answered_refusal_search: bool,
     /// The frame the search's windows are cut from, in RGB (the
     /// preprocessor's own buffer holds the window's).
     search_rgb: opencv::core::Mat,
@@ -331,6 +348,8 @@ impl CnnDetector {
             prior: None,
             fresh: None,
             search: None,
+            refused: None,
+            answered_refusal_search: false,
             search_rgb: opencv::core::Mat::default(),
             stamp: 0.0,
             times: CnnTimes::default(),
@@ -430,6 +449,7 @@ impl CnnDetector {
     /// unfinished the answer is [`DetectError::Searching`].
     pub fn detect_raw(&mut self, raw: &RawImage<'_>) -> Result<Detection, DetectError> {
         self.times = CnnTimes::default();
+        self.answered_refusal_search = false;
         if let Some(prior) = self.prior.take().filter(|_| self.config.track) {
             if let Some(a) = self.track(raw, &prior)? {
                 self.prior = Some(a);
@@ -464,6 +484,34 @@ impl CnnDetector {
         self.prior = None;
         self.fresh = None;
         self.search = None;
+        self.refused = None;
+    }
+
+    /// The servo refused `det`, this detector's last answer: the tracked
+    /// print is dropped ([`CornerDetector::forget`]) and, for an aligned
+    /// print, remembered, so that the next frame whose first look aligns
+    /// it there again searches for another ([`CnnConfig::refusal_search`]).
+    /// Whether that search is still to run: once it has for this view (its
+    /// answer is refused too, or it found none), the refused print is
+    /// remembered as searched, and the view is not searched again while
+    /// the first look aligns there.
+    pub fn refused(&mut self, det: &Detection) -> bool {
+        self.prior = None;
+        let from_search = std::mem::take(&mut self.answered_refusal_search);
+        let before = self.refused.take();
+        if !self.config.refusal_search || !self.looks_again() || !matches!(det.source, CornerSource::Aligned { .. }) {
+            return false;
+        }
+        let view = match before {
+            Some(r) if r.searched && (from_search || same_quadrilateral(&r.corners, &det.corners)) => r,
+            _ => RefusedView {
+                corners: det.corners,
+                searched: false,
+            },
+        };
+        let to_search = !view.searched;
+        self.refused = Some(view);
+        to_search
     }
 
     /// Whether the last frame left a search unfinished.
@@ -567,8 +615,17 @@ impl CnnDetector {
         // and it was the half of such a frame's time (`bench-perception
         // --slowest`); a print that moved into view moves the corners.
         // The frame counts the network alone of its share.
+        // A search after a refusal is continued the same way: the aligned
+        // print there is the one refused.
+        let refused = self.refused.take();
         let pending = match pending {
-            Some(mut search) if search.same_view(FirstFailure::NotAligned, &det) => {
+            Some(mut search)
+                if search.same_view(FirstFailure::NotAligned, &det)
+                    || search.same_view(FirstFailure::ServoRefused, &det) =>
+            {
+                if search.first_failure == FirstFailure::ServoRefused {
+                    self.refused = refused;
+                }
                 search.frames += 1;
                 return self.run_search(raw, search, 1, true);
             }
@@ -602,6 +659,28 @@ impl CnnDetector {
                 let checked = check(&aligned_detection(&a), raw.width, raw.height, &self.config.sanity);
                 self.times.decode_ms += t.elapsed().as_secs_f64() * 1000.0;
                 if checked.is_ok() {
+                    // The print the servo refused, aligned there again: a
+                    // search for another, once per view (then the answer
+                    // as it is, which the servo refuses again).
+                    match refused {
+                        Some(r) if same_quadrilateral(&r.corners, &a.corners) => {
+                            let to_search = !r.searched;
+                            self.refused = Some(r);
+                            if to_search {
+                                let starts = self.rebuilt_starts_of(&det.corners)?;
+                                let phase = Phase::Rebuilt {
+                                    starts,
+                                    next: 0,
+                                    best: None,
+                                };
+                                let mut search = self.new_search(raw, det, phase, None, None);
+                                search.first_failure = FirstFailure::ServoRefused;
+                                search.avoid = Some(r.corners);
+                                return self.run_search(raw, search, FIRST_LOOK_STEPS, searched_last_frame);
+                            }
+                        }
+                        _ => {}
+                    }
                     return Ok(self.fresh_detection(a));
                 }
                 (Phase::Edges, None)
@@ -641,6 +720,7 @@ impl CnnDetector {
             stamp: self.stamp,
             best_frame: None,
             frames: 1,
+            avoid: None,
         }
     }
 
@@ -666,7 +746,7 @@ impl CnnDetector {
         let mut ran = 0;
         loop {
             if let Some(answer) = self.settle(raw, &mut search) {
-                return answer;
+                return self.search_ended(&search, answer);
             }
             let cost = search.step_cost();
             let must_step = ran == 0 && after_searching;
@@ -686,7 +766,7 @@ impl CnnDetector {
                 rgb_ready = true;
             }
             if let Some(answer) = self.search_step(raw, &mut search)? {
-                return answer;
+                return self.search_ended(&search, answer);
             }
             spent = spent.saturating_add(cost);
             ran += 1;
@@ -700,38 +780,73 @@ impl CnnDetector {
         Err(DetectError::Searching(reason))
     }
 
+    /// `answer`, the end of `search`: a search after a refusal has run on
+    /// its view (it is not run again there, [`CnnDetector::refused`]).
+    fn search_ended(
+        &mut self,
+        search: &Search,
+        answer: Result<Detection, DetectError>,
+    ) -> Result<Detection, DetectError> {
+        if search.first_failure == FirstFailure::ServoRefused {
+            if let Some(r) = &mut self.refused {
+                r.searched = true;
+            }
+            self.answered_refusal_search = answer.is_ok();
+        }
+        answer
+    }
+
+    /// Rebuilt starts ([`rebuilt_starts`]) of `corners` on this frame.
+    fn rebuilt_starts_of(&mut self, corners: &Corners) -> Result<Vec<Corners>, CnnError> {
+        let Some(aligner) = &self.aligner else {
+            return Ok(Vec::new());
+        };
+        let t = Instant::now();
+        let pyramid = GrayPyramid::new(self.gray_view()?, PYRAMID_LEVELS);
+        let starts = rebuilt_starts(aligner, &pyramid, corners, self.config.completion.as_ref());
+        self.times.align_ms += t.elapsed().as_secs_f64() * 1000.0;
+        Ok(starts)
+    }
+
     /// Ends a phase whose steps have all run: the answer, or the next
     /// phase. `None` while the phase has steps left.
     fn settle(&mut self, raw: &RawImage<'_>, search: &mut Search) -> Option<Result<Detection, DetectError>> {
         loop {
             match &mut search.phase {
                 Phase::Rebuilt { starts, next, best } if *next >= starts.len() => {
+                    let avoid = search.avoid;
                     match best.take().map(|a| self.on_this_frame(a, search.best_frame)) {
                         Some(Err(e)) => return Some(Err(e.into())),
                         Some(Ok(Some(a)))
-                            if check(&aligned_detection(&a), raw.width, raw.height, &self.config.sanity).is_ok() =>
+                            if may_answer_refusal(avoid, &a)
+                                && check(&aligned_detection(&a), raw.width, raw.height, &self.config.sanity)
+                                    .is_ok() =>
                         {
                             return Some(Ok(self.fresh_detection(a)));
                         }
                         // An aligned print the checks refuse: the edges, from
-                        // the network's corners as they are.
-                        Some(Ok(Some(_))) => {
+                        // the network's corners as they are (after a
+                        // refusal, the second look).
+                        Some(Ok(Some(_))) if search.first_failure != FirstFailure::ServoRefused => {
                             search.align_error = None;
                             search.phase = Phase::Edges;
                         }
                         // It does not align on this frame: as if no start had.
-                        Some(Ok(None)) | None if self.looks_again() => {
+                        Some(Ok(_)) | None if self.looks_again() => {
                             let zoom_on = self.config.zoom.then_some(&search.det.corners);
                             search.phase = Phase::windows(zoom_on, raw.width, raw.height)
                         }
-                        Some(Ok(None)) | None => search.phase = Phase::Edges,
+                        Some(Ok(_)) | None => search.phase = Phase::Edges,
                     }
                 }
                 Phase::Windows { looks, next, best } if *next >= looks.len() => {
+                    let avoid = search.avoid;
                     match best.take().map(|a| self.on_this_frame(a, search.best_frame)) {
                         Some(Err(e)) => return Some(Err(e.into())),
                         Some(Ok(Some(a)))
-                            if check(&aligned_detection(&a), raw.width, raw.height, &self.config.sanity).is_ok() =>
+                            if may_answer_refusal(avoid, &a)
+                                && check(&aligned_detection(&a), raw.width, raw.height, &self.config.sanity)
+                                    .is_ok() =>
                         {
                             return Some(Ok(self.fresh_detection(a)));
                         }
@@ -739,6 +854,14 @@ impl CnnDetector {
                     }
                     if let Some(e) = search.implausible.take() {
                         return Some(Err(e));
+                    }
+                    // The edges would start from the network's corners,
+                    // which put the refused print where it was.
+                    if search.first_failure == FirstFailure::ServoRefused {
+                        return Some(Err(DetectError::TargetLost(
+                            "the servo refused the print aligned from the network's corners, and the search found no other"
+                                .into(),
+                        )));
                     }
                     search.phase = Phase::Edges;
                 }
@@ -754,13 +877,16 @@ impl CnnDetector {
         raw: &RawImage<'_>,
         search: &mut Search,
     ) -> Result<Option<Result<Detection, DetectError>>, DetectError> {
+        let avoid = search.avoid;
+        let kept = |a: &super::align::Alignment| may_answer_refusal(avoid, a);
         match &mut search.phase {
             Phase::Rebuilt { starts, next, best } => {
                 let Some(&start) = starts.get(*next) else {
                     return Ok(None);
                 };
                 *next += 1;
-                if self.align_start(&start)?.is_some_and(|a| keep_best(best, a)) {
+                let aligned = self.align_start(&start)?;
+                if aligned.filter(kept).is_some_and(|a| keep_best(best, a)) {
                     search.best_frame = Some(self.fingerprint()?);
                 }
                 Ok(None)
@@ -805,7 +931,7 @@ impl CnnDetector {
                         .filter(|a| check(&aligned_detection(a), raw.width, raw.height, &self.config.sanity).is_ok()),
                 };
                 debug_assert!(looks.len() <= SEARCH_WINDOWS + MAX_ZOOMS * (1 + MAX_REBUILT_STARTS));
-                if aligned.is_some_and(|a| keep_best(best, a)) {
+                if aligned.filter(kept).is_some_and(|a| keep_best(best, a)) {
                     search.best_frame = Some(self.fingerprint()?);
                 }
                 Ok(None)
@@ -1058,14 +1184,55 @@ struct Search {
     best_frame: Option<u64>,
     /// Frames it has run on.
     frames: u32,
+    /// The print the servo refused, which a search after the refusal
+    /// does not answer with again.
+    avoid: Option<Corners>,
 }
+
+/// An aligned print the servo refused ([`CnnDetector::refused`]).
+#[derive(Debug, Clone, Copy)]
+struct RefusedView {
+    corners: Corners,
+    /// Whether the search after the refusal has run on this view.
+    searched: bool,
+}
+
+/// Whether two quadrilaterals are the same print to the servo: every
+/// corner within [`SAME_VIEW_PX`] of the other's.
+fn same_quadrilateral(a: &Corners, b: &Corners) -> bool {
+    (0..4).all(|i| (a[i] - b[i]).norm() <= SAME_VIEW_PX)
+}
+
+/// Whether `a` may be a search's answer, given the print the servo
+/// refused on its view (`refused`, the search's [`Search::avoid`]; `None`:
+/// any). Not that print again, and aligned at a ZNCC of at least
+/// [`REFUSED_VIEW_MIN_SCORE`]: on a view whose first alignment was wrong
+/// and passed the aligner (an occluder, a dark room), the search's many
+/// starts give a poor fit more chances to pass the servo's checks too.
+fn may_answer_refusal(refused: Option<Corners>, a: &super::align::Alignment) -> bool {
+    refused.map_or(true, |c| {
+        !same_quadrilateral(&c, &a.corners) && a.score >= REFUSED_VIEW_MIN_SCORE
+    })
+}
+
+/// The alignment score a search after a refusal asks of its answer (the
+/// aligner's own bar is 0.5). Measured with the search and no bar: of the
+/// 10 frames it newly verified (the held-out renders, 300 per world at
+/// seeds 910-915, and `eval-scenes` at seeds 7000 and 7100), the two
+/// answers with a corner over 10 px off had scores of 0.590 and 0.592,
+/// the eight within 6 px 0.668-0.976.
+const REFUSED_VIEW_MIN_SCORE: f64 = 0.7;
 
 /// How a first look failed ([`Search::same_view`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum FirstFailure {
     Implausible,
     NotAligned,
+    /// The aligned print the sanity checks refused.
     Refused,
+    /// The aligned print the servo refused on the last frame, aligned
+    /// there again ([`CnnConfig::refusal_search`]).
+    ServoRefused,
 }
 
 /// Where a search stands.
@@ -1475,6 +1642,10 @@ impl CornerDetector for CnnDetector {
         self.prior = None;
     }
 
+    fn refused(&mut self, det: &Detection) -> bool {
+        CnnDetector::refused(self, det)
+    }
+
     fn start_over(&mut self) {
         CnnDetector::start_over(self);
     }
@@ -1615,6 +1786,35 @@ mod tests {
                 assert!(w.rect(width as usize, height as usize).is_some(), "{w:?}");
             }
         }
+    }
+
+    /// After a refusal the search answers neither with the refused print
+    /// (within `SAME_VIEW_PX` at every corner) nor with a fit under
+    /// `REFUSED_VIEW_MIN_SCORE`; without one, with anything.
+    #[test]
+    fn a_search_after_a_refusal_answers_with_another_print_that_aligns_clearly() {
+        let refused = [(100.0, 100.0), (200.0, 100.0), (200.0, 170.0), (100.0, 170.0)].map(|(x, y)| Point2::new(x, y));
+        let aligned = |corners: Corners, score: f64| crate::perception::align::Alignment {
+            corners,
+            score,
+            inlier_share: 1.0,
+            iterations: 5,
+            moved_px: 1.0,
+            blur_variant: 0,
+            occluded: false,
+            hidden_share: 0.0,
+        };
+        let nudged = refused.map(|p| p + nalgebra::Vector2::new(3.0, -2.0));
+        let mut one_corner_moved = refused;
+        one_corner_moved[2].x += SAME_VIEW_PX + 1.0;
+        assert!(!may_answer_refusal(Some(refused), &aligned(refused, 0.95)));
+        assert!(!may_answer_refusal(Some(refused), &aligned(nudged, 0.95)));
+        assert!(may_answer_refusal(Some(refused), &aligned(one_corner_moved, 0.95)));
+        assert!(!may_answer_refusal(
+            Some(refused),
+            &aligned(one_corner_moved, REFUSED_VIEW_MIN_SCORE - 0.01)
+        ));
+        assert!(may_answer_refusal(None, &aligned(refused, 0.55)));
     }
 
     #[test]

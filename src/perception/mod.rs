@@ -217,6 +217,16 @@ pub trait CornerDetector {
     /// CNN's tracked print): the servo calls it on every frame it did not
     /// fly on, so a rejected detection is never the start of the next.
     fn forget(&mut self) {}
+    /// The servo refused the detection this detector answered last (the
+    /// verification against the print): like [`CornerDetector::forget`],
+    /// and a detector that can look differently at the same view (the
+    /// CNN's search after a refusal, `CnnConfig::refusal_search`) may do
+    /// so on the next frame. Whether it will: a single image is then
+    /// worth looking at once more.
+    fn refused(&mut self, _det: &Detection) -> bool {
+        self.forget();
+        false
+    }
     /// Drops everything carried from one frame to the next, an
     /// unfinished search included ([`CornerDetector::forget`] keeps
     /// that: a frame the servo hovered on because the search was not

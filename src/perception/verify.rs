@@ -1121,7 +1121,9 @@ impl PrintTemplate {
     /// included): a frame blurred by a few pixels scores under 0.5 against
     /// the sharp print where the alignment placed it exactly. The blur is
     /// read from the frame's own [`sharpness`], not chosen by the score
-    /// (a blurred print correlates better with anything smooth), and a
+    /// over all the blurs (a blurred print correlates better with anything
+    /// smooth): only the nearest and, since noise makes a frame look
+    /// sharper than it is, the one a step blurrier compete, and a
     /// blurred verdict must be clear: an inside score of at least
     /// [`BLURRED_MIN_INTERIOR`] and a lead of [`BLURRED_MIN_LEAD`] over the
     /// turns. Blurred prints in the held-out renders have insides of 0.77
@@ -1216,25 +1218,35 @@ impl PrintTemplate {
         if sharp.passes() && sharp_interior >= min_interior {
             return (sharp, sharp_interior);
         }
-        let seen = sharpness(frame, self.width);
-        let mut nearest = (0, f64::INFINITY);
-        for (k, s) in self.sharpness.iter().enumerate() {
-            let distance = (s / seen).ln().abs();
-            if distance < nearest.1 {
-                nearest = (k, distance);
+        let nearest = self.nearest_blur(frame);
+        // Noise only ever makes a frame look sharper than its blur (it
+        // adds to the neighbours' differences): the print blurred one step
+        // more than the nearest competes too, under the same bars. A noisy
+        // frame blurred by a pixel (sharpness 0.38, between the 0.5 and
+        // 1.0 px prints' 0.46 and 0.29) scores 0.62 inside 0.57 against
+        // the nearest and 0.82 inside 0.83 against the next.
+        let mut confirmed: Option<(Verdict, f64)> = None;
+        for k in [nearest, nearest + 1] {
+            let Some(print) = k.checked_sub(1).and_then(|k| self.blurred.get(k)) else {
+                continue;
+            };
+            let blurred = self.verdict_against(print, raw, corners, self.cell_score_against(print, h, frame, 0));
+            let interior = self.cell_score_against(print, h, frame, 1);
+            if blurred.passes()
+                && interior >= BLURRED_MIN_INTERIOR.max(min_interior)
+                && blurred.score >= blurred.turned + BLURRED_MIN_LEAD
+                && confirmed.as_ref().map_or(true, |(v, _)| blurred.score > v.score)
+            {
+                confirmed = Some((blurred, interior));
             }
         }
-        let Some(print) = nearest.0.checked_sub(1).and_then(|k| self.blurred.get(k)) else {
+        if let Some(confirmed) = confirmed {
+            return confirmed;
+        }
+        let Some(print) = nearest.checked_sub(1).and_then(|k| self.blurred.get(k)) else {
             return (sharp, sharp_interior);
         };
-        let blurred = self.verdict_against(print, raw, corners, self.cell_score_against(print, h, frame, 0));
         let interior = self.cell_score_against(print, h, frame, 1);
-        if blurred.passes()
-            && interior >= BLURRED_MIN_INTERIOR.max(min_interior)
-            && blurred.score >= blurred.turned + BLURRED_MIN_LEAD
-        {
-            return (blurred, interior);
-        }
         // A small print blurred by about its border's width: the border
         // runs into the wall, which the blurred print cannot know (it is
         // blurred on its own), so the outer cells mismatch and the plain
@@ -1262,6 +1274,21 @@ impl PrintTemplate {
             }
         }
         (sharp, sharp_interior)
+    }
+
+    /// The print variant (0 sharp, `k` the blur `BLUR_SAMPLES[k - 1]`)
+    /// whose [`sharpness`] is nearest, by ratio, the frame's samples'
+    /// `frame` (the template's grid).
+    fn nearest_blur(&self, frame: &[f64]) -> usize {
+        let seen = sharpness(frame, self.width);
+        let mut nearest = (0, f64::INFINITY);
+        for (k, s) in self.sharpness.iter().enumerate() {
+            let distance = (s / seen).ln().abs();
+            if distance < nearest.1 {
+                nearest = (k, distance);
+            }
+        }
+        nearest.0
     }
 
     fn verdict(&self, raw: &RawImage<'_>, corners: &Corners, score: f64) -> Verdict {
@@ -1553,15 +1580,7 @@ mod tests {
                 .fold(0.0, f64::max);
             assert!(off < 1.0, "frame {index}: aligned {off:.2} px from the truth");
             let (h, samples) = t.sample(&raw, &corners, &[0.25, 0.75]).unwrap();
-            let seen = sharpness(&samples, t.width);
-            let nearest = (0..t.sharpness.len())
-                .min_by(|a, b| {
-                    (t.sharpness[*a] / seen)
-                        .ln()
-                        .abs()
-                        .total_cmp(&(t.sharpness[*b] / seen).ln().abs())
-                })
-                .unwrap();
+            let nearest = t.nearest_blur(&samples);
             assert!(nearest > 0, "frame {index} reads as blurred");
             // The case: neither the sharp print nor the print blurred as
             // much confirms it by the rules before.
@@ -1898,5 +1917,57 @@ mod tests {
                 );
             }
         }
+    }
+}
+
+/// The noise allowance on a real frame of the second scene generator.
+#[cfg(test)]
+mod noisy_scene_tests {
+    use super::*;
+
+    /// A print blurred by a box of 1-2 px, with noise and JPEG at q30
+    /// (the independent set's noisy frame 11, seed 7000, all the
+    /// evaluation photographs): its noise makes it look sharper than it
+    /// is, so the print nearest its sharpness (0.5 px) misses the bars,
+    /// and the next (1 px) confirms it, as the check now does.
+    #[test]
+    fn a_noisy_blurred_frame_is_confirmed_against_the_print_blurred_one_step_more() {
+        use crate::dataset::scenes::{scene, PhotoLibrary, PhotoSplit, SceneCategory};
+        let photos = PhotoLibrary::load(PhotoSplit::Evaluation, None)
+            .expect("the evaluation photographs: run scripts/setup.sh (mate-backgrounds, ukui-wallpapers)");
+        let print = crate::cli::detect::load_rgb(&default_template_path()).unwrap();
+        let camera = crate::ibvs::PinholeCamera::paper();
+        let t = PrintTemplate::load(&default_template_path(), VerifyConfig::default()).unwrap();
+        let s = scene(&photos, &print, &camera, SceneCategory::Noisy, 7000, 11).unwrap();
+        let raw = RawImage::rgb8(640, 480, &s.image.data);
+        // The sharp print's inside (0.47) is under this bar: the blurred
+        // prints are judged.
+        let min_interior = 0.6;
+        let (h, frame) = t.sample(&raw, &s.corners, &[0.25, 0.75]).unwrap();
+        let nearest = t.nearest_blur(&frame);
+        assert!(
+            nearest >= 1,
+            "the frame looks sharp ({:.3}): it no longer tests the blur",
+            sharpness(&frame, t.width)
+        );
+        let print = &t.blurred[nearest - 1];
+        let alone = t.verdict_against(print, &raw, &s.corners, t.cell_score_against(print, &h, &frame, 0));
+        let alone_interior = t.cell_score_against(print, &h, &frame, 1);
+        assert!(
+            !(alone.passes()
+                && alone_interior >= BLURRED_MIN_INTERIOR
+                && alone.score >= alone.turned + BLURRED_MIN_LEAD),
+            "the nearest print confirms it alone ({alone:?}, inside {alone_interior:.3}): it no longer tests the allowance"
+        );
+        let sharp = t.cell_score(&h, &frame, 0);
+        assert!(
+            sharp < 0.55,
+            "the sharp print scores {sharp:.3}: it no longer tests the blur"
+        );
+        let (verdict, interior) = t.check_exact_and_interior(&raw, &s.corners, min_interior);
+        assert!(
+            verdict.passes() && verdict.score > 0.75 && interior > 0.75,
+            "{verdict:?}, inside {interior:.3}"
+        );
     }
 }

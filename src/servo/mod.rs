@@ -110,6 +110,10 @@ pub struct ServoConfig {
     /// The second look also runs the network close up on small prints a
     /// look found but could not align (`CnnConfig::zoom`).
     pub zoom_look: bool,
+    /// A print aligned from the network's corners that the verification
+    /// refuses is searched for again on the next frame of the same view,
+    /// away from the refused corners (`CnnConfig::refusal_search`).
+    pub refusal_search: bool,
     /// The share of a frame the CNN's search for a print its first look
     /// did not align may take (`CnnConfig::frame_steps`); the rest goes on
     /// on the next frames, which hover.
@@ -159,6 +163,7 @@ impl ServoConfig {
             align: Some(AlignConfig::default()),
             second_look: true,
             zoom_look: true,
+            refusal_search: true,
             search_frame_steps: crate::perception::cnn::DEFAULT_FRAME_STEPS,
             track_print: true,
             verify: Some(VerifyConfig::default()),
@@ -602,6 +607,7 @@ pub fn load_detector(config: &ServoConfig) -> Result<BoxedDetector, ServoError> 
                 align: config.align,
                 second_look: config.second_look,
                 zoom: config.zoom_look,
+                refusal_search: config.refusal_search,
                 frame_steps: config.search_frame_steps,
                 track: config.track_print,
                 template: config.template.clone(),
@@ -754,8 +760,7 @@ impl ServoCore {
         let track_before = self.tracker.clone();
         let detection = self.detect(frame, &mut latency);
         let followed = self.detector.tracked();
-        let mut checked =
-            CornerTracker::check(self.tracker.as_mut(), frame.stamp, detection).and_then(|det| self.verify(frame, det));
+        let (mut checked, mut refused) = self.judge(frame, detection);
         if checked.is_err() && followed {
             // The print followed from the last frame and refused here is
             // looked for afresh on the same frame (the network's start and
@@ -764,8 +769,7 @@ impl ServoCore {
             self.detector.forget();
             self.tracker = track_before;
             let detection = self.detect(frame, &mut latency);
-            checked = CornerTracker::check(self.tracker.as_mut(), frame.stamp, detection)
-                .and_then(|det| self.verify(frame, det));
+            (checked, refused) = self.judge(frame, detection);
         }
         let horizon = self.horizon(measured, start);
         let mut step = match checked {
@@ -776,8 +780,15 @@ impl ServoCore {
                 step
             }
             Err(e) => {
-                // What was not flown on must not start the next frame.
-                self.detector.forget();
+                // What was not flown on must not start the next frame; a
+                // detection the verification refused is the detector's to
+                // know (the CNN searches the view again, away from it).
+                match &refused {
+                    Some(det) => {
+                        self.detector.refused(det);
+                    }
+                    None => self.detector.forget(),
+                }
                 let status = match e {
                     DetectError::BadImage(_) | DetectError::NoImage => ServoStatus::BadImage,
                     _ => ServoStatus::TargetLost,
@@ -836,7 +847,31 @@ impl ServoCore {
         self.detector.start_over();
         let mut latency = StageLatency::default();
         let det = crate::perception::until_the_search_ends(|| self.detect(frame, &mut latency))?;
-        self.verify(frame, det)
+        match self.verify(frame, det) {
+            // The detector looks at the view once more after a refusal,
+            // as the frames of a hovering drone would show it.
+            Err(_) if self.detector.refused(&det) => {
+                let det = crate::perception::until_the_search_ends(|| self.detect(frame, &mut latency))?;
+                self.verify(frame, det)
+            }
+            other => other,
+        }
+    }
+
+    /// The tracker's check and the verification of a detection: what to
+    /// fly on, and the detection the verification refused, if it did.
+    fn judge(
+        &mut self,
+        frame: &Frame<'_>,
+        detection: Result<Detection, DetectError>,
+    ) -> (Result<Detection, DetectError>, Option<Detection>) {
+        match CornerTracker::check(self.tracker.as_mut(), frame.stamp, detection) {
+            Ok(det) => match self.verify(frame, det) {
+                Ok(d) => (Ok(d), None),
+                Err(e) => (Err(e), Some(det)),
+            },
+            Err(e) => (Err(e), None),
+        }
     }
 
     /// The frame's checks, then the detector.

@@ -178,6 +178,10 @@ pub struct ServoParams {
     /// print a look found but could not align (a window four times its
     /// size around it).
     pub zoom_look: bool,
+    /// When the verification refuses the print aligned from the
+    /// network's corners, search the next frame of the same view for
+    /// another (the rebuilt starts and the second look), once per view.
+    pub refusal_search: bool,
     /// How much of the search for a print the first look did not align
     /// one frame may run (`CnnConfig::frame_steps`: the network counts 1,
     /// an alignment 1, a rebuilt start 1, a window 2, the edges 1 or 0; a
@@ -270,6 +274,7 @@ impl Default for ServoParams {
             align_target: true,
             second_look: true,
             zoom_look: true,
+            refusal_search: true,
             search_frame_steps: crate::perception::cnn::DEFAULT_FRAME_STEPS as i64,
             track_print: true,
             frame_timeout: 0.07,
@@ -380,6 +385,7 @@ impl ServoParams {
             align: self.align_target.then(crate::perception::align::AlignConfig::default),
             second_look: self.second_look,
             zoom_look: self.zoom_look,
+            refusal_search: self.refusal_search,
             search_frame_steps: match u32::try_from(self.search_frame_steps) {
                 Ok(steps) if steps >= 1 => steps,
                 _ => {

@@ -679,6 +679,81 @@ fn a_followed_print_the_servo_refuses_is_looked_for_afresh_on_the_same_frame() {
     );
 }
 
+/// Aligned corners `wrong` until the servo refuses them, then `right`
+/// (a detector that searches the view again after a refusal, as the
+/// CNN's `refusal_search`); records the corners refused and the looks.
+struct LooksAgainWhenRefused {
+    wrong: Corners,
+    right: Corners,
+    looks_again: bool,
+    was_refused: bool,
+    refused: std::sync::Arc<std::sync::Mutex<Vec<Corners>>>,
+    looked: std::sync::Arc<std::sync::atomic::AtomicUsize>,
+}
+
+impl CornerDetector for LooksAgainWhenRefused {
+    fn name(&self) -> &str {
+        "looks-again-when-refused"
+    }
+    fn detect(&mut self, _: &Frame<'_>) -> Result<Detection, DetectError> {
+        self.looked.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+        Ok(aligned_at(if self.was_refused { self.right } else { self.wrong }))
+    }
+    fn refused(&mut self, det: &Detection) -> bool {
+        self.refused.lock().unwrap().push(det.corners);
+        self.was_refused = self.looks_again;
+        self.looks_again
+    }
+    fn start_over(&mut self) {
+        self.was_refused = false;
+    }
+}
+
+/// The servo tells the detector which detection its verification refused
+/// (the CNN then searches the view away from it): on a stream the next
+/// frame, on a single image ([`ServoCore::perceive`]) at once, when the
+/// detector says it will look differently, and only then.
+#[test]
+fn the_detector_learns_which_detection_the_servo_refused_and_may_look_again() {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    let truth = goal_truth().corners;
+    let wrong = truth.map(|p| p + nalgebra::Vector2::new(14.0, -9.0));
+    let img = rendered(Pose4::paper_goal());
+    for looks_again in [true, false] {
+        let refused = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let looked = std::sync::Arc::new(AtomicUsize::new(0));
+        let detector = LooksAgainWhenRefused {
+            wrong,
+            right: truth,
+            looks_again,
+            was_refused: false,
+            refused: refused.clone(),
+            looked: looked.clone(),
+        };
+        let mut servo = ServoCore::with_detector(ServoConfig::paper(), Box::new(detector)).unwrap();
+        let first = step_on(&mut servo, &img, 1.0);
+        assert_eq!(first.status, ServoStatus::TargetLost, "{}", first.status_text);
+        assert_eq!(first.body_twist, [0.0; 4]);
+        assert_eq!(
+            *refused.lock().unwrap(),
+            vec![wrong],
+            "the refused corners reach the detector"
+        );
+        let second = step_on(&mut servo, &img, 1.033);
+        assert_eq!(second.status.is_servoing(), looks_again, "{}", second.status_text);
+        refused.lock().unwrap().clear();
+        looked.store(0, Ordering::SeqCst);
+        let single = servo.perceive(&Frame::rgb(0.0, &img));
+        assert_eq!(single.is_ok(), looks_again, "{single:?}");
+        assert_eq!(
+            looked.load(Ordering::SeqCst),
+            if looks_again { 2 } else { 1 },
+            "a single image is looked at again only when the detector will look differently"
+        );
+        assert_eq!(*refused.lock().unwrap(), vec![wrong]);
+    }
+}
+
 /// The paper's servo with the predictive law, verification off (the
 /// truth corners come without pixels) and the frame-to-frame check off
 /// (it would leave a jumping corner out for 15 frames first).
