@@ -583,6 +583,26 @@ mod tests {
         }
     }
 
+    /// The search's switches reach the detector's configuration, each on
+    /// its own, and a value that is not a boolean names its key.
+    #[test]
+    fn the_searchs_switches_reach_the_servo_each_on_its_own() {
+        let on = ServoParams::default().to_config().unwrap();
+        assert!(on.second_look && on.zoom_look && on.refusal_search);
+        let off = ServoParams::from_yaml("refusal_search: false")
+            .unwrap()
+            .to_config()
+            .unwrap();
+        assert!(!off.refusal_search);
+        assert!(off.second_look && off.zoom_look);
+        let off = ServoParams::from_yaml("zoom_look: false").unwrap().to_config().unwrap();
+        assert!(!off.zoom_look && off.refusal_search);
+        let e = ServoParams::from_yaml("refusal_search: sometimes")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("~refusal_search"), "{e}");
+    }
+
     #[test]
     fn defaults_are_the_papers_setup() {
         let params = ServoParams::default();
