@@ -19,7 +19,7 @@ cuda: false
 # window four times its size) on a small print a look found but could not
 # align; refusal_search: when the verification refuses the print aligned
 # from the network's corners, search the next frame of the same view for
-# another (once per view); track_print: align the print
+# another (once per view; needs second_look); track_print: align the print
 # from the last flown frame's corners first, and run the network only when
 # that fails (most frames of a flight cost no inference); verify_target: a
 # frame flies

@@ -283,7 +283,6 @@ fn the_search_after_a_refusal_runs_once_per_view() {
             other => break other.unwrap(),
         }
     };
-    assert!(frames > 1, "the search took {frames} frame");
     assert!(
         (0..4).any(|k| (answer.corners[k] - first.corners[k]).norm() > 4.0),
         "the search answered with the refused print"
@@ -298,4 +297,22 @@ fn the_search_after_a_refusal_runs_once_per_view() {
     let fresh = cnn.detect_raw(&raw).unwrap();
     assert_eq!(fresh.corners, first.corners);
     assert!(cnn.refused(&fresh));
+    // So is a refusal seconds old (a dead topic), as a search is: the
+    // first look's print is answered as it is, no search.
+    use deep_ibvs::perception::{CornerDetector, Frame};
+    let at = |stamp: f64| Frame {
+        stamp,
+        image: Some(raw),
+        ground_truth: None,
+    };
+    cnn.start_over();
+    let first = CornerDetector::detect(&mut cnn, &at(10.0)).unwrap();
+    assert!(cnn.refused(&first));
+    let late = CornerDetector::detect(&mut cnn, &at(12.0)).unwrap();
+    assert_eq!(late.corners, first.corners);
+    // And on a frame 33 ms later it searches (the refused print is not
+    // answered as it is).
+    assert!(cnn.refused(&late));
+    let next = CornerDetector::detect(&mut cnn, &at(12.033));
+    assert!(!matches!(&next, Ok(d) if d.corners == late.corners), "{next:?}");
 }

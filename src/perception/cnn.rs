@@ -246,6 +246,9 @@ pub struct CnnDetector {
     refused: Option<RefusedView>,
     /// Whether this frame's answer ended a search after a refusal.
     answered_refusal_search: bool,
+    /// Whether this frame's answer is the print aligned from the first
+    /// look's corners (what a search after a refusal looks beyond).
+    answered_first_look: bool,
     /// The frame the search's windows are cut from, in RGB (the
     /// preprocessor's own buffer holds the window's).
     search_rgb: opencv::core::Mat,
@@ -350,6 +353,7 @@ impl CnnDetector {
             search: None,
             refused: None,
             answered_refusal_search: false,
+            answered_first_look: false,
             search_rgb: opencv::core::Mat::default(),
             stamp: 0.0,
             times: CnnTimes::default(),
@@ -450,6 +454,7 @@ impl CnnDetector {
     pub fn detect_raw(&mut self, raw: &RawImage<'_>) -> Result<Detection, DetectError> {
         self.times = CnnTimes::default();
         self.answered_refusal_search = false;
+        self.answered_first_look = false;
         if let Some(prior) = self.prior.take().filter(|_| self.config.track) {
             if let Some(a) = self.track(raw, &prior)? {
                 self.prior = Some(a);
@@ -479,35 +484,56 @@ impl CnnDetector {
     }
 
     /// Drops everything carried from one frame to the next: the tracked
-    /// print and an unfinished search.
+    /// print, an unfinished search and the print the servo refused.
     pub fn start_over(&mut self) {
         self.prior = None;
         self.fresh = None;
         self.search = None;
         self.refused = None;
+        self.answered_refusal_search = false;
+        self.answered_first_look = false;
     }
 
     /// The servo refused `det`, this detector's last answer: the tracked
     /// print is dropped ([`CornerDetector::forget`]) and, for an aligned
     /// print, remembered, so that the next frame whose first look aligns
     /// it there again searches for another ([`CnnConfig::refusal_search`]).
-    /// Whether that search is still to run: once it has for this view (its
-    /// answer is refused too, or it found none), the refused print is
-    /// remembered as searched, and the view is not searched again while
-    /// the first look aligns there.
+    /// Whether that search is still to run: only a print aligned from the
+    /// first look's corners starts one (a search's answer or the edges'
+    /// have been past the first look already); once it has run for this
+    /// view (its answer is refused too, or it found none), the refused
+    /// print is remembered as searched, and the view is not searched again
+    /// while the first look aligns there.
     pub fn refused(&mut self, det: &Detection) -> bool {
         self.prior = None;
         let from_search = std::mem::take(&mut self.answered_refusal_search);
+        let from_first_look = std::mem::take(&mut self.answered_first_look);
         let before = self.refused.take();
         if !self.config.refusal_search || !self.looks_again() || !matches!(det.source, CornerSource::Aligned { .. }) {
             return false;
         }
+        let stamp = self.stamp;
         let view = match before {
-            Some(r) if r.searched && (from_search || same_quadrilateral(&r.corners, &det.corners)) => r,
-            _ => RefusedView {
+            // The search's answer, refused too: the view stays searched,
+            // remembered by the first look's print.
+            Some(r) if from_search => RefusedView { stamp, ..r },
+            // The first look's print again, after the search: followed as
+            // the view drifts.
+            Some(r) if from_first_look && r.searched && same_quadrilateral(&r.corners, &det.corners) => RefusedView {
+                corners: det.corners,
+                searched: true,
+                stamp,
+            },
+            _ if from_first_look => RefusedView {
                 corners: det.corners,
                 searched: false,
+                stamp,
             },
+            // Neither: nothing new to look beyond.
+            other => {
+                self.refused = other;
+                return false;
+            }
         };
         let to_search = !view.searched;
         self.refused = Some(view);
@@ -624,7 +650,8 @@ impl CnnDetector {
                     || search.same_view(FirstFailure::ServoRefused, &det) =>
             {
                 if search.first_failure == FirstFailure::ServoRefused {
-                    self.refused = refused;
+                    let stamp = self.stamp;
+                    self.refused = refused.map(|r| RefusedView { stamp, ..r });
                 }
                 search.frames += 1;
                 return self.run_search(raw, search, 1, true);
@@ -664,23 +691,38 @@ impl CnnDetector {
                     // as it is, which the servo refuses again).
                     match refused {
                         Some(r) if same_quadrilateral(&r.corners, &a.corners) => {
-                            let to_search = !r.searched;
-                            self.refused = Some(r);
-                            if to_search {
-                                let starts = self.rebuilt_starts_of(&det.corners)?;
-                                let phase = Phase::Rebuilt {
-                                    starts,
-                                    next: 0,
-                                    best: None,
-                                };
-                                let mut search = self.new_search(raw, det, phase, None, None);
-                                search.first_failure = FirstFailure::ServoRefused;
-                                search.avoid = Some(r.corners);
-                                return self.run_search(raw, search, FIRST_LOOK_STEPS, searched_last_frame);
+                            self.refused = Some(RefusedView { stamp: self.stamp, ..r });
+                            match pending {
+                                // The search after the refusal, going on
+                                // though the network's corners moved more
+                                // than its first frame's allow (they can
+                                // jitter while the alignment lands where
+                                // it did): not started again every frame.
+                                Some(mut search)
+                                    if search.first_failure == FirstFailure::ServoRefused
+                                        && search.avoid.is_some_and(|c| same_quadrilateral(&c, &r.corners)) =>
+                                {
+                                    search.frames += 1;
+                                    return self.run_search(raw, search, FIRST_LOOK_STEPS, true);
+                                }
+                                _ if !r.searched => {
+                                    let starts = self.rebuilt_starts_of(&det.corners)?;
+                                    let phase = Phase::Rebuilt {
+                                        starts,
+                                        next: 0,
+                                        best: None,
+                                    };
+                                    let mut search = self.new_search(raw, det, phase, None, None);
+                                    search.first_failure = FirstFailure::ServoRefused;
+                                    search.avoid = Some(r.corners);
+                                    return self.run_search(raw, search, FIRST_LOOK_STEPS, searched_last_frame);
+                                }
+                                _ => {}
                             }
                         }
                         _ => {}
                     }
+                    self.answered_first_look = true;
                     return Ok(self.fresh_detection(a));
                 }
                 (Phase::Edges, None)
@@ -1195,6 +1237,9 @@ struct RefusedView {
     corners: Corners,
     /// Whether the search after the refusal has run on this view.
     searched: bool,
+    /// The stamp of the last frame that saw it: forgotten as a search is,
+    /// on a frame more than [`MAX_SEARCH_AGE_S`] after it or before it.
+    stamp: f64,
 }
 
 /// Whether two quadrilaterals are the same print to the servo: every
@@ -1632,6 +1677,12 @@ impl CornerDetector for CnnDetector {
             let age = frame.stamp - search.stamp;
             if !(0.0..=MAX_SEARCH_AGE_S).contains(&age) {
                 self.search = None;
+            }
+        }
+        if let Some(refused) = &self.refused {
+            let age = frame.stamp - refused.stamp;
+            if !(0.0..=MAX_SEARCH_AGE_S).contains(&age) {
+                self.refused = None;
             }
         }
         self.stamp = frame.stamp;

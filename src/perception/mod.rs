@@ -215,7 +215,9 @@ pub trait CornerDetector {
     fn set_camera(&mut self, _camera: &PinholeCamera) {}
     /// Drops what the detector carries from one frame to the next (the
     /// CNN's tracked print): the servo calls it on every frame it did not
-    /// fly on, so a rejected detection is never the start of the next.
+    /// fly on (through [`CornerDetector::refused`] when its verification
+    /// refused a detection), so a rejected detection is never the start of
+    /// the next.
     fn forget(&mut self) {}
     /// The servo refused the detection this detector answered last (the
     /// verification against the print): like [`CornerDetector::forget`],

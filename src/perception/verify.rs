@@ -1219,34 +1219,34 @@ impl PrintTemplate {
             return (sharp, sharp_interior);
         }
         let nearest = self.nearest_blur(frame);
+        // A frame that reads as sharp is judged against the sharp print
+        // alone.
+        let Some(print) = nearest.checked_sub(1).and_then(|k| self.blurred.get(k)) else {
+            return (sharp, sharp_interior);
+        };
         // Noise only ever makes a frame look sharper than its blur (it
         // adds to the neighbours' differences): the print blurred one step
         // more than the nearest competes too, under the same bars. A noisy
         // frame blurred by a pixel (sharpness 0.38, between the 0.5 and
         // 1.0 px prints' 0.46 and 0.29) scores 0.62 inside 0.57 against
         // the nearest and 0.82 inside 0.83 against the next.
-        let mut confirmed: Option<(Verdict, f64)> = None;
-        for k in [nearest, nearest + 1] {
-            let Some(print) = k.checked_sub(1).and_then(|k| self.blurred.get(k)) else {
-                continue;
-            };
-            let blurred = self.verdict_against(print, raw, corners, self.cell_score_against(print, h, frame, 0));
-            let interior = self.cell_score_against(print, h, frame, 1);
-            if blurred.passes()
-                && interior >= BLURRED_MIN_INTERIOR.max(min_interior)
-                && blurred.score >= blurred.turned + BLURRED_MIN_LEAD
-                && confirmed.as_ref().map_or(true, |(v, _)| blurred.score > v.score)
-            {
-                confirmed = Some((blurred, interior));
-            }
-        }
+        let judged = |print: &[f64]| {
+            let verdict = self.verdict_against(print, raw, corners, self.cell_score_against(print, h, frame, 0));
+            (verdict, self.cell_score_against(print, h, frame, 1))
+        };
+        let clears = |(v, interior): &(Verdict, f64)| {
+            v.passes() && *interior >= BLURRED_MIN_INTERIOR.max(min_interior) && v.score >= v.turned + BLURRED_MIN_LEAD
+        };
+        let at_nearest = judged(print);
+        let one_more = self.blurred.get(nearest).map(|p| judged(p));
+        let confirmed = std::iter::once(at_nearest)
+            .chain(one_more)
+            .filter(clears)
+            .max_by(|a, b| a.0.score.total_cmp(&b.0.score));
         if let Some(confirmed) = confirmed {
             return confirmed;
         }
-        let Some(print) = nearest.checked_sub(1).and_then(|k| self.blurred.get(k)) else {
-            return (sharp, sharp_interior);
-        };
-        let interior = self.cell_score_against(print, h, frame, 1);
+        let interior = at_nearest.1;
         // A small print blurred by about its border's width: the border
         // runs into the wall, which the blurred print cannot know (it is
         // blurred on its own), so the outer cells mismatch and the plain

@@ -112,7 +112,8 @@ pub struct ServoConfig {
     pub zoom_look: bool,
     /// A print aligned from the network's corners that the verification
     /// refuses is searched for again on the next frame of the same view,
-    /// away from the refused corners (`CnnConfig::refusal_search`).
+    /// away from the refused corners (`CnnConfig::refusal_search`; needs
+    /// `second_look`, whose steps it runs).
     pub refusal_search: bool,
     /// The share of a frame the CNN's search for a print its first look
     /// did not align may take (`CnnConfig::frame_steps`); the rest goes on

@@ -181,6 +181,7 @@ pub struct ServoParams {
     /// When the verification refuses the print aligned from the
     /// network's corners, search the next frame of the same view for
     /// another (the rebuilt starts and the second look), once per view.
+    /// Needs `second_look` (off with it).
     pub refusal_search: bool,
     /// How much of the search for a print the first look did not align
     /// one frame may run (`CnnConfig::frame_steps`: the network counts 1,
