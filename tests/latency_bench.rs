@@ -179,6 +179,10 @@ print(pair(cmds, answers))
 cmds = [(10.0041, a), (10.0375, a)]
 answers = [(10.0, {}, 0, a, 10.0040), (10.0333, {}, 0, a, 10.0374)]
 print(pair(cmds, answers))
+# Ten milliseconds after it (a loaded host's threads).
+cmds = [(10.0140, a), (10.0475, a)]
+answers = [(10.0, {}, 0, a, 10.0040), (10.0333, {}, 0, a, 10.0374)]
+print(pair(cmds, answers))
 "#;
     let out = Command::new(&python)
         .args(["-c", script])
@@ -197,7 +201,8 @@ print(pair(cmds, answers))
         [
             "[None, 10.0035, 10.037, 10.08]",
             "[None, 10.037, 10.0703, 10.1036]",
-            "[10.0041, 10.0375]"
+            "[10.0041, 10.0375]",
+            "[10.014, 10.0475]"
         ],
         "{stdout}"
     );

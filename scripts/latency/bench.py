@@ -160,7 +160,12 @@ def twist_key(t):
 # How much later than its answer a cmd_vel may still arrive here: the two
 # topics come over separate connections, so their order at this
 # subscriber is not the node's.
-REORDER_S = 0.005
+# On a loaded 2-core host (the test suite runs three benchmarks at once)
+# this side's threads record the two arrivals up to about 10 ms apart:
+# at 5 ms one answer of 30 was left without its cmd_vel twice in one
+# session. Under a 60 Hz frame period less the node's time, so that the
+# next frame's cmd_vel never enters an answer's window.
+REORDER_S = 0.012
 
 
 def pair(cmds, answers):
