@@ -5,7 +5,7 @@
 //! pinned to the figures the README reports for the full set.
 
 use deep_ibvs::cli::scenes::{evaluate, servo_for, EvalScenesArgs};
-use deep_ibvs::dataset::scenes::{PhotoLibrary, PhotoSplit};
+use deep_ibvs::dataset::scenes::{PhotoLibrary, PhotoSplit, Scene, SceneCategory};
 use deep_ibvs::image::RgbImage;
 use deep_ibvs::perception::cnn::{CnnConfig, CnnDetector};
 use deep_ibvs::perception::preprocess::RawImage;
@@ -31,6 +31,16 @@ fn args(per_category: usize, absent: usize) -> EvalScenesArgs {
 fn photos() -> PhotoLibrary {
     PhotoLibrary::load(PhotoSplit::Evaluation, Some(10))
         .expect("the evaluation photographs: run scripts/setup.sh (mate-backgrounds, ukui-wallpapers)")
+}
+
+/// Frames of the second scene generator from `photos`, with the shipped
+/// print and the paper's camera: `(category, seed, index)`.
+fn scenes(photos: &PhotoLibrary) -> impl Fn(SceneCategory, u64, u64) -> Scene + '_ {
+    let print = deep_ibvs::cli::detect::load_rgb(&deep_ibvs::perception::verify::default_template_path()).unwrap();
+    let camera = deep_ibvs::ibvs::PinholeCamera::paper();
+    move |category, seed, index| {
+        deep_ibvs::dataset::scenes::scene(photos, &print, &camera, category, seed, index).unwrap()
+    }
 }
 
 #[test]
@@ -65,20 +75,11 @@ fn the_fixed_independent_set_meets_its_pinned_figures() {
 #[test]
 fn the_cnn_reports_aligned_corners_on_a_scene_and_the_reason_when_it_cannot() {
     let photos = photos();
-    let print = deep_ibvs::cli::detect::load_rgb(&deep_ibvs::perception::verify::default_template_path()).unwrap();
-    let camera = deep_ibvs::ibvs::PinholeCamera::paper();
+    let scene = scenes(&photos);
     let mut cnn = CnnDetector::load(CnnConfig::default()).unwrap();
     let mut aligned = 0;
     for i in 0..4 {
-        let s = deep_ibvs::dataset::scenes::scene(
-            &photos,
-            &print,
-            &camera,
-            deep_ibvs::dataset::scenes::SceneCategory::PlainWall,
-            11,
-            i,
-        )
-        .unwrap();
+        let s = scene(SceneCategory::PlainWall, 11, i);
         let det = cnn.detect_still(&RawImage::rgb8(640, 480, &s.image.data)).unwrap();
         if let CornerSource::Aligned { score, .. } = det.source {
             aligned += 1;
@@ -109,8 +110,7 @@ fn the_cnn_reports_aligned_corners_on_a_scene_and_the_reason_when_it_cannot() {
 #[test]
 fn the_second_look_finds_prints_the_first_look_missed_and_only_where_they_are() {
     let photos = photos();
-    let print = deep_ibvs::cli::detect::load_rgb(&deep_ibvs::perception::verify::default_template_path()).unwrap();
-    let camera = deep_ibvs::ibvs::PinholeCamera::paper();
+    let scene = scenes(&photos);
     let mut once = CnnDetector::load(CnnConfig {
         second_look: false,
         track: false,
@@ -119,13 +119,9 @@ fn the_second_look_finds_prints_the_first_look_missed_and_only_where_they_are() 
     .unwrap();
     let mut twice = CnnDetector::load(CnnConfig::default()).unwrap();
     let (mut missed, mut found) = (0, 0);
-    for category in [
-        deep_ibvs::dataset::scenes::SceneCategory::Clutter,
-        deep_ibvs::dataset::scenes::SceneCategory::Dark,
-        deep_ibvs::dataset::scenes::SceneCategory::Bright,
-    ] {
+    for category in [SceneCategory::Clutter, SceneCategory::Dark, SceneCategory::Bright] {
         for i in 0..30 {
-            let s = deep_ibvs::dataset::scenes::scene(&photos, &print, &camera, category, 7000, i).unwrap();
+            let s = scene(category, 7000, i);
             let raw = RawImage::rgb8(640, 480, &s.image.data);
             let first = once.detect_still(&raw);
             if matches!(&first, Ok(d) if matches!(d.source, CornerSource::Aligned { .. })) {
@@ -161,11 +157,8 @@ fn the_second_look_finds_prints_the_first_look_missed_and_only_where_they_are() 
 /// (`CnnConfig::zoom`) each aligns where it is; without, none does.
 #[test]
 fn small_prints_the_whole_frames_look_misses_are_aligned_close_up() {
-    use deep_ibvs::dataset::scenes::SceneCategory;
     let pinned = photos();
     let all = PhotoLibrary::load(PhotoSplit::Evaluation, None).unwrap();
-    let print = deep_ibvs::cli::detect::load_rgb(&deep_ibvs::perception::verify::default_template_path()).unwrap();
-    let camera = deep_ibvs::ibvs::PinholeCamera::paper();
     let config = CnnConfig {
         track: false,
         ..CnnConfig::default()
@@ -182,7 +175,7 @@ fn small_prints_the_whole_frames_look_misses_are_aligned_close_up() {
         (&pinned, SceneCategory::Occluded, 16),
         (&all, SceneCategory::Dark, 31),
     ] {
-        let s = deep_ibvs::dataset::scenes::scene(photos, &print, &camera, category, 7000, i).unwrap();
+        let s = scenes(photos)(category, 7000, i);
         let raw = RawImage::rgb8(640, 480, &s.image.data);
         let worst = |d: &deep_ibvs::perception::Detection| {
             (0..4).map(|k| (d.corners[k] - s.corners[k]).norm()).fold(0.0, f64::max)
@@ -220,11 +213,9 @@ fn small_prints_the_whole_frames_look_misses_are_aligned_close_up() {
 /// found at 0.75.
 #[test]
 fn a_print_the_servo_refused_is_searched_for_again_away_from_the_refused_corners() {
-    use deep_ibvs::dataset::scenes::SceneCategory;
     use deep_ibvs::perception::Frame;
     let all = PhotoLibrary::load(PhotoSplit::Evaluation, None).unwrap();
-    let print = deep_ibvs::cli::detect::load_rgb(&deep_ibvs::perception::verify::default_template_path()).unwrap();
-    let camera = deep_ibvs::ibvs::PinholeCamera::paper();
+    let scene = scenes(&all);
     let mut config = deep_ibvs::servo::ServoConfig::paper();
     config.track = None;
     let mut searching = deep_ibvs::servo::ServoCore::new(config.clone()).unwrap();
@@ -234,7 +225,7 @@ fn a_print_the_servo_refused_is_searched_for_again_away_from_the_refused_corners
     })
     .unwrap();
     for (category, i) in [(SceneCategory::Occluded, 22), (SceneCategory::Dark, 9)] {
-        let s = deep_ibvs::dataset::scenes::scene(&all, &print, &camera, category, 7100, i).unwrap();
+        let s = scene(category, 7100, i);
         let frame = Frame::rgb(0.0, &s.image);
         let refused = without.perceive(&frame);
         assert!(
@@ -259,12 +250,9 @@ fn a_print_the_servo_refused_is_searched_for_again_away_from_the_refused_corners
 /// the view changes; a detector that starts over forgets the refusal.
 #[test]
 fn the_search_after_a_refusal_runs_once_per_view() {
-    use deep_ibvs::dataset::scenes::SceneCategory;
     use deep_ibvs::perception::DetectError;
     let all = PhotoLibrary::load(PhotoSplit::Evaluation, None).unwrap();
-    let print = deep_ibvs::cli::detect::load_rgb(&deep_ibvs::perception::verify::default_template_path()).unwrap();
-    let camera = deep_ibvs::ibvs::PinholeCamera::paper();
-    let s = deep_ibvs::dataset::scenes::scene(&all, &print, &camera, SceneCategory::Occluded, 7100, 22).unwrap();
+    let s = scenes(&all)(SceneCategory::Occluded, 7100, 22);
     let raw = RawImage::rgb8(640, 480, &s.image.data);
     let mut cnn = CnnDetector::load(CnnConfig {
         track: false,

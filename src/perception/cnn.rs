@@ -991,12 +991,8 @@ impl CnnDetector {
     /// Adds the rebuilt starts of `corners` ([`rebuilt_starts`]) to the
     /// second look's `looks`.
     fn push_rebuilt_starts(&mut self, looks: &mut Vec<Look>, corners: &Corners) -> Result<(), CnnError> {
-        let Some(aligner) = &self.aligner else { return Ok(()) };
-        let t = Instant::now();
-        let pyramid = GrayPyramid::new(self.gray_view()?, PYRAMID_LEVELS);
-        let starts = rebuilt_starts(aligner, &pyramid, corners, self.config.completion.as_ref());
+        let starts = self.rebuilt_starts_of(corners)?;
         looks.extend(starts.into_iter().map(Look::Start));
-        self.times.align_ms += t.elapsed().as_secs_f64() * 1000.0;
         Ok(())
     }
 
@@ -1242,10 +1238,14 @@ struct RefusedView {
     stamp: f64,
 }
 
-/// Whether two quadrilaterals are the same print to the servo: every
-/// corner within [`SAME_VIEW_PX`] of the other's.
+/// Whether two quadrilaterals are in the same place, as far as a still
+/// view's drift goes: every corner within [`SAME_VIEW_PX`] of the other's
+/// on each axis, and NaN where NaN was (a network answering NaN is the
+/// same view as far as it can tell). The network's corners of a search's
+/// first look, and the print the servo refused.
 fn same_quadrilateral(a: &Corners, b: &Corners) -> bool {
-    (0..4).all(|i| (a[i] - b[i]).norm() <= SAME_VIEW_PX)
+    let near = |u: f64, v: f64| (u - v).abs() <= SAME_VIEW_PX || (u.is_nan() && v.is_nan());
+    (0..4).all(|i| near(a[i].x, b[i].x) && near(a[i].y, b[i].y))
 }
 
 /// Whether `a` may be a search's answer, given the print the servo
@@ -1308,14 +1308,7 @@ impl Search {
     /// way of failing, and the corners within [`SAME_VIEW_PX`] of where
     /// they were.
     fn same_view(&self, failure: FirstFailure, det: &Detection) -> bool {
-        self.first_failure == failure
-            && (0..4).all(|i| {
-                let (a, b) = (det.corners[i], self.det.corners[i]);
-                // NaN where NaN was (a network answering NaN is the same
-                // view as far as it can tell).
-                let near = |u: f64, v: f64| (u - v).abs() <= SAME_VIEW_PX || (u.is_nan() && v.is_nan());
-                near(a.x, b.x) && near(a.y, b.y)
-            })
+        self.first_failure == failure && same_quadrilateral(&det.corners, &self.det.corners)
     }
 
     /// The share of a frame its next step takes ([`CnnConfig::frame_steps`]):
@@ -1673,18 +1666,11 @@ impl CornerDetector for CnnDetector {
 
     fn detect(&mut self, frame: &Frame<'_>) -> Result<Detection, DetectError> {
         let image = frame.image.ok_or(DetectError::NoImage)?;
-        if let Some(search) = &self.search {
-            let age = frame.stamp - search.stamp;
-            if !(0.0..=MAX_SEARCH_AGE_S).contains(&age) {
-                self.search = None;
-            }
-        }
-        if let Some(refused) = &self.refused {
-            let age = frame.stamp - refused.stamp;
-            if !(0.0..=MAX_SEARCH_AGE_S).contains(&age) {
-                self.refused = None;
-            }
-        }
+        // A dead topic or a replay that jumped: what the last frames left
+        // is of another view.
+        let current = |last: f64| (0.0..=MAX_SEARCH_AGE_S).contains(&(frame.stamp - last));
+        self.search = self.search.take().filter(|s| current(s.stamp));
+        self.refused = self.refused.take().filter(|r| current(r.stamp));
         self.stamp = frame.stamp;
         self.detect_raw(&image)
     }

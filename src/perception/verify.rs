@@ -177,6 +177,16 @@ const BLURRED_INSIDE_ONLY_MIN: f64 = 0.85;
 /// ... and this lead over the inside score of every turn.
 const BLURRED_INSIDE_ONLY_LEAD: f64 = 0.5;
 
+/// Whether a verdict against a blurred print, with its inside score,
+/// clears the blurred bars: it passes, its inside reaches
+/// [`BLURRED_MIN_INTERIOR`] (and the caller's `min_interior`), and it leads
+/// the turns by [`BLURRED_MIN_LEAD`].
+fn clears_blurred_bars((verdict, interior): &(Verdict, f64), min_interior: f64) -> bool {
+    verdict.passes()
+        && *interior >= BLURRED_MIN_INTERIOR.max(min_interior)
+        && verdict.score >= verdict.turned + BLURRED_MIN_LEAD
+}
+
 /// How sharp a grid of samples is, whatever its gain: the mean absolute
 /// difference of neighbouring samples over their standard deviation (both
 /// over the finite samples). Blur lowers it; brightness and contrast do
@@ -1230,18 +1240,14 @@ impl PrintTemplate {
         // frame blurred by a pixel (sharpness 0.38, between the 0.5 and
         // 1.0 px prints' 0.46 and 0.29) scores 0.62 inside 0.57 against
         // the nearest and 0.82 inside 0.83 against the next.
-        let judged = |print: &[f64]| {
-            let verdict = self.verdict_against(print, raw, corners, self.cell_score_against(print, h, frame, 0));
-            (verdict, self.cell_score_against(print, h, frame, 1))
-        };
-        let clears = |(v, interior): &(Verdict, f64)| {
-            v.passes() && *interior >= BLURRED_MIN_INTERIOR.max(min_interior) && v.score >= v.turned + BLURRED_MIN_LEAD
-        };
-        let at_nearest = judged(print);
-        let one_more = self.blurred.get(nearest).map(|p| judged(p));
+        let at_nearest = self.judged_against(print, raw, corners, h, frame);
+        let one_more = self
+            .blurred
+            .get(nearest)
+            .map(|p| self.judged_against(p, raw, corners, h, frame));
         let confirmed = std::iter::once(at_nearest)
             .chain(one_more)
-            .filter(clears)
+            .filter(|judged| clears_blurred_bars(judged, min_interior))
             .max_by(|a, b| a.0.score.total_cmp(&b.0.score));
         if let Some(confirmed) = confirmed {
             return confirmed;
@@ -1274,6 +1280,20 @@ impl PrintTemplate {
             }
         }
         (sharp, sharp_interior)
+    }
+
+    /// The verdict and the inside score of the frame's samples `frame` at
+    /// `corners` (homography `h`) against the print's samples `print`.
+    fn judged_against(
+        &self,
+        print: &[f64],
+        raw: &RawImage<'_>,
+        corners: &Corners,
+        h: &Matrix3<f64>,
+        frame: &[f64],
+    ) -> (Verdict, f64) {
+        let verdict = self.verdict_against(print, raw, corners, self.cell_score_against(print, h, frame, 0));
+        (verdict, self.cell_score_against(print, h, frame, 1))
     }
 
     /// The print variant (0 sharp, `k` the blur `BLUR_SAMPLES[k - 1]`)
@@ -1528,7 +1548,7 @@ mod tests {
         assert!(!sharp.passes(), "the sharp print alone rejects it: {sharp:?}");
         let (verdict, interior) = t.check_exact_and_interior(&raw, &corners, 0.25);
         assert!(
-            verdict.passes() && interior >= BLURRED_MIN_INTERIOR && verdict.score >= verdict.turned + BLURRED_MIN_LEAD,
+            clears_blurred_bars(&(verdict, interior), 0.0),
             "{verdict:?}, inside {interior}"
         );
         // The same frame with the corners a quarter turn round, or where
@@ -1585,11 +1605,9 @@ mod tests {
             // The case: neither the sharp print nor the print blurred as
             // much confirms it by the rules before.
             assert!(!t.check_exact(&raw, &corners).passes(), "frame {index}: sharp");
-            let print = &t.blurred[nearest - 1];
-            let whole = t.verdict_against(print, &raw, &corners, t.cell_score_against(print, &h, &samples, 0));
-            let inside = t.cell_score_against(print, &h, &samples, 1);
+            let (whole, inside) = t.judged_against(&t.blurred[nearest - 1], &raw, &corners, &h, &samples);
             assert!(
-                !(whole.passes() && inside >= BLURRED_MIN_INTERIOR && whole.score >= whole.turned + BLURRED_MIN_LEAD),
+                !clears_blurred_bars(&(whole, inside), 0.0),
                 "frame {index}: the print blurred as much confirms it already: {whole:?}, inside {inside:.2}"
             );
             let (verdict, interior) = t.check_exact_and_interior(&raw, &corners, 0.25);
@@ -1950,13 +1968,9 @@ mod noisy_scene_tests {
             "the frame looks sharp ({:.3}): it no longer tests the blur",
             sharpness(&frame, t.width)
         );
-        let print = &t.blurred[nearest - 1];
-        let alone = t.verdict_against(print, &raw, &s.corners, t.cell_score_against(print, &h, &frame, 0));
-        let alone_interior = t.cell_score_against(print, &h, &frame, 1);
+        let (alone, alone_interior) = t.judged_against(&t.blurred[nearest - 1], &raw, &s.corners, &h, &frame);
         assert!(
-            !(alone.passes()
-                && alone_interior >= BLURRED_MIN_INTERIOR
-                && alone.score >= alone.turned + BLURRED_MIN_LEAD),
+            !clears_blurred_bars(&(alone, alone_interior), 0.0),
             "the nearest print confirms it alone ({alone:?}, inside {alone_interior:.3}): it no longer tests the allowance"
         );
         let sharp = t.cell_score(&h, &frame, 0);

@@ -784,11 +784,10 @@ impl ServoCore {
                 // What was not flown on must not start the next frame; a
                 // detection the verification refused is the detector's to
                 // know (the CNN searches the view again, away from it).
-                match &refused {
-                    Some(det) => {
-                        self.detector.refused(det);
-                    }
-                    None => self.detector.forget(),
+                if let Some(det) = &refused {
+                    self.detector.refused(det);
+                } else {
+                    self.detector.forget();
                 }
                 let status = match e {
                     DetectError::BadImage(_) | DetectError::NoImage => ServoStatus::BadImage,
@@ -848,15 +847,14 @@ impl ServoCore {
         self.detector.start_over();
         let mut latency = StageLatency::default();
         let det = crate::perception::until_the_search_ends(|| self.detect(frame, &mut latency))?;
-        match self.verify(frame, det) {
-            // The detector looks at the view once more after a refusal,
-            // as the frames of a hovering drone would show it.
-            Err(_) if self.detector.refused(&det) => {
-                let det = crate::perception::until_the_search_ends(|| self.detect(frame, &mut latency))?;
-                self.verify(frame, det)
-            }
-            other => other,
+        let verified = self.verify(frame, det);
+        // Told of a refusal, the detector may look at the view differently
+        // once more, as the next frames of a hovering drone would show it.
+        if verified.is_err() && self.detector.refused(&det) {
+            let det = crate::perception::until_the_search_ends(|| self.detect(frame, &mut latency))?;
+            return self.verify(frame, det);
         }
+        verified
     }
 
     /// The tracker's check and the verification of a detection: what to
