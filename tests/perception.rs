@@ -75,6 +75,14 @@ fn a_model_with_the_wrong_interface_is_rejected() {
 }
 
 #[test]
+fn a_model_that_fails_when_it_runs_is_rejected_at_load_not_at_the_first_frame() {
+    // Its interface reads right; its `corners` come out [1, 4, 3].
+    let err = load(fixture("fails_at_run.onnx")).err().unwrap();
+    assert!(matches!(err, CnnError::BadModel { .. }), "{err}");
+    assert!(err.to_string().contains("does not run"), "{err}");
+}
+
+#[test]
 fn a_degenerate_model_output_is_implausible_not_a_panic() {
     // Every corner at the image centre.
     let mut d = load(fixture("constant_output.onnx")).unwrap();

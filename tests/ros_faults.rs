@@ -6,7 +6,7 @@ mod common;
 
 use std::time::Duration;
 
-use common::{cmd_fields, publish_frames, raw_frame, status, Echo, Master};
+use common::{answer_to, cmd_fields, late_hover, publish_frames, raw_frame, status, Echo, Master};
 use deep_ibvs::ibvs::Pose4;
 
 const STATE: &str = "/ibvs_node/state";
@@ -84,10 +84,9 @@ fn malformed_frames_get_hover_an_error_and_the_node_stays_up() {
     for f in &frames {
         let stamp = f["stamp"].as_f64().unwrap();
         let kind = f["kind"].as_str().unwrap();
-        let Some(s) = states
-            .iter()
-            .find(|s| (s.msg["header"]["stamp"].as_f64().unwrap_or(0.0) - stamp).abs() < 1e-4)
-        else {
+        // A good frame processed too slowly on a loaded host is hovered
+        // (late_hover): the node's safety, not this test's subject.
+        let Some(s) = answer_to(&states, stamp).filter(|s| !(kind == "good" && late_hover(s))) else {
             continue;
         };
         let command = [

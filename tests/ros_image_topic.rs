@@ -7,22 +7,27 @@ mod common;
 
 use std::time::Duration;
 
-use common::{cmd_fields, publish_frames, raw_frame, status, Echo, Echoed, Master};
+use common::{answer_to, cmd_fields, describe, late_hover, publish_frames, raw_frame, status, Echo, Echoed, Master};
 use deep_ibvs::ibvs::Pose4;
-
-fn stamp(e: &Echoed) -> f64 {
-    e.msg["header"]["stamp"].as_f64().unwrap_or(0.0)
-}
 
 /// The states answering the published frames (matched by stamp).
 fn answers<'a>(states: &'a [Echoed], frames: &[serde_json::Value]) -> Vec<&'a Echoed> {
     frames
         .iter()
-        .filter_map(|f| {
-            let t = f["stamp"].as_f64()?;
-            states.iter().find(|s| (stamp(s) - t).abs() < 1e-4)
-        })
+        .filter_map(|f| answer_to(states, f["stamp"].as_f64()?))
         .collect()
+}
+
+/// Every answer is the law's command or the hover for a frame processed
+/// too slowly, and at least `servoed` of them are the law's.
+fn assert_servoed(answered: &[&Echoed], servoed: usize, what: &str) {
+    assert!(
+        answered.iter().all(|s| status(s) == 0 || late_hover(s)),
+        "{what}: a good frame was not servoed: {}",
+        describe(answered)
+    );
+    let ok = answered.iter().filter(|s| status(s) == 0).count();
+    assert!(ok >= servoed, "{what}: {ok} frames servoed: {}", describe(answered));
 }
 
 fn subscribers_of(master: &Master, topic: &str) -> String {
@@ -59,7 +64,7 @@ fn the_image_topic_follows_the_namespace_and_the_remapping_and_is_unregistered_a
     let states: Vec<Echoed> = seen.iter().filter(|e| e.topic == state).cloned().collect();
     let answered = answers(&states, &frames);
     assert!(answered.len() >= 27, "{} of 30 frames answered", answered.len());
-    assert!(answered.iter().all(|s| status(s) == 0), "a good frame was not servoed");
+    assert_servoed(&answered, 24, "30 frames on /cam/image");
     let cmds: Vec<_> = seen.iter().filter(|e| e.topic == "/uav1/bebop/cmd_vel").collect();
     assert!(cmds.iter().any(|c| cmd_fields(c)[0] > 0.05), "never servoed");
     master.signal(pid, "INT");
@@ -89,7 +94,7 @@ fn a_publisher_that_leaves_and_a_new_one_are_followed_with_hover_between() {
             "{which} publisher: {} of 20 answered",
             answered.len()
         );
-        assert!(answered.iter().all(|s| status(s) == 0), "{which} publisher");
+        assert_servoed(&answered, 15, &format!("{which} publisher"));
     }
     // Between the two the watchdog hovered.
     let gap = (
@@ -134,9 +139,6 @@ fn bytes_that_are_no_image_get_hover_with_the_reason() {
     let answered = answers(&states, &good);
     assert!(answered.len() >= 18, "{} of 20 good frames answered", answered.len());
     let last_good = answers(&states, &good[15..]);
-    assert!(
-        !last_good.is_empty() && last_good.iter().all(|s| status(s) == 0),
-        "the frames after the garbage were not servoed"
-    );
+    assert_servoed(&last_good, 1, "the frames after the garbage");
     assert!(master.alive(pid), "ibvs_node died");
 }

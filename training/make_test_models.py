@@ -1,6 +1,7 @@
 #!/usr/bin/env python3
 """Writes the tiny ONNX fixtures of the CNN detector's error tests
-(tests/data/*.onnx): models with the wrong interface. Run once; the outputs
+(tests/data/*.onnx): models with the wrong interface, or one that
+declares the right one and fails when it runs. Run once; the outputs
 are committed.
 
     python training/make_test_models.py tests/data
@@ -34,6 +35,36 @@ def identity_model(input_shape, outputs, path):
     onnx.save(model, path)
 
 
+def fails_at_run_model(path):
+    """The right interface, but `corners` comes out [1, 4, 3] at run time:
+    its shape is computed from the input (0 * mean + [1, 4, 3]), so no
+    check at load can see it. The detector's warm-up inference must."""
+    inp = helper.make_tensor_value_info("image", TensorProto.FLOAT, [1, 3, 120, 160])
+    const = lambda name, dims, vals, dtype=TensorProto.INT64: helper.make_node(
+        "Constant", [], [name], value=helper.make_tensor(name + "_v", dtype, dims, vals)
+    )
+    nodes = [
+        helper.make_node("ReduceMean", ["image"], ["m"], keepdims=0),
+        const("zero", [], [0.0], TensorProto.FLOAT),
+        helper.make_node("Mul", ["m", "zero"], ["m0"]),
+        helper.make_node("Cast", ["m0"], ["m0i"], to=TensorProto.INT64),
+        const("wrong", [3], [1, 4, 3]),
+        helper.make_node("Add", ["m0i", "wrong"], ["shape"]),
+        helper.make_node("Expand", ["m", "shape"], ["corners"]),
+        const("cshape", [2], [1, 4]),
+        helper.make_node("Expand", ["m", "cshape"], ["confidence"]),
+    ]
+    outs = [
+        helper.make_tensor_value_info("corners", TensorProto.FLOAT, [1, 4, 2]),
+        helper.make_tensor_value_info("confidence", TensorProto.FLOAT, [1, 4]),
+    ]
+    graph = helper.make_graph(nodes, "fixture", [inp], outs)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    onnx.checker.check_model(model)
+    onnx.save(model, path)
+
+
 def main(folder):
     os.makedirs(folder, exist_ok=True)
     # A grayscale input: [1, 1, 120, 160] instead of [1, 3, H, W].
@@ -42,6 +73,8 @@ def main(folder):
     identity_model([1, 3, 120, 160], [("points", [1, 4, 2]), ("confidence", [1, 4])], os.path.join(folder, "no_corners_output.onnx"))
     # Right interface, constant output (0.5 everywhere): a plumbing check.
     identity_model([1, 3, 120, 160], [("corners", [1, 4, 2]), ("confidence", [1, 4])], os.path.join(folder, "constant_output.onnx"))
+    # Right interface as declared, wrong output at run time.
+    fails_at_run_model(os.path.join(folder, "fails_at_run.onnx"))
 
 
 if __name__ == "__main__":

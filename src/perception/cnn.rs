@@ -341,7 +341,7 @@ impl CnnDetector {
             std,
             equalize,
         };
-        Ok(Self {
+        let mut detector = Self {
             session,
             spec,
             config,
@@ -358,7 +358,25 @@ impl CnnDetector {
             stamp: 0.0,
             times: CnnTimes::default(),
             arch,
-        })
+        };
+        detector.warm_up().map_err(|e| match e {
+            CnnError::Inference(message) => bad(format!("the model does not run: {message}")),
+            other => other,
+        })?;
+        Ok(detector)
+    }
+
+    /// One inference on a gray frame at load. ONNX Runtime's first run
+    /// allocates and prepares its kernels (about ten times a later run's
+    /// cost), and the first frame the node answers must not pay it: it is
+    /// held to `~frame_timeout` like any other. It also proves at load that
+    /// the model runs, not only that its interface reads right.
+    fn warm_up(&mut self) -> Result<(), CnnError> {
+        let (w, h) = (self.spec.width, self.spec.height);
+        let gray = vec![128u8; w as usize * h as usize * 3];
+        self.infer(&RawImage::rgb8(w, h, &gray))?;
+        self.times = CnnTimes::default();
+        Ok(())
     }
 
     /// Replaces the corner completion (new intrinsics from camera_info).

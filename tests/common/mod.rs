@@ -315,6 +315,37 @@ pub fn publish_frames(
         .collect()
 }
 
+/// The ~state answering the frame stamped `stamp`: the first with that
+/// stamp and a frame_id. The watchdog's hovers are stamped with the wall
+/// time and have no frame_id; one in every few hundred lands within the
+/// 0.1 ms that matches a frame's stamp, and it answers no frame.
+pub fn answer_to<'a>(states: impl IntoIterator<Item = &'a Echoed>, stamp: f64) -> Option<&'a Echoed> {
+    states.into_iter().find(|s| {
+        let matches = (s.msg["header"]["stamp"].as_f64().unwrap_or(f64::NAN) - stamp).abs() < 1e-4;
+        matches && !s.msg["header"]["frame_id"].as_str().unwrap_or("").is_empty()
+    })
+}
+
+/// Whether a state is the hover the node answers a frame with when its
+/// processing took longer than ~frame_timeout: the safety a loaded host
+/// (CI runs several nodes on two cores) may trigger on any frame.
+pub fn late_hover(e: &Echoed) -> bool {
+    status(e) == 5
+        && e.msg["status_text"]
+            .as_str()
+            .unwrap_or("")
+            .starts_with("processing took")
+}
+
+/// Each state's status and text, for a failing assertion's message.
+pub fn describe(states: &[&Echoed]) -> String {
+    states
+        .iter()
+        .map(|s| format!("{} {}", status(s), s.msg["status_text"].as_str().unwrap_or("")))
+        .collect::<Vec<_>>()
+        .join("; ")
+}
+
 /// The status code of an echoed ~state (99 if it has none).
 pub fn status(e: &Echoed) -> u64 {
     e.msg["status"].as_u64().unwrap_or(99)
