@@ -53,6 +53,10 @@ pub struct EvalArgs {
     /// Print why frames were rejected (grouped, without their numbers).
     #[arg(long)]
     pub reasons: bool,
+    /// Print each frame rejected or over 10 px on stderr: its file, the
+    /// print's size, and the error or the detection's worst corner.
+    #[arg(long)]
+    pub misses: bool,
 }
 
 /// One world's row of the table.
@@ -209,6 +213,11 @@ pub fn main(args: &EvalArgs, stdout: &mut dyn Write) -> Result<(), String> {
             };
             *reasons.entry(format!("{partial}: {text}")).or_insert(0usize) += 1;
         }
+        if args.misses {
+            if let Some(line) = miss_line(&l.image, &truth, &result) {
+                eprintln!("{line}");
+            }
+        }
         frames.push((l.world.clone(), result.ok(), truth, inside));
     }
     bar.finish_and_clear();
@@ -240,6 +249,30 @@ pub fn main(args: &EvalArgs, stdout: &mut dyn Write) -> Result<(), String> {
         }
     }
     Ok(())
+}
+
+/// One line for a frame that is rejected or whose worst corner is over
+/// 10 px from the truth; `None` for a frame within 10 px.
+fn miss_line(image: &str, truth: &[Point2<f64>; 4], result: &Result<Detection, DetectError>) -> Option<String> {
+    let across = (0..4)
+        .map(|i| (truth[i] - truth[(i + 2) % 4]).norm())
+        .fold(0.0, f64::max);
+    match result {
+        Err(e) => Some(format!("miss {image} (print {across:.0} px across): {e}")),
+        Ok(d) => {
+            // NaN stays NaN (f64::max would drop it).
+            let worst =
+                (0..4)
+                    .map(|i| (d.corners[i] - truth[i]).norm())
+                    .fold(0.0, |m, e| if e.is_nan() || e > m { e } else { m });
+            (worst.is_nan() || worst > 10.0).then(|| {
+                format!(
+                    "miss {image} (print {across:.0} px across): a corner {worst:.1} px off ({:?})",
+                    d.source
+                )
+            })
+        }
+    }
 }
 
 #[cfg(test)]
@@ -279,5 +312,31 @@ mod tests {
         assert_eq!(clutter.share_over_10px, 1.0);
         let all = rows.last().unwrap();
         assert_eq!((all.world.as_str(), all.images), ("all", 3));
+    }
+
+    #[test]
+    fn a_miss_is_a_rejection_or_a_corner_over_10_px_and_a_hit_is_none() {
+        let truth = [
+            Point2::new(10.0, 10.0),
+            Point2::new(50.0, 10.0),
+            Point2::new(50.0, 40.0),
+            Point2::new(10.0, 40.0),
+        ];
+        let shifted = |dx: f64| Detection {
+            corners: truth.map(|p| Point2::new(p.x + dx, p.y)),
+            confidence: [1.0; 4],
+            source: crate::perception::CornerSource::Detector,
+        };
+        assert_eq!(miss_line("a.png", &truth, &Ok(shifted(9.0))), None);
+        let off = miss_line("a.png", &truth, &Ok(shifted(12.0))).unwrap();
+        assert!(
+            off.contains("a.png (print 50 px across)") && off.contains("12.0 px off"),
+            "{off}"
+        );
+        let lost = miss_line("b.png", &truth, &Err(DetectError::TargetLost("gone".into()))).unwrap();
+        assert!(lost.starts_with("miss b.png") && lost.contains("gone"), "{lost}");
+        let mut nan = shifted(0.0);
+        nan.corners[2].x = f64::NAN;
+        assert!(miss_line("c.png", &truth, &Ok(nan)).is_some());
     }
 }
