@@ -279,14 +279,19 @@ fn miss_line(image: &str, truth: &[Point2<f64>; 4], result: &Result<Detection, D
 mod tests {
     use super::*;
 
-    #[test]
-    fn table_counts_misses_and_large_errors() {
-        let truth = [
+    /// A 40 x 30 px print's corners.
+    fn rectangle() -> [Point2<f64>; 4] {
+        [
             Point2::new(10.0, 10.0),
             Point2::new(50.0, 10.0),
             Point2::new(50.0, 40.0),
             Point2::new(10.0, 40.0),
-        ];
+        ]
+    }
+
+    #[test]
+    fn table_counts_misses_and_large_errors() {
+        let truth = rectangle();
         let exact = Detection {
             corners: truth,
             confidence: [1.0; 4],
@@ -316,12 +321,7 @@ mod tests {
 
     #[test]
     fn a_miss_is_a_rejection_or_a_corner_over_10_px_and_a_hit_is_none() {
-        let truth = [
-            Point2::new(10.0, 10.0),
-            Point2::new(50.0, 10.0),
-            Point2::new(50.0, 40.0),
-            Point2::new(10.0, 40.0),
-        ];
+        let truth = rectangle();
         let shifted = |dx: f64| Detection {
             corners: truth.map(|p| Point2::new(p.x + dx, p.y)),
             confidence: [1.0; 4],
