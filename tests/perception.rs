@@ -72,6 +72,10 @@ fn a_model_with_the_wrong_interface_is_rejected() {
     assert!(err.to_string().contains("[1, 3, H, W]"));
     let err = load(fixture("no_corners_output.onnx")).err().unwrap();
     assert!(err.to_string().contains("corners"), "{err}");
+    // Its metadata's std is 0: every input would normalise to infinity.
+    let err = load(fixture("zero_std.onnx")).err().unwrap();
+    assert!(matches!(err, CnnError::WrongInterface { .. }), "{err}");
+    assert!(err.to_string().contains("std > 0"), "{err}");
 }
 
 #[test]
@@ -79,7 +83,9 @@ fn a_model_that_fails_when_it_runs_is_rejected_at_load_not_at_the_first_frame() 
     // Its interface reads right; its `corners` come out [1, 4, 3].
     let err = load(fixture("fails_at_run.onnx")).err().unwrap();
     assert!(matches!(err, CnnError::BadModel { .. }), "{err}");
-    assert!(err.to_string().contains("does not run"), "{err}");
+    assert!(err.to_string().contains("could not be run"), "{err}");
+    // The detector's own check of the output's length rejected it.
+    assert!(err.to_string().contains("12 values, expected 8"), "{err}");
 }
 
 #[test]

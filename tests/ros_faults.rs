@@ -80,13 +80,13 @@ fn malformed_frames_get_hover_an_error_and_the_node_stays_up() {
     let frames = publish_frames(&master, &raw, 20.0, sequence, &[]);
     let states: Vec<_> = echo.finish().into_iter().filter(|e| e.topic == STATE).collect();
     // Match each state to its frame by stamp.
-    let mut checked = 0;
+    let (mut checked, mut servoed) = (0, 0);
     for f in &frames {
         let stamp = f["stamp"].as_f64().unwrap();
         let kind = f["kind"].as_str().unwrap();
-        // A good frame processed too slowly on a loaded host is hovered
+        // A frame processed too slowly on a loaded host is hovered
         // (late_hover): the node's safety, not this test's subject.
-        let Some(s) = answer_to(&states, stamp).filter(|s| !(kind == "good" && late_hover(s))) else {
+        let Some(s) = answer_to(&states, stamp).filter(|s| !late_hover(s)) else {
             continue;
         };
         let command = [
@@ -96,6 +96,7 @@ fn malformed_frames_get_hover_an_error_and_the_node_stays_up() {
         if kind == "good" {
             assert_eq!(status(s), 0, "good frame: {}", s.msg["status_text"]);
             assert!(command[0] > 0.05);
+            servoed += 1;
         } else {
             assert_eq!(status(s), 3, "{kind}: {}", s.msg["status_text"]);
             assert_eq!(command, [0.0, 0.0], "{kind}");
@@ -103,6 +104,7 @@ fn malformed_frames_get_hover_an_error_and_the_node_stays_up() {
         }
     }
     assert!(checked >= 15, "only {checked} broken frames were answered");
+    assert!(servoed >= 25, "only {servoed} of 35 good frames were servoed");
     assert!(master.alive(pid), "ibvs_node died");
     // Errors are logged, but throttled (20 bad frames in 4 s).
     let log = master.log("ibvs_node");

@@ -13,7 +13,7 @@ import onnx
 from onnx import TensorProto, helper
 
 
-def identity_model(input_shape, outputs, path):
+def identity_model(input_shape, outputs, path, metadata=None):
     inp = helper.make_tensor_value_info("image", TensorProto.FLOAT, input_shape)
     nodes, outs = [], []
     for name, shape in outputs:
@@ -31,6 +31,9 @@ def identity_model(input_shape, outputs, path):
     graph = helper.make_graph(nodes, "fixture", [inp], outs)
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
     model.ir_version = 8
+    for key, value in (metadata or {}).items():
+        entry = model.metadata_props.add()
+        entry.key, entry.value = key, value
     onnx.checker.check_model(model)
     onnx.save(model, path)
 
@@ -73,6 +76,8 @@ def main(folder):
     identity_model([1, 3, 120, 160], [("points", [1, 4, 2]), ("confidence", [1, 4])], os.path.join(folder, "no_corners_output.onnx"))
     # Right interface, constant output (0.5 everywhere): a plumbing check.
     identity_model([1, 3, 120, 160], [("corners", [1, 4, 2]), ("confidence", [1, 4])], os.path.join(folder, "constant_output.onnx"))
+    # Right interface, but a normalisation that divides by zero.
+    identity_model([1, 3, 120, 160], [("corners", [1, 4, 2]), ("confidence", [1, 4])], os.path.join(folder, "zero_std.onnx"), {"deep_ibvs.std": "0"})
     # Right interface as declared, wrong output at run time.
     fails_at_run_model(os.path.join(folder, "fails_at_run.onnx"))
 

@@ -214,8 +214,8 @@ pub fn main(args: &EvalArgs, stdout: &mut dyn Write) -> Result<(), String> {
             *reasons.entry(format!("{partial}: {text}")).or_insert(0usize) += 1;
         }
         if args.misses {
-            if let Some(line) = miss_line(&l.image, &truth, &result) {
-                eprintln!("{line}");
+            if let Some(line) = miss_line(&l.image, &truth, &inside, &result) {
+                bar.suspend(|| eprintln!("{line}"));
             }
         }
         frames.push((l.world.clone(), result.ok(), truth, inside));
@@ -251,23 +251,33 @@ pub fn main(args: &EvalArgs, stdout: &mut dyn Write) -> Result<(), String> {
     Ok(())
 }
 
-/// One line for a frame that is rejected or whose worst corner is over
-/// 10 px from the truth; `None` for a frame within 10 px.
-fn miss_line(image: &str, truth: &[Point2<f64>; 4], result: &Result<Detection, DetectError>) -> Option<String> {
+/// One line for a frame the table counts as missed: rejected, or with
+/// its corners inside the image more than 10 px from the truth on average
+/// (a NaN corner too); `None` for a frame within 10 px.
+fn miss_line(
+    image: &str,
+    truth: &[Point2<f64>; 4],
+    inside: &[bool; 4],
+    result: &Result<Detection, DetectError>,
+) -> Option<String> {
     let across = (0..4)
         .map(|i| (truth[i] - truth[(i + 2) % 4]).norm())
         .fold(0.0, f64::max);
     match result {
         Err(e) => Some(format!("miss {image} (print {across:.0} px across): {e}")),
         Ok(d) => {
+            let errors: Vec<f64> = (0..4)
+                .filter(|&i| inside[i])
+                .map(|i| (d.corners[i] - truth[i]).norm())
+                .collect();
+            let mean = errors.iter().sum::<f64>() / errors.len().max(1) as f64;
             // NaN stays NaN (f64::max would drop it).
-            let worst =
-                (0..4)
-                    .map(|i| (d.corners[i] - truth[i]).norm())
-                    .fold(0.0, |m, e| if e.is_nan() || e > m { e } else { m });
-            (worst.is_nan() || worst > 10.0).then(|| {
+            let worst = errors
+                .iter()
+                .fold(0.0, |m: f64, &e| if e.is_nan() || e > m { e } else { m });
+            (mean.is_nan() || mean > 10.0).then(|| {
                 format!(
-                    "miss {image} (print {across:.0} px across): a corner {worst:.1} px off ({:?})",
+                    "miss {image} (print {across:.0} px across): corners {mean:.1} px off on average, the worst {worst:.1} ({:?})",
                     d.source
                 )
             })
@@ -320,23 +330,30 @@ mod tests {
     }
 
     #[test]
-    fn a_miss_is_a_rejection_or_a_corner_over_10_px_and_a_hit_is_none() {
+    fn a_miss_is_a_rejection_or_corners_over_10_px_on_average_and_a_hit_is_none() {
         let truth = rectangle();
         let shifted = |dx: f64| Detection {
             corners: truth.map(|p| Point2::new(p.x + dx, p.y)),
             confidence: [1.0; 4],
             source: crate::perception::CornerSource::Detector,
         };
-        assert_eq!(miss_line("a.png", &truth, &Ok(shifted(9.0))), None);
-        let off = miss_line("a.png", &truth, &Ok(shifted(12.0))).unwrap();
+        let all = [true; 4];
+        assert_eq!(miss_line("a.png", &truth, &all, &Ok(shifted(9.0))), None);
+        let off = miss_line("a.png", &truth, &all, &Ok(shifted(12.0))).unwrap();
         assert!(
             off.contains("a.png (print 50 px across)") && off.contains("12.0 px off"),
             "{off}"
         );
-        let lost = miss_line("b.png", &truth, &Err(DetectError::TargetLost("gone".into()))).unwrap();
+        let lost = miss_line("b.png", &truth, &all, &Err(DetectError::TargetLost("gone".into()))).unwrap();
         assert!(lost.starts_with("miss b.png") && lost.contains("gone"), "{lost}");
+        // As the table counts: the mean over the corners inside the image.
+        let mut one_far = shifted(0.0);
+        one_far.corners[1].x += 30.0;
+        assert_eq!(miss_line("d.png", &truth, &all, &Ok(one_far)), None, "a mean of 7.5 px");
+        let only_far_inside = [false, true, false, false];
+        assert!(miss_line("d.png", &truth, &only_far_inside, &Ok(one_far)).is_some());
         let mut nan = shifted(0.0);
         nan.corners[2].x = f64::NAN;
-        assert!(miss_line("c.png", &truth, &Ok(nan)).is_some());
+        assert!(miss_line("c.png", &truth, &all, &Ok(nan)).is_some());
     }
 }

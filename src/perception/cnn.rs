@@ -307,6 +307,11 @@ impl CnnDetector {
         let arch = meta.custom("deep_ibvs.arch").unwrap_or_else(|| "unknown".into());
         let mean = meta_f32(&meta, "deep_ibvs.mean", 0.5).map_err(&wrong)?;
         let std = meta_f32(&meta, "deep_ibvs.std", 0.25).map_err(&wrong)?;
+        if !mean.is_finite() || !std.is_finite() || std <= 0.0 {
+            return Err(wrong(format!(
+                "metadata deep_ibvs.mean = {mean}, deep_ibvs.std = {std}: need finite values and std > 0"
+            )));
+        }
         let equalize = meta.custom("deep_ibvs.equalize").map_or(true, |v| v != "none");
         drop(meta);
 
@@ -360,7 +365,7 @@ impl CnnDetector {
             arch,
         };
         detector.warm_up().map_err(|e| match e {
-            CnnError::Inference(message) => bad(format!("the model does not run: {message}")),
+            CnnError::Inference(message) => bad(format!("the model could not be run: {message}")),
             other => other,
         })?;
         Ok(detector)
