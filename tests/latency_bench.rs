@@ -57,6 +57,7 @@ fn the_latency_benchmark_measures_ibvs_node_and_the_rospy_baseline() {
         "decode",
         "control",
         "total",
+        "unattributed",
         "receive",
     ][..];
     for (node, stages) in [
@@ -88,6 +89,12 @@ fn the_latency_benchmark_measures_ibvs_node_and_the_rospy_baseline() {
     // every one.
     let infer = |node: &str| json[node][0]["stages_ms"]["infer"]["median"].as_f64().unwrap();
     assert_eq!(infer("ibvs_node"), 0.0, "{}", json["ibvs_node"][0]);
+    // The servo verifies every tracked print outside the stages the state
+    // names: the node's total holds it.
+    let unattributed = json["ibvs_node"][0]["stages_ms"]["unattributed"]["median"]
+        .as_f64()
+        .unwrap();
+    assert!(unattributed > 0.0, "{}", json["ibvs_node"][0]);
     assert!(infer("ibvs_node, network every frame") > 0.0);
     // ibvs_node servoed the start view: its answers are commands.
     assert!(

@@ -11,7 +11,9 @@ receives bebop/cmd_vel and the node's answer (ibvs_node's ~state, the
 baseline's ~answer), both carrying the image's stamp; each node publishes
 cmd_vel and then its answer, one pair per frame it answered. End to end is
 the image stamp to the cmd_vel's arrival here. Per stage: ibvs_node's
-latency_* fields; the baseline's own timings. CPU: the node's user + system
+latency_* fields and `unattributed` (its total less those stages: the
+servo's verification, the frame's checks, the tracker); the baseline's own
+timings. CPU: the node's user + system
 time over the frames' wall time, from /proc.
 
     bench.py [--frames 300] [--rates 30 60] [--view start|goal] [--json] [--bin DIR] [--python PY] [--per-frame FILE]
@@ -128,6 +130,11 @@ class Answers:
             else:
                 stamp = msg.header.stamp.to_sec()
                 stages = {s: getattr(msg, "latency_" + s) for s in STAGES}
+                # The node's own time in none of its stages: the servo's
+                # verification of the print, the frame's checks and the
+                # corner tracker (~state has no field for them).
+                staged = sum(stages[s] for s in STAGES if s != "total")
+                stages["unattributed"] = max(0.0, stages["total"] - staged)
                 # The image's transport: its stamp to the callback's entry.
                 stages["receive"] = msg.image_age
                 status = msg.status
