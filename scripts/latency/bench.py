@@ -13,8 +13,8 @@ cmd_vel and then its answer, one pair per frame it answered. End to end is
 the image stamp to the cmd_vel's arrival here. Per stage: ibvs_node's
 latency_* fields and `unattributed` (its total less those stages: the
 servo's verification, the frame's checks, the tracker); the baseline's own
-timings. CPU: the node's user + system
-time over the frames' wall time, from /proc.
+timings. CPU: the node's user + system time over the frames' wall time,
+from /proc.
 
     bench.py [--frames 300] [--rates 30 60] [--view start|goal] [--json] [--bin DIR] [--python PY] [--per-frame FILE]
 """

@@ -53,8 +53,9 @@ pub struct EvalArgs {
     /// Print why frames were rejected (grouped, without their numbers).
     #[arg(long)]
     pub reasons: bool,
-    /// Print each frame rejected or over 10 px on stderr: its file, the
-    /// print's size, and the error or the detection's worst corner.
+    /// Print each frame the table counts as missed on stderr (rejected, or
+    /// its corners in the image over 10 px off on average): its file, the
+    /// print's size, and the error or the corners' mean and worst distance.
     #[arg(long)]
     pub misses: bool,
 }
@@ -85,6 +86,21 @@ fn percentile(sorted: &[f64], q: f64) -> f64 {
 /// corners are inside the image.
 pub type EvaluatedFrame = (String, Option<Detection>, [Point2<f64>; 4], [bool; 4]);
 
+/// The distance to the truth of each corner inside the image, px.
+fn inside_errors(d: &Detection, truth: &[Point2<f64>; 4], inside: &[bool; 4]) -> Vec<f64> {
+    (0..4)
+        .filter(|&i| inside[i])
+        .map(|i| (d.corners[i] - truth[i]).norm())
+        .collect()
+}
+
+/// Whether a detection's corners inside the image are more than 10 px off
+/// on average (a NaN corner counts as off): a miss in the table.
+fn over_10px(errors: &[f64]) -> bool {
+    let mean = errors.iter().sum::<f64>() / errors.len().max(1) as f64;
+    !errors.is_empty() && (mean.is_nan() || mean > 10.0)
+}
+
 /// Builds the table from per-frame results.
 pub fn table(frames: &[EvaluatedFrame]) -> Vec<AccuracyRow> {
     let mut worlds: Vec<String> = frames.iter().map(|f| f.0.clone()).collect();
@@ -103,11 +119,8 @@ pub fn table(frames: &[EvaluatedFrame]) -> Vec<AccuracyRow> {
                     None => over += 1,
                     Some(d) => {
                         detected += 1;
-                        let e: Vec<f64> = (0..4)
-                            .filter(|&i| inside[i])
-                            .map(|i| (d.corners[i] - truth[i]).norm())
-                            .collect();
-                        if !e.is_empty() && e.iter().sum::<f64>() / e.len() as f64 > 10.0 {
+                        let e = inside_errors(d, truth, inside);
+                        if over_10px(&e) {
                             over += 1;
                         }
                         errors.extend(e);
@@ -251,9 +264,8 @@ pub fn main(args: &EvalArgs, stdout: &mut dyn Write) -> Result<(), String> {
     Ok(())
 }
 
-/// One line for a frame the table counts as missed: rejected, or with
-/// its corners inside the image more than 10 px from the truth on average
-/// (a NaN corner too); `None` for a frame within 10 px.
+/// One line for a frame the table counts as missed: rejected, or
+/// [`over_10px`]; `None` for a frame within 10 px.
 fn miss_line(
     image: &str,
     truth: &[Point2<f64>; 4],
@@ -266,16 +278,13 @@ fn miss_line(
     match result {
         Err(e) => Some(format!("miss {image} (print {across:.0} px across): {e}")),
         Ok(d) => {
-            let errors: Vec<f64> = (0..4)
-                .filter(|&i| inside[i])
-                .map(|i| (d.corners[i] - truth[i]).norm())
-                .collect();
+            let errors = inside_errors(d, truth, inside);
             let mean = errors.iter().sum::<f64>() / errors.len().max(1) as f64;
             // NaN stays NaN (f64::max would drop it).
             let worst = errors
                 .iter()
                 .fold(0.0, |m: f64, &e| if e.is_nan() || e > m { e } else { m });
-            (mean.is_nan() || mean > 10.0).then(|| {
+            over_10px(&errors).then(|| {
                 format!(
                     "miss {image} (print {across:.0} px across): corners {mean:.1} px off on average, the worst {worst:.1} ({:?})",
                     d.source
@@ -327,6 +336,11 @@ mod tests {
         assert_eq!(clutter.share_over_10px, 1.0);
         let all = rows.last().unwrap();
         assert_eq!((all.world.as_str(), all.images), ("all", 3));
+        // A NaN corner is a miss, as `--misses` lists it.
+        let mut nan = exact;
+        nan.corners[0].x = f64::NAN;
+        let rows = table(&[("ideal".to_string(), Some(nan), truth, [true; 4])]);
+        assert_eq!(rows[0].share_over_10px, 1.0);
     }
 
     #[test]
