@@ -153,8 +153,11 @@ fn the_second_look_finds_prints_the_first_look_missed_and_only_where_they_are() 
 /// occluder on a corner (the pinned set's photographs; the zoom on the
 /// first look's print), and a dark room whose first look is far off but
 /// whose top-left quadrant finds the print 20 px off (all the evaluation
-/// photographs; the zoom on a quadrant's print). Close up
-/// (`CnnConfig::zoom`) each aligns where it is; without, none does.
+/// photographs; the zoom on a quadrant's print), and a print on a
+/// wallpaper of green rings whose first look overshot a corner by 55 px,
+/// so that its zoom was too wide to place it (the zoom again at half its
+/// size, `tight_zoom`). Close up (`CnnConfig::zoom`) each aligns where it
+/// is; without, none does.
 #[test]
 fn small_prints_the_whole_frames_look_misses_are_aligned_close_up() {
     let pinned = photos();
@@ -174,6 +177,7 @@ fn small_prints_the_whole_frames_look_misses_are_aligned_close_up() {
         (&pinned, SceneCategory::Clutter, 3),
         (&pinned, SceneCategory::Occluded, 16),
         (&all, SceneCategory::Dark, 31),
+        (&all, SceneCategory::Clutter, 24),
     ] {
         let s = scenes(photos)(category, 7000, i);
         let raw = RawImage::rgb8(640, 480, &s.image.data);

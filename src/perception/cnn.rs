@@ -982,9 +982,13 @@ impl CnnDetector {
                             // Close up, a corner that is hidden, washed out
                             // or drawn to clutter is what keeps the print
                             // from aligning: the zoom's corners rebuilt, as
-                            // the first look's are.
-                            (None, Some(corners), Window::Zoom { .. }) => {
-                                self.push_rebuilt_starts(looks, &corners)?;
+                            // the first look's are; and the zoom again at
+                            // half its size ([`tight_zoom`]).
+                            (None, plausible, Window::Zoom { .. }) => {
+                                if let Some(corners) = plausible {
+                                    self.push_rebuilt_starts(looks, &corners)?;
+                                }
+                                push_tight_zoom(looks, window, raw.width, raw.height);
                                 None
                             }
                             (None, _, _) => None,
@@ -1420,7 +1424,8 @@ pub const DEFAULT_FRAME_STEPS: u32 = 2;
 /// The most frames a search runs on a still view with the default
 /// [`CnnConfig::frame_steps`] (one step a frame after the first): the
 /// first look, its rebuilt starts, the zoom on its print and the four
-/// quadrants, two more zooms, each zoom's rebuilt starts, the edges.
+/// quadrants, two more zooms (a quadrant's print's, or a zoom's again at
+/// half its size), each zoom's rebuilt starts, the edges.
 pub const LONGEST_SEARCH_FRAMES: usize =
     1 + MAX_REBUILT_STARTS + SEARCH_WINDOWS + MAX_ZOOMS * (1 + MAX_REBUILT_STARTS) + 1;
 const _: () = assert!(LONGEST_SEARCH_FRAMES <= super::MAX_STILL_FRAMES);
@@ -1492,8 +1497,8 @@ struct WindowLook {
 /// 0.60, and 0.85 from its true corners.
 const WEAK_ZOOM_SCORE: f64 = 0.75;
 
-/// The most zoom windows one second look runs ([`push_zoom`]; the first
-/// look's counts).
+/// The most zoom windows one second look runs ([`push_zoom`],
+/// [`push_tight_zoom`]; the first look's counts).
 const MAX_ZOOMS: usize = 3;
 
 /// A zoom window spans this many times the print's extent: the print
@@ -1566,6 +1571,55 @@ fn push_zoom(looks: &mut Vec<Look>, corners: &Corners, width: u32, height: u32) 
         return;
     }
     looks.extend(zoom_window(corners, width, height).map(Look::Window));
+}
+
+/// Adds the zoom window `zoom` at half its size, on the same centre
+/// ([`tight_zoom`]), to `looks`, unless [`MAX_ZOOMS`] already run, it
+/// would not be smaller or it is there already.
+///
+/// A zoom is sized by the quadrilateral the network put the print at,
+/// and a network that overshot a corner makes that too large: at seed
+/// 7000, `clutter_024`'s print (68 px wide, on a wallpaper of green
+/// rings) came out of the first look 111 px wide with a corner 55 px out,
+/// its zoom of 320 px again put a corner 73 px out, and windows of
+/// 160-240 px on the same centre gave corners within 2-10 px, from which
+/// it aligns.
+fn push_tight_zoom(looks: &mut Vec<Look>, zoom: Window, width: u32, height: u32) {
+    let zooms = looks
+        .iter()
+        .filter(|l| matches!(l, Look::Window(Window::Zoom { .. })))
+        .count();
+    if zooms >= MAX_ZOOMS {
+        return;
+    }
+    let Some(tight) = tight_zoom(zoom, width, height) else {
+        return;
+    };
+    if !looks.contains(&Look::Window(tight)) {
+        looks.push(Look::Window(tight));
+    }
+}
+
+/// The zoom window `zoom` at half its size (at least [`ZOOM_MIN_SHARE`]
+/// of the frame), on the same centre and inside the frame; `None` for a
+/// window that would not shrink by a fifth or more.
+fn tight_zoom(zoom: Window, width: u32, height: u32) -> Option<Window> {
+    let Window::Zoom { x0, y0, w, h } = zoom else {
+        return None;
+    };
+    let (fw, fh) = (f64::from(width), f64::from(height));
+    let tw = (w as f64 / 2.0).max(fw * ZOOM_MIN_SHARE).round();
+    let th = (tw * fh / fw).round().min(fh);
+    if tw > 0.8 * w as f64 || tw < MIN_WINDOW_PX as f64 || th < MIN_WINDOW_PX as f64 {
+        return None;
+    }
+    let (cx, cy) = (x0 as f64 + w as f64 / 2.0, y0 as f64 + h as f64 / 2.0);
+    Some(Window::Zoom {
+        x0: (cx - tw / 2.0).clamp(0.0, fw - tw).round() as usize,
+        y0: (cy - th / 2.0).clamp(0.0, fh - th).round() as usize,
+        w: tw as usize,
+        h: th as usize,
+    })
 }
 
 /// A frame's first look sees the view a search started from when the
@@ -1846,6 +1900,35 @@ mod tests {
                 assert!(w.rect(width as usize, height as usize).is_some(), "{w:?}");
             }
         }
+    }
+
+    #[test]
+    fn a_zoom_that_found_no_print_is_tried_again_at_half_its_size_on_its_centre() {
+        let zoom = |x0, y0, w, h| Window::Zoom { x0, y0, w, h };
+        // The largest zoom, 320 x 240 centred at (320, 262): 160 x 120 there.
+        let wide = zoom(160, 142, 320, 240);
+        assert_eq!(rect_of(tight_zoom(wide, 640, 480)), (240, 202, 160, 120));
+        // A 240 x 180 zoom shrinks only to the network's own input size ...
+        let mid = zoom(100, 100, 240, 180);
+        assert_eq!(rect_of(tight_zoom(mid, 640, 480)), (140, 130, 160, 120));
+        // ... and one that would not shrink by a fifth is not tried again.
+        let small = zoom(0, 0, 192, 144);
+        assert!(tight_zoom(small, 640, 480).is_none());
+        assert!(tight_zoom(Window::Quadrant(0), 640, 480).is_none());
+        // Near the frame's edge the window stays inside it.
+        let edge = zoom(320, 240, 320, 240);
+        let (x0, y0, w, h) = rect_of(tight_zoom(edge, 640, 480));
+        assert!(x0 + w <= 640 && y0 + h <= 480, "{x0} {y0} {w} {h}");
+        // Pushed once, and not beyond MAX_ZOOMS zooms in all.
+        let mut looks = vec![Look::Window(wide)];
+        push_tight_zoom(&mut looks, wide, 640, 480);
+        push_tight_zoom(&mut looks, wide, 640, 480);
+        assert_eq!(looks, vec![Look::Window(wide), Look::Window(zoom(240, 202, 160, 120))]);
+        let mut full: Vec<Look> = (0..MAX_ZOOMS)
+            .map(|i| Look::Window(zoom(10 * i, 0, 320, 240)))
+            .collect();
+        push_tight_zoom(&mut full, wide, 640, 480);
+        assert_eq!(full.len(), MAX_ZOOMS);
     }
 
     /// After a refusal the search answers neither with the refused print
