@@ -528,3 +528,44 @@ fn an_alignment_the_search_found_frames_ago_is_measured_again_on_the_frame_it_an
         "{checked} views answered an alignment after their first frame"
     );
 }
+
+/// Held-out renders (`deep_ibvs dataset --count 300 --seed S --worlds W`)
+/// whose print the occluded score passed aligned onto a neighbouring
+/// marker (markers, seed 913, frame 268: a corner 29 px off, 10 px on
+/// average) or poster (clutter, seed 914, frame 280: 33 px, 14 on
+/// average), which the servo flew on. Such a fit is not the image of the
+/// target's rectangle (`OCCLUDED_RECTANGLE_PX`): never flown on now, and
+/// the markers frame's print is found by the search after the refusal.
+#[test]
+fn a_print_aligned_under_an_occluder_onto_a_neighbour_is_never_flown_on() {
+    use deep_ibvs::dataset::{generate_sample, DatasetConfig};
+    use deep_ibvs::servo::{ServoConfig, ServoCore};
+    for (world, seed, index, found_again) in [
+        (WorldKind::Markers, 913, 268, true),
+        (WorldKind::Clutter, 914, 280, false),
+    ] {
+        let config = DatasetConfig {
+            worlds: vec![world],
+            ..DatasetConfig::default()
+        };
+        let sample = generate_sample(&config, seed, index).unwrap();
+        let mut servo = ServoCore::new(ServoConfig {
+            track: None,
+            ..ServoConfig::paper()
+        })
+        .unwrap();
+        match servo.perceive(&Frame::rgb(0.0, &sample.image)) {
+            Ok(det) => {
+                let worst = (0..4)
+                    .map(|i| (det.corners[i] - sample.corners[i]).norm())
+                    .fold(0.0, f64::max);
+                assert!(
+                    worst < 2.0,
+                    "{world} {index}: flown on with a corner {worst:.1} px off ({})",
+                    det.source
+                );
+            }
+            Err(e) => assert!(!found_again, "{world} {index}: {e}"),
+        }
+    }
+}
