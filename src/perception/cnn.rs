@@ -85,7 +85,10 @@ pub struct CnnConfig {
     /// quadrilateral, or a quadrant's (a window of the frame's shape four
     /// times the print's size around it; needs `second_look`). At 40-90 px
     /// wide on a 640x480 frame the network placed such prints' corners too
-    /// far off for the alignment, closer up not. Up to 3 a search, each a
+    /// far off for the alignment, closer up not. A zoom that aligns
+    /// nothing is tried again at half its size on the same centre
+    /// ([`tight_zoom`]: the first look's quadrilateral, which sizes the
+    /// zoom, may be far too large). Up to 3 a search, each a
     /// network run and an alignment, and up to 3 alignments from its
     /// corners rebuilt (as the first look's) when it aligns poorly or not
     /// at all: a failing search then takes up to [`LONGEST_SEARCH_FRAMES`]
@@ -1376,7 +1379,9 @@ impl Phase {
     /// The second look after a first look whose network put the print at
     /// `zoom_on` (`None` without [`CnnConfig::zoom`]): a zoom on it when
     /// it is small (the first look's corners are often near a small print
-    /// but too far off for the alignment), then the four quadrants.
+    /// but too far off for the alignment), then the four quadrants; each
+    /// look may add more to the end (a quadrant's zoom, a zoom's rebuilt
+    /// starts, a zoom again at half its size).
     fn windows(zoom_on: Option<&Corners>, width: u32, height: u32) -> Self {
         let mut looks = Vec::with_capacity(SEARCH_WINDOWS + MAX_ZOOMS);
         looks.extend(zoom_on.and_then(|c| zoom_window(c, width, height)).map(Look::Window));
@@ -1915,10 +1920,10 @@ mod tests {
         let small = zoom(0, 0, 192, 144);
         assert!(tight_zoom(small, 640, 480).is_none());
         assert!(tight_zoom(Window::Quadrant(0), 640, 480).is_none());
-        // Near the frame's edge the window stays inside it.
-        let edge = zoom(320, 240, 320, 240);
-        let (x0, y0, w, h) = rect_of(tight_zoom(edge, 640, 480));
-        assert!(x0 + w <= 640 && y0 + h <= 480, "{x0} {y0} {w} {h}");
+        // An odd-sized zoom at the frame's corner: its centre (480.5,
+        // 360.5), the half window's corner rounded half away from zero.
+        let odd = zoom(321, 241, 319, 239);
+        assert_eq!(rect_of(tight_zoom(odd, 640, 480)), (401, 301, 160, 120));
         // Pushed once, and not beyond MAX_ZOOMS zooms in all.
         let mut looks = vec![Look::Window(wide)];
         push_tight_zoom(&mut looks, wide, 640, 480);

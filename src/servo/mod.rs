@@ -335,16 +335,20 @@ const INTERIOR_MIN_SCORE: f64 = 0.25;
 /// How far the alignment may move a corner from the detector's, px.
 const MAX_ALIGN_SHIFT_PX: f64 = 8.0;
 
-/// A print aligned under an occluder (its shape barely pinned by what is
-/// seen) must still be the image of the target's rectangle to within this
-/// many pixels at every corner (plus the completion's noise allowance;
-/// [`is_rectangle_image`]). The occluded score judges only what the mask
-/// leaves, and in the held-out markers and clutter worlds it passed fits
-/// that had run to a neighbouring marker or poster: one corner 29 and 33
-/// px off, 10 and 14 px on average. On the held-out occlusion world's
-/// true prints under the box a bound of 3 px refused 7 more full views
-/// (of 265), 6 px 4, and 10 px none (README, *Perception outside the
-/// renderer*).
+/// A print aligned afresh under an occluder (its shape barely pinned by
+/// what is seen) must still be the image of the target's rectangle to
+/// within this many pixels at every corner (plus 1.5 px of corner noise as
+/// the view amplifies it; [`is_rectangle_image`]). The occluded score
+/// judges only what the mask leaves, and in the held-out markers and
+/// clutter worlds it passed fits that had run to a neighbouring marker or
+/// poster: one corner 29 and 33 px off, 10 and 14 px on average. On the
+/// held-out occlusion world's true prints under the box a bound of 3 px
+/// refused 7 more full views (of 265), 6 px 4, and 10 px none (README,
+/// *Perception outside the renderer*). A tracked print is not judged so:
+/// its shape is the last verified frame's, kept under an occluder or
+/// within `keeps_its_shape`'s misfit of it, and a kept shape moved across
+/// the frame drifts from an exact image of the rectangle (17-18 px carried
+/// 200 px at 1 m) without being a wrong fit.
 const OCCLUDED_RECTANGLE_PX: f64 = 10.0;
 
 /// A detector that may be handed to the servo (it runs in ROS callbacks).
@@ -968,9 +972,12 @@ impl ServoCore {
         if let CornerSource::Aligned { occluded, .. } = det.source {
             let aspect = self.config.target.width / self.config.target.height;
             let noise = CompletionConfig::default().corner_noise_px;
-            if occluded && !is_rectangle_image(&self.lens.camera, &det.corners, aspect, OCCLUDED_RECTANGLE_PX, noise) {
+            if occluded
+                && !self.detector.tracked()
+                && !is_rectangle_image(&self.lens.camera, &det.corners, aspect, OCCLUDED_RECTANGLE_PX, noise)
+            {
                 return Err(DetectError::TargetLost(format!(
-                    "the print aligned under an occluder is not the image of the target's rectangle (a corner more than {OCCLUDED_RECTANGLE_PX} px from where the other three put it)"
+                    "the print aligned under an occluder is not the image of the target's rectangle (a corner more than {OCCLUDED_RECTANGLE_PX} px, plus the corner noise the view amplifies, from where the other three put it)"
                 )));
             }
             let (verdict, interior, displacement) = template.check_aligned(raw, &det.corners, INTERIOR_MIN_SCORE);

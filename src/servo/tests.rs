@@ -320,6 +320,59 @@ fn aligned_corners_fly_only_where_the_print_is_and_a_failed_alignment_never_flie
     );
 }
 
+/// [`FixedFrom`], answered as the print followed from the last frame.
+struct FixedTracked(Corners, crate::perception::CornerSource);
+
+impl CornerDetector for FixedTracked {
+    fn name(&self) -> &str {
+        "fixed, tracked"
+    }
+    fn detect(&mut self, frame: &Frame<'_>) -> Result<Detection, DetectError> {
+        FixedFrom(self.0, self.1).detect(frame)
+    }
+    fn tracked(&self) -> bool {
+        true
+    }
+}
+
+/// A print aligned afresh under an occluder whose corners cannot be the
+/// image of the target's rectangle is refused by that test (in the
+/// held-out markers world such a fit had run onto a neighbouring marker);
+/// not when it is not under an occluder (the verification judges it as
+/// any other), nor when it was tracked (its shape the last verified
+/// frame's).
+#[test]
+fn a_fresh_fit_under_an_occluder_must_be_the_image_of_the_rectangle() {
+    use crate::perception::CornerSource;
+    let img = rendered(Pose4::paper_goal());
+    let truth = goal_truth().corners;
+    let mut stretched = truth;
+    stretched[0] += nalgebra::Vector2::new(-15.0, -12.0);
+    let aligned = |occluded| CornerSource::Aligned {
+        score: 0.9,
+        inlier_share: 0.7,
+        occluded,
+    };
+    let refusal = "not the image of the target's rectangle";
+    let answer = |detector: BoxedDetector| {
+        let mut servo = ServoCore::with_detector(ServoConfig::paper(), detector).unwrap();
+        step_on(&mut servo, &img, 1.0)
+    };
+    let step = answer(Box::new(FixedFrom(stretched, aligned(true))));
+    assert_eq!((step.status, step.command), (ServoStatus::TargetLost, [0.0; 4]));
+    assert!(step.status_text.contains(refusal), "{}", step.status_text);
+    // The true corners under an occluder are the rectangle's image.
+    let step = answer(Box::new(FixedFrom(truth, aligned(true))));
+    assert!(step.status.is_servoing(), "{}", step.status_text);
+    for detector in [
+        Box::new(FixedFrom(stretched, aligned(false))) as BoxedDetector,
+        Box::new(FixedTracked(stretched, aligned(true))),
+    ] {
+        let step = answer(detector);
+        assert!(!step.status_text.contains(refusal), "{}", step.status_text);
+    }
+}
+
 #[test]
 fn corners_the_median_checks_pass_but_that_misplace_the_print_never_fly() {
     use crate::perception::verify::{default_template_path, PrintTemplate, VerifyConfig};
