@@ -1557,13 +1557,7 @@ fn zoom_window(corners: &Corners, width: u32, height: u32) -> Option<Window> {
 /// did not align) to `looks`, unless [`MAX_ZOOMS`] already run or one
 /// of them already shows the whole quadrilateral.
 fn push_zoom(looks: &mut Vec<Look>, corners: &Corners, width: u32, height: u32) {
-    let zooms: Vec<(usize, usize, usize, usize)> = looks
-        .iter()
-        .filter_map(|l| match *l {
-            Look::Window(Window::Zoom { x0, y0, w, h }) => Some((x0, y0, w, h)),
-            _ => None,
-        })
-        .collect();
+    let zooms = zooms_in(looks);
     if zooms.len() >= MAX_ZOOMS {
         return;
     }
@@ -1578,6 +1572,18 @@ fn push_zoom(looks: &mut Vec<Look>, corners: &Corners, width: u32, height: u32) 
     looks.extend(zoom_window(corners, width, height).map(Look::Window));
 }
 
+/// The zoom windows among `looks` (left, top, width, height), the ones
+/// [`MAX_ZOOMS`] counts.
+fn zooms_in(looks: &[Look]) -> Vec<(usize, usize, usize, usize)> {
+    looks
+        .iter()
+        .filter_map(|l| match *l {
+            Look::Window(Window::Zoom { x0, y0, w, h }) => Some((x0, y0, w, h)),
+            _ => None,
+        })
+        .collect()
+}
+
 /// Adds the zoom window `zoom` at half its size, on the same centre
 /// ([`tight_zoom`]), to `looks`, unless [`MAX_ZOOMS`] already run, it
 /// would not be smaller or it is there already.
@@ -1590,11 +1596,7 @@ fn push_zoom(looks: &mut Vec<Look>, corners: &Corners, width: u32, height: u32) 
 /// 160-240 px on the same centre gave corners within 2-10 px, from which
 /// it aligns.
 fn push_tight_zoom(looks: &mut Vec<Look>, zoom: Window, width: u32, height: u32) {
-    let zooms = looks
-        .iter()
-        .filter(|l| matches!(l, Look::Window(Window::Zoom { .. })))
-        .count();
-    if zooms >= MAX_ZOOMS {
+    if zooms_in(looks).len() >= MAX_ZOOMS {
         return;
     }
     let Some(tight) = tight_zoom(zoom, width, height) else {

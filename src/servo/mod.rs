@@ -946,6 +946,16 @@ impl ServoCore {
         Ok(det)
     }
 
+    /// Whether `corners` can be the image of the target's rectangle through
+    /// this camera: every corner within `tolerance_px` (plus the
+    /// completion's corner noise as the view amplifies it) of where the
+    /// other three put it ([`is_rectangle_image`]).
+    fn is_target_image(&self, corners: &Corners, tolerance_px: f64) -> bool {
+        let aspect = self.config.target.width / self.config.target.height;
+        let noise = CompletionConfig::default().corner_noise_px;
+        is_rectangle_image(&self.lens.camera, corners, aspect, tolerance_px, noise)
+    }
+
     /// The detection, with the corners the frame confirms (see
     /// [`ServoCore::verify`]), and for aligned corners their displacement
     /// test, from the same sampling of the frame.
@@ -970,12 +980,7 @@ impl ServoCore {
         // Corners from the print's aligned homography are its best
         // explanation of the frame: they pass as they are, or not at all.
         if let CornerSource::Aligned { occluded, .. } = det.source {
-            let aspect = self.config.target.width / self.config.target.height;
-            let noise = CompletionConfig::default().corner_noise_px;
-            if occluded
-                && !self.detector.tracked()
-                && !is_rectangle_image(&self.lens.camera, &det.corners, aspect, OCCLUDED_RECTANGLE_PX, noise)
-            {
+            if occluded && !self.detector.tracked() && !self.is_target_image(&det.corners, OCCLUDED_RECTANGLE_PX) {
                 return Err(DetectError::TargetLost(format!(
                     "the print aligned under an occluder is not the image of the target's rectangle (a corner more than {OCCLUDED_RECTANGLE_PX} px, plus the corner noise the view amplifies, from where the other three put it)"
                 )));
@@ -1007,14 +1012,7 @@ impl ServoCore {
         let camera = &self.lens.camera;
         let aspect = self.config.target.width / self.config.target.height;
         let (verdict, displacement) = template.check_with_displacement(raw, &det.corners);
-        let completion = CompletionConfig::default();
-        let consistent = is_rectangle_image(
-            camera,
-            &det.corners,
-            aspect,
-            completion.max_consistent_px,
-            completion.corner_noise_px,
-        );
+        let consistent = self.is_target_image(&det.corners, CompletionConfig::default().max_consistent_px);
         // True corners score 0.94 or more (README, *Safety*); a pass below
         // that may hide one misplaced corner, which the median cannot see.
         if passes(&verdict) && consistent && verdict.score >= CONFIDENT_SCORE {
