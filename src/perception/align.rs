@@ -1780,6 +1780,9 @@ impl PrintAligner {
         };
         let mut light_scale = f64::INFINITY;
         let mut light_residuals: Vec<f64> = Vec::with_capacity(n);
+        // The light before the last refit and the residuals' scale under
+        // it (see LIGHT_REFIT_MAX_GROWTH).
+        let mut before_refit: Option<((f64, f64), f64)> = None;
         for _ in 0..2 {
             if !(gain.is_finite() && gain > 0.0) {
                 break;
@@ -1797,6 +1800,13 @@ impl PrintAligner {
             scratch.clear();
             scratch.extend(light_residuals.iter().map(|r| r.abs().to_bits()));
             let scale = lower_scale(&mut scratch).max(2.0);
+            if let Some((light_before, scale_before)) = before_refit {
+                if scale > LIGHT_REFIT_MAX_GROWTH * scale_before {
+                    (gain, bias) = light_before;
+                    break;
+                }
+            }
+            before_refit = Some(((gain, bias), scale));
             light_scale = scale;
             let mut sums = LightSums::default();
             let seen = (0..n).filter(|k| values[*k].is_finite());
@@ -2003,6 +2013,18 @@ impl PrintAligner {
         (median(&mut scores), scored_pixels as f64 / total)
     }
 }
+
+/// How much a Tukey refit of the light may raise the residuals' lower
+/// scale ([`lower_scale`]) before it is undone. Under a box over half of
+/// the print the residuals' scale is large to begin with (the print's
+/// visible part blurred, in the box's shadow), Tukey's cut then takes the
+/// box in, and the refit's least squares over box and print drags the gain
+/// towards the box's flat face: on the held-out occlusion render 181 (a
+/// box over 55 % of a 150 px print) from the true corners, 0.63 -> 0.09,
+/// the residuals' scale 94 -> 480, and the fit diverged 97 px. A refit
+/// that explains the print's pixels worse than the light it started from
+/// has fitted the occluder; a right one lowers the scale or leaves it.
+const LIGHT_REFIT_MAX_GROWTH: f64 = 2.0;
 
 /// The finer cells (across, down) of [`PrintAligner::occluded_score`].
 const OCCLUDED_CELLS: (usize, usize) = (8, 6);
@@ -2807,6 +2829,30 @@ mod tests {
     /// A box over a fifth or more of the print leaves the shape unpinned
     /// whether or not the plain score still passes; the print seen whole,
     /// or with a sliver covered, pins it.
+    /// Held-out occlusion render 181 (`deep_ibvs dataset --count 300
+    /// --seed 911 --worlds occlusion`): a box over 55 % of a blurred 150 px
+    /// print, in its shadow. Aligned from the true corners, the light's
+    /// Tukey refit took the box in (the gain 0.63 -> 0.09, the residuals'
+    /// scale 94 -> 480) and the fit ran 97 px off. Undone
+    /// ([`LIGHT_REFIT_MAX_GROWTH`]), the light stays on the print: the fit
+    /// neither diverges nor loses the contrast (it is still refused: too
+    /// little of the print is left to score).
+    #[test]
+    fn a_refit_of_the_light_that_fits_a_large_box_is_undone() {
+        use crate::dataset::{generate_sample, DatasetConfig};
+        use crate::plant::world::WorldKind;
+        let config = DatasetConfig {
+            worlds: vec![WorldKind::Occlusion],
+            ..DatasetConfig::default()
+        };
+        let sample = generate_sample(&config, 911, 181).unwrap();
+        let result = align_on(&sample.image, &sample.corners);
+        assert!(
+            !matches!(result, Err(AlignError::Diverged(_) | AlignError::NoContrast(_))),
+            "{result:?}"
+        );
+    }
+
     #[test]
     fn a_box_over_a_fifth_of_the_print_unpins_its_shape() {
         let p = print();
