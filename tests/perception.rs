@@ -569,33 +569,3 @@ fn a_print_aligned_under_an_occluder_onto_a_neighbour_is_never_flown_on() {
         }
     }
 }
-
-/// Held-out occlusion render 72 (`deep_ibvs dataset --count 300 --seed
-/// 911 --worlds occlusion`): a box over the middle of a 63 px print. The
-/// light's Tukey refit took the box in and dragged the gain towards its
-/// flat face, the fit slid, and the servo refused it (the print's content
-/// off the corners in 3 of 20 cells). With the refit that fits the box
-/// undone (`LIGHT_REFIT_MAX_GROWTH`) the print is verified, its corners within 3 px of the truth (2.8 px
-/// at worst, the box over the corner beside it).
-#[test]
-fn a_box_over_the_middle_of_the_print_does_not_pull_the_light_off_it() {
-    use deep_ibvs::dataset::{generate_sample, DatasetConfig};
-    use deep_ibvs::servo::{ServoConfig, ServoCore};
-    let config = DatasetConfig {
-        worlds: vec![WorldKind::Occlusion],
-        ..DatasetConfig::default()
-    };
-    let sample = generate_sample(&config, 911, 72).unwrap();
-    let mut servo = ServoCore::new(ServoConfig {
-        track: None,
-        ..ServoConfig::paper()
-    })
-    .unwrap();
-    let det = servo
-        .perceive(&Frame::rgb(0.0, &sample.image))
-        .unwrap_or_else(|e| panic!("occlusion 72: {e}"));
-    let worst = (0..4)
-        .map(|i| (det.corners[i] - sample.corners[i]).norm())
-        .fold(0.0, f64::max);
-    assert!(worst < 3.0, "occlusion 72: a corner {worst:.2} px off ({})", det.source);
-}

@@ -308,3 +308,24 @@ fn the_search_after_a_refusal_runs_once_per_view() {
     let next = CornerDetector::detect(&mut cnn, &at(12.033));
     assert!(!matches!(&next, Ok(d) if d.corners == late.corners), "{next:?}");
 }
+
+/// Poster wall 213 without the print at seed 8000 (`eval-scenes --seed
+/// 8000 --per-category 0 --absent-per-category 240`, every photograph):
+/// from the network's corners the light's refit fits the poster's flat
+/// face and the fit diverges. Undoing that refit on a fresh fit too
+/// (`LIGHT_REFIT_MAX_GROWTH`, which only a tracked print gets) let it
+/// settle on part of a poster, 35 px across and sheared, at 0.75, and the
+/// servo flew on it: the lone false accept of 2,160.
+#[test]
+fn a_print_aligned_onto_part_of_a_poster_is_never_flown_on() {
+    use deep_ibvs::dataset::scenes::{absent_scene, AbsentCategory};
+    use deep_ibvs::perception::Frame;
+    let photos = PhotoLibrary::load(PhotoSplit::Evaluation, None)
+        .expect("the evaluation photographs: run scripts/setup.sh (mate-backgrounds, ukui-wallpapers)");
+    let lookalike = deep_ibvs::plant::texgen::generate_lookalike_texture();
+    let camera = deep_ibvs::ibvs::PinholeCamera::paper();
+    let img = absent_scene(&photos, &lookalike, &camera, AbsentCategory::PosterWall, 8000, 213).unwrap();
+    let mut servo = servo_for(&args(0, 0)).unwrap();
+    let got = servo.perceive(&Frame::rgb(0.0, &img));
+    assert!(got.is_err(), "flown on without the print: {:?}", got.map(|d| d.source));
+}

@@ -843,6 +843,25 @@ fn scale_under(values: &[f64], print: &[f64], (gain, bias): (f64, f64), buf: &mu
     lower_scale(buf)
 }
 
+/// Whether [`scale_under`] of the same arguments is under `bound`, by
+/// counting instead of selecting: the scale is the `k`-th smallest of the
+/// residuals' `|r| / 0.385` (`k` = 30 % of the seen pixels, a division is
+/// monotonic), so it is under `bound` exactly when more than `k` of them
+/// are.
+fn scale_under_is_below(values: &[f64], print: &[f64], (gain, bias): (f64, f64), bound: f64) -> bool {
+    let (mut seen, mut below) = (0usize, 0usize);
+    for (v, t) in values.iter().zip(print) {
+        if v.is_finite() {
+            seen += 1;
+            below += usize::from(((v - bias) / gain - t).abs() / 0.385 < bound);
+        }
+    }
+    if seen == 0 {
+        return 0.0 < bound;
+    }
+    below > seen * 3 / 10
+}
+
 /// Median of a slice (reorders it); 0 for an empty one.
 fn median(values: &mut [f64]) -> f64 {
     if values.is_empty() {
@@ -1771,6 +1790,12 @@ impl PrintAligner {
                 if !(g.is_finite() && g > 0.02) {
                     continue;
                 }
+                // Most candidates lose to the best so far: a count tells
+                // that without the selection (a twentieth of a tracked
+                // frame's time on 13 selections over every driving pixel).
+                if best.0.is_finite() && !scale_under_is_below(&values, &template.t, (g, b), best.0) {
+                    continue;
+                }
                 let cost = scale_under(&values, &template.t, (g, b), &mut scratch);
                 if cost < best.0 {
                     best = (cost, (g, b));
@@ -1800,7 +1825,7 @@ impl PrintAligner {
             scratch.clear();
             scratch.extend(light_residuals.iter().map(|r| r.abs().to_bits()));
             let scale = lower_scale(&mut scratch).max(2.0);
-            if let Some((light_before, scale_before)) = before_refit {
+            if let Some((light_before, scale_before)) = before_refit.filter(|_| tracking) {
                 if scale > LIGHT_REFIT_MAX_GROWTH * scale_before {
                     (gain, bias) = light_before;
                     break;
@@ -2015,15 +2040,23 @@ impl PrintAligner {
 }
 
 /// How much a Tukey refit of the light may raise the residuals' lower
-/// scale ([`lower_scale`]) before it is undone. Under a box over half of
-/// the print the residuals' scale is large to begin with (the print's
-/// visible part blurred, in the box's shadow), Tukey's cut then takes the
-/// box in, and the refit's least squares over box and print drags the gain
-/// towards the box's flat face: on the held-out occlusion render 181 (a
-/// box over 55 % of a 150 px print) from the true corners, 0.63 -> 0.09,
-/// the residuals' scale 94 -> 480, and the fit diverged 97 px. A refit
-/// that explains the print's pixels worse than the light it started from
-/// has fitted the occluder; a right one lowers the scale or leaves it.
+/// scale ([`lower_scale`]) before a tracked print undoes it. Under a box
+/// over half of the print the residuals' scale is large to begin with
+/// (the print's visible part blurred, in the box's shadow), Tukey's cut
+/// then takes the box in, and the refit's least squares over box and
+/// print drags the gain towards the box's flat face: on the held-out
+/// occlusion render 181 (a box over 55 % of a 150 px print) from the true
+/// corners, 0.63 -> 0.09, the scale 94 -> 480, and the fit ran 97 px off.
+/// A refit that explains the print's pixels worse than the light it
+/// started from has fitted the occluder. In the occlusion world's 20 s
+/// flight (`sim --world occlusion --detector cnn --gain adaptive`) the
+/// tracked print no longer creeps under the box at the end: the true
+/// corners' error converges at 6.83 s instead of 19.33 s, the drone ends
+/// 3.7 mm from the goal instead of 28.7. A fresh fit keeps the refit: a
+/// fit from the network's corners onto something else diverges that way,
+/// and undone there it settled once on part of a poster that the servo
+/// then flew on (the independent poster wall 213 at seed 8000, the one
+/// false accept of 2,160), for one more held-out occlusion view of 265.
 const LIGHT_REFIT_MAX_GROWTH: f64 = 2.0;
 
 /// The finer cells (across, down) of [`PrintAligner::occluded_score`].
@@ -2685,6 +2718,28 @@ mod tests {
         }
     }
 
+    proptest::proptest! {
+        /// The count answers what the selection would: whether a light's
+        /// residual scale is under a bound, for any residuals (unseen
+        /// pixels among them) and any bound, the scale itself included.
+        #[test]
+        fn counting_tells_whether_a_lights_scale_is_under_a_bound_as_selecting_does(
+            values in proptest::collection::vec(proptest::option::weighted(0.9, 0.0f64..255.0), 1..400),
+            print_seed in 0u64..1000,
+            gain in 0.05f64..3.0,
+            bias in -50.0f64..100.0,
+            bound in 0.0f64..200.0,
+        ) {
+            let values: Vec<f64> = values.into_iter().map(|v| v.unwrap_or(f64::NAN)).collect();
+            let print: Vec<f64> = (0..values.len() as u64).map(|k| ((k * 37 + print_seed) % 256) as f64).collect();
+            let mut buf = Vec::new();
+            let scale = scale_under(&values, &print, (gain, bias), &mut buf);
+            for b in [bound, scale, f64::from_bits(scale.to_bits() + 1)] {
+                proptest::prop_assert_eq!(scale_under_is_below(&values, &print, (gain, bias), b), scale < b);
+            }
+        }
+    }
+
     #[test]
     fn a_start_nearer_the_print_scores_higher_before_any_iteration() {
         let truth = quad(320.0, 240.0, 90.0, 3.0);
@@ -2831,14 +2886,14 @@ mod tests {
     /// or with a sliver covered, pins it.
     /// Held-out occlusion render 181 (`deep_ibvs dataset --count 300
     /// --seed 911 --worlds occlusion`): a box over 55 % of a blurred 150 px
-    /// print, in its shadow. Aligned from the true corners, the light's
-    /// Tukey refit took the box in (the gain 0.63 -> 0.09, the residuals'
-    /// scale 94 -> 480) and the fit ran 97 px off. Undone
-    /// ([`LIGHT_REFIT_MAX_GROWTH`]), the light stays on the print: the fit
-    /// neither diverges nor loses the contrast (it is still refused: too
-    /// little of the print is left to score).
+    /// print, in its shadow. From the true corners the light's Tukey refit
+    /// took the box in (the gain 0.63 -> 0.09, the residuals' scale 94 ->
+    /// 480) and the fit ran 97 px off. A tracked print undoes such a
+    /// refit ([`LIGHT_REFIT_MAX_GROWTH`]): the light stays on the print,
+    /// and the fit neither diverges nor loses the contrast. A fresh fit
+    /// does not: there the diverging fit is what keeps a look-alike out.
     #[test]
-    fn a_refit_of_the_light_that_fits_a_large_box_is_undone() {
+    fn a_tracked_print_undoes_a_refit_of_the_light_that_fits_a_large_box() {
         use crate::dataset::{generate_sample, DatasetConfig};
         use crate::plant::world::WorldKind;
         let config = DatasetConfig {
@@ -2846,11 +2901,26 @@ mod tests {
             ..DatasetConfig::default()
         };
         let sample = generate_sample(&config, 911, 181).unwrap();
-        let result = align_on(&sample.image, &sample.corners);
+        let g = gray(&sample.image);
+        let frame = pyramid_of(&g);
+        let aligner = aligner();
+        let last = Alignment {
+            corners: sample.corners,
+            score: 0.7,
+            inlier_share: 0.5,
+            iterations: 0,
+            moved_px: 0.0,
+            blur_variant: 0,
+            occluded: true,
+            hidden_share: 0.5,
+        };
+        let tracked = aligner.track_freely(&frame, &last);
         assert!(
-            !matches!(result, Err(AlignError::Diverged(_) | AlignError::NoContrast(_))),
-            "{result:?}"
+            !matches!(tracked, Err(AlignError::Diverged(_) | AlignError::NoContrast(_))),
+            "{tracked:?}"
         );
+        let fresh = aligner.align(&frame, &sample.corners);
+        assert!(matches!(fresh, Err(AlignError::Diverged(_))), "{fresh:?}");
     }
 
     #[test]

@@ -75,9 +75,9 @@ pub struct Completion {
 /// With the opposite corner at depth 1, the neighbours' depths `a` and `b`
 /// must make the two sides from the opposite corner perpendicular and in
 /// the right ratio. Like any three-point pose, this has more than one
-/// solution for a tilted view (two meet for a frontal one), so Newton's
-/// method starts from several depth ratios and every distinct solution is
-/// returned; the fourth point or the image decides between them.
+/// solution for a tilted view (two meet for a frontal one): every distinct
+/// solution is returned ([`quartic_depths`], polished by Newton's method),
+/// and the fourth point or the image decides between them.
 pub fn rectangle_corners(
     camera: &PinholeCamera,
     corners: &[Point2<f64>; 4],
@@ -98,7 +98,17 @@ pub fn rectangle_corners(
     // is side `next`. Even sides are the width.
     let length = |side: usize| if side % 2 == 0 { aspect } else { 1.0 };
     let rho2 = (length(opposite) / length(next)).powi(2);
-    for (a0, b0) in [(1.0, 1.0), (0.6, 1.4), (1.4, 0.6), (0.6, 0.6), (1.4, 1.4)] {
+    // Newton from the quartic's roots, and from a few depth ratios near a
+    // frontal view's (where two roots meet and the eigenvalues come out a
+    // near-real pair).
+    let starts = quartic_depths(&rp, &ro, &rn, rho2).into_iter().chain([
+        (1.0, 1.0),
+        (0.6, 1.4),
+        (1.4, 0.6),
+        (0.6, 0.6),
+        (1.4, 1.4),
+    ]);
+    for (a0, b0) in starts {
         let Some((a, b)) = solve_depths(&rp, &ro, &rn, rho2, a0, b0) else {
             continue;
         };
@@ -112,6 +122,67 @@ pub fn rectangle_corners(
         }
     }
     out
+}
+
+/// Every solution `(a, b)` of [`rectangle_corners`]' two conditions with
+/// both depths positive, to be polished by [`solve_depths`]: the right
+/// angle is linear in `a` for a given `b`, so `a = (b rn.ro - |ro|^2) / (b
+/// rp.rn - rp.ro)`, and the side ratio then leaves a quartic in `b`, whose
+/// roots are the eigenvalues of its companion matrix. Newton's method from
+/// a few fixed depth ratios alone missed the true corner of close, tilted
+/// views: the held-out renders' 311-351 px prints, whose true corners came
+/// out 30-46 px from every solution found.
+fn quartic_depths(rp: &Vector3<f64>, ro: &Vector3<f64>, rn: &Vector3<f64>, rho2: f64) -> Vec<(f64, f64)> {
+    // Polynomials in b, lowest power first.
+    fn times(p: &[f64], q: &[f64]) -> Vec<f64> {
+        let mut out = vec![0.0; p.len() + q.len() - 1];
+        for (i, x) in p.iter().enumerate() {
+            for (j, y) in q.iter().enumerate() {
+                out[i + j] += x * y;
+            }
+        }
+        out
+    }
+    let (c1, c0) = (rn.dot(ro), ro.norm_squared());
+    let (d1, d0) = (rp.dot(rn), rp.dot(ro));
+    let (num, den) = ([-c0, c1], [-d0, d1]);
+    // |a rp - ro|^2 - rho2 |b rn - ro|^2 = 0, times den^2.
+    let sides = [c0 * (1.0 - rho2), 2.0 * rho2 * c1, -rho2 * rn.norm_squared()];
+    let mut g = [0.0; 5];
+    for (k, v) in times(&num, &num).iter().enumerate() {
+        g[k] += rp.norm_squared() * v;
+    }
+    for (k, v) in times(&num, &den).iter().enumerate() {
+        g[k] -= 2.0 * d0 * v;
+    }
+    for (k, v) in times(&times(&den, &den), &sides).iter().enumerate() {
+        g[k] += v;
+    }
+    let lead = g[4];
+    let size = g.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    if !(size.is_finite() && lead.abs() > 1e-12 * size) {
+        return Vec::new();
+    }
+    let companion = nalgebra::Matrix4::from_fn(|r, c| {
+        if c == 3 {
+            -g[r] / lead
+        } else if r == c + 1 {
+            1.0
+        } else {
+            0.0
+        }
+    });
+    companion
+        .complex_eigenvalues()
+        .iter()
+        .filter(|z| z.im.abs() <= 1e-3 * (1.0 + z.re.abs()) && z.re > 0.0)
+        .filter_map(|z| {
+            let b = z.re;
+            let d = b * d1 - d0;
+            let a = (b * c1 - c0) / d;
+            (d.abs() > 1e-12 && a.is_finite() && a > 0.0).then_some((a, b))
+        })
+        .collect()
 }
 
 /// Newton's method on the two depth ratios of [`rectangle_corners`], from
@@ -431,6 +502,31 @@ mod tests {
                 moved[i] += Vector2::new(8.0, -6.0);
                 let r = rectangle_residual(&camera, &moved, 1.5).unwrap_or(f64::INFINITY);
                 assert!(r > 3.0, "corner {i} moved: residual {r}");
+            }
+        }
+    }
+
+    proptest::proptest! {
+        /// Every corner of any rectangle's image is among the solutions
+        /// its three others give: close, strongly tilted views included
+        /// (the held-out renders' 300 px prints were not, from fixed
+        /// starting depths alone).
+        #[test]
+        fn every_view_of_a_rectangle_has_each_corner_among_the_solutions(
+            distance in 0.35f64..3.0,
+            roll in -1.1f64..1.1,
+            pitch in -1.1f64..1.1,
+            yaw in -3.1f64..3.1,
+            shift in (-0.15f64..0.15, -0.1f64..0.1),
+        ) {
+            let camera = PinholeCamera::paper();
+            let quad = rectangle_image(&camera, distance, (roll, pitch, yaw), shift);
+            for missing in 0..4 {
+                let solutions = rectangle_corners(&camera, &quad, missing, 1.5);
+                proptest::prop_assert!(
+                    solutions.iter().any(|p| (p - quad[missing]).norm() < 1e-4),
+                    "corner {}: {:?} vs {}", missing, solutions, quad[missing]
+                );
             }
         }
     }

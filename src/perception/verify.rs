@@ -522,38 +522,47 @@ impl PrintTemplate {
     /// (sharp or blurred).
     fn cell_score_against(&self, print: &[f64], h: &Matrix3<f64>, frame: &[f64], ring: usize) -> f64 {
         let inside = |x: usize, y: usize| x >= ring && y >= ring && x + ring < self.width && y + ring < self.height;
-        let mut scores: Vec<f64> = self
+        // One pair of buffers for every cell: the verification scores the
+        // cells four to six times a frame, and a pair of growing vectors
+        // per cell was most of its allocations (`perf` of `make latency`).
+        let largest = self
             .cells
             .iter()
-            .filter_map(|c| {
-                let (mut a, mut b) = (Vec::new(), Vec::new());
-                let mut cell_samples = 0;
-                for y in c.y0..c.y1 {
-                    for x in c.x0..c.x1 {
-                        if !inside(x, y) {
-                            continue;
-                        }
-                        cell_samples += 1;
-                        let f = frame[y * self.width + x];
-                        if f.is_finite() {
-                            a.push(print[y * self.width + x]);
-                            b.push(f);
-                        }
+            .map(|c| (c.x1 - c.x0) * (c.y1 - c.y0))
+            .max()
+            .unwrap_or(0);
+        let (mut a, mut b) = (Vec::with_capacity(largest), Vec::with_capacity(largest));
+        let mut scores: Vec<f64> = Vec::with_capacity(self.cells.len());
+        for c in &self.cells {
+            a.clear();
+            b.clear();
+            let mut cell_samples = 0;
+            for y in c.y0..c.y1 {
+                for x in c.x0..c.x1 {
+                    if !inside(x, y) {
+                        continue;
+                    }
+                    cell_samples += 1;
+                    let f = frame[y * self.width + x];
+                    if f.is_finite() {
+                        a.push(print[y * self.width + x]);
+                        b.push(f);
                     }
                 }
-                if a.len() < cell_samples / 2 {
-                    // Mostly outside the image: counts against.
-                    return Some(0.0);
-                }
+            }
+            let score = if a.len() < cell_samples / 2 {
+                // Mostly outside the image: counts against.
+                Some(0.0)
+            } else if cell_footprint(h, c, self.width, self.height) < ((c.x1 - c.x0) * (c.y1 - c.y0)) as f64 {
                 // A cell squeezed into fewer pixels than it has samples (a
                 // sliver of a quadrilateral) holds too few independent
                 // pixels to correlate: it counts against.
-                if cell_footprint(h, c, self.width, self.height) < ((c.x1 - c.x0) * (c.y1 - c.y0)) as f64 {
-                    return Some(0.0);
-                }
+                Some(0.0)
+            } else {
                 zncc(&a, &b)
-            })
-            .collect();
+            };
+            scores.extend(score);
+        }
         if scores.len() * 2 < self.cells.len() || scores.len() < MIN_SEEN_CELLS {
             return 0.0;
         }
