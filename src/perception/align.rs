@@ -1791,8 +1791,9 @@ impl PrintAligner {
                     continue;
                 }
                 // Most candidates lose to the best so far: a count tells
-                // that without the selection (a twentieth of a tracked
-                // frame's time on 13 selections over every driving pixel).
+                // that without the selection (13 selections over every
+                // driving pixel were 7 % of a tracked frame's iterations,
+                // `perf` of `make latency`).
                 if best.0.is_finite() && !scale_under_is_below(&values, &template.t, (g, b), best.0) {
                     continue;
                 }
@@ -2039,16 +2040,17 @@ impl PrintAligner {
     }
 }
 
-/// How much a Tukey refit of the light may raise the residuals' lower
-/// scale ([`lower_scale`]) before a tracked print undoes it. Under a box
+/// How much the first Tukey refit of the light may raise the residuals'
+/// lower scale ([`lower_scale`]) before a tracked print undoes it (the
+/// second refit starts from a light that passed, and is not measured). Under a box
 /// over half of the print the residuals' scale is large to begin with
 /// (the print's visible part blurred, in the box's shadow), Tukey's cut
 /// then takes the box in, and the refit's least squares over box and
 /// print drags the gain towards the box's flat face: on the held-out
 /// occlusion render 181 (a box over 55 % of a 150 px print) from the true
 /// corners, 0.63 -> 0.09, the scale 94 -> 480, and the fit ran 97 px off.
-/// A refit that explains the print's pixels worse than the light it
-/// started from has fitted the occluder. In the occlusion world's 20 s
+/// A refit that leaves the print's pixels explained twice as badly as the
+/// light it started from has fitted the occluder. In the occlusion world's 20 s
 /// flight (`sim --world occlusion --detector cnn --gain adaptive`) the
 /// tracked print no longer creeps under the box at the end: the true
 /// corners' error converges at 6.83 s instead of 19.33 s, the drone ends
@@ -2056,7 +2058,8 @@ impl PrintAligner {
 /// fit from the network's corners onto something else diverges that way,
 /// and undone there it settled once on part of a poster that the servo
 /// then flew on (the independent poster wall 213 at seed 8000, the one
-/// false accept of 2,160), for one more held-out occlusion view of 265.
+/// false accept of 2,160), where it had gained one held-out occlusion
+/// view of 265.
 const LIGHT_REFIT_MAX_GROWTH: f64 = 2.0;
 
 /// The finer cells (across, down) of [`PrintAligner::occluded_score`].
@@ -2881,17 +2884,16 @@ mod tests {
         }
     }
 
-    /// A box over a fifth or more of the print leaves the shape unpinned
-    /// whether or not the plain score still passes; the print seen whole,
-    /// or with a sliver covered, pins it.
     /// Held-out occlusion render 181 (`deep_ibvs dataset --count 300
     /// --seed 911 --worlds occlusion`): a box over 55 % of a blurred 150 px
     /// print, in its shadow. From the true corners the light's Tukey refit
     /// took the box in (the gain 0.63 -> 0.09, the residuals' scale 94 ->
     /// 480) and the fit ran 97 px off. A tracked print undoes such a
     /// refit ([`LIGHT_REFIT_MAX_GROWTH`]): the light stays on the print,
-    /// and the fit neither diverges nor loses the contrast. A fresh fit
-    /// does not: there the diverging fit is what keeps a look-alike out.
+    /// the fit neither diverges nor loses the contrast, and it is refused
+    /// only for how little of the print the box leaves to score. A fresh
+    /// fit does not: there the diverging fit is what keeps a look-alike
+    /// out.
     #[test]
     fn a_tracked_print_undoes_a_refit_of_the_light_that_fits_a_large_box() {
         use crate::dataset::{generate_sample, DatasetConfig};
@@ -2914,15 +2916,21 @@ mod tests {
             occluded: true,
             hidden_share: 0.5,
         };
+        // Refused for what the box leaves to score, or (a better fit
+        // under the box one day) where the print is.
         let tracked = aligner.track_freely(&frame, &last);
-        assert!(
-            !matches!(tracked, Err(AlignError::Diverged(_) | AlignError::NoContrast(_))),
-            "{tracked:?}"
-        );
+        match &tracked {
+            Err(AlignError::PoorMatch { .. }) => {}
+            Ok(a) => assert!(max_error(&a.corners, &sample.corners) < 3.0, "{a:?}"),
+            Err(e) => panic!("{e:?}"),
+        }
         let fresh = aligner.align(&frame, &sample.corners);
         assert!(matches!(fresh, Err(AlignError::Diverged(_))), "{fresh:?}");
     }
 
+    /// A box over a fifth or more of the print leaves the shape unpinned
+    /// whether or not the plain score still passes; the print seen whole,
+    /// or with a sliver covered, pins it.
     #[test]
     fn a_box_over_a_fifth_of_the_print_unpins_its_shape() {
         let p = print();

@@ -172,7 +172,13 @@ fn quartic_depths(rp: &Vector3<f64>, ro: &Vector3<f64>, rn: &Vector3<f64>, rho2:
             0.0
         }
     });
-    companion
+    // Bounded: nalgebra's unbounded QR iteration can cycle on a companion
+    // matrix (its issue 611), and this runs in the servo's checks; without
+    // the eigenvalues the fixed starts remain.
+    let Some(schur) = nalgebra::linalg::Schur::try_new(companion, f64::EPSILON, 200) else {
+        return Vec::new();
+    };
+    schur
         .complex_eigenvalues()
         .iter()
         .filter(|z| z.im.abs() <= 1e-3 * (1.0 + z.re.abs()) && z.re > 0.0)
