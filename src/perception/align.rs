@@ -825,8 +825,8 @@ fn lower_scale(abs_residual_bits: &mut [u64]) -> f64 {
     if abs_residual_bits.is_empty() {
         return 0.0;
     }
-    let k = abs_residual_bits.len() * 3 / 10;
-    f64::from_bits(*abs_residual_bits.select_nth_unstable(k).1) / 0.385
+    let k = lower_rank(abs_residual_bits.len());
+    f64::from_bits(*abs_residual_bits.select_nth_unstable(k).1) / LOWER_QUANTILE_SIGMAS
 }
 
 /// [`lower_scale`] of the seen pixels' residuals `(value - bias) / gain -
@@ -853,14 +853,23 @@ fn scale_under_is_below(values: &[f64], print: &[f64], (gain, bias): (f64, f64),
     for (v, t) in values.iter().zip(print) {
         if v.is_finite() {
             seen += 1;
-            below += usize::from(((v - bias) / gain - t).abs() / 0.385 < bound);
+            below += usize::from(((v - bias) / gain - t).abs() / LOWER_QUANTILE_SIGMAS < bound);
         }
     }
     if seen == 0 {
         return 0.0 < bound;
     }
-    below > seen * 3 / 10
+    below > lower_rank(seen)
 }
+
+/// The 30th percentile's index among `len` residuals ([`lower_scale`],
+/// [`scale_under_is_below`]).
+fn lower_rank(len: usize) -> usize {
+    len * 3 / 10
+}
+
+/// The 30th percentile of Gaussian residuals' magnitudes, in sigmas.
+const LOWER_QUANTILE_SIGMAS: f64 = 0.385;
 
 /// Median of a slice (reorders it); 0 for an empty one.
 fn median(values: &mut [f64]) -> f64 {
