@@ -782,6 +782,21 @@ const COARSE_MIN_WIDTH: f64 = 40.0;
 /// blur check when no corner moves more than this, in its pixels (see
 /// `align_from`): the print then sits where the blur can be judged.
 const PAUSE_TOLERANCE_PX: f64 = 0.1;
+
+/// At most this many passes of one pyramid level, each with the variant of
+/// the print (its blur) that the last one's end asked for.
+const MAX_LEVEL_PASSES: usize = 3;
+
+/// A tracked pass of a level that asked for another variant of the print:
+/// where it ended, and the best mean absolute residual it saw (what
+/// [`LevelPass::best`] keeps), to choose between the variants when the
+/// blur cycles.
+struct RanPass {
+    variant: usize,
+    h: Matrix3<f64>,
+    light: (f64, f64),
+    explained: f64,
+}
 /// An occluder is flat where the print is not: see [`hidden_by_flat`];
 /// the driving pixels it hides are left out once the robust phase
 /// starts. Without it a dark plain box over half of the print drew the
@@ -1419,7 +1434,10 @@ impl PrintAligner {
             };
             let pause_tolerance = PAUSE_TOLERANCE_PX.max(cfg.tolerance_px);
             let level_start = h;
-            for _pass in 0..3 {
+            // The tracked passes of this level that another variant
+            // followed.
+            let mut ran: Vec<RanPass> = Vec::with_capacity(MAX_LEVEL_PASSES);
+            for pass_index in 0..MAX_LEVEL_PASSES {
                 let template = self.variant(k, variant);
                 let mut pass = LevelPass {
                     until: if searching {
@@ -1463,6 +1481,36 @@ impl PrintAligner {
                         iterations += run(&mut h, &mut light, &mut pass, cfg.tolerance_px)?;
                     }
                     break;
+                }
+                // A tracked print whose blur cycles: at each pass's end
+                // the blur asks for a variant this level ran already (an
+                // occluder's sharp edge over a blurred print correlates
+                // with the sharp one), or the passes are spent. The pass
+                // whose print explained the frame best (its least mean
+                // absolute residual) is kept. A third pass used to run and
+                // be kept whatever it explained: a still tracked print at
+                // the paper's goal under the occlusion world's box ran
+                // 14-16 iterations a frame and ended on the sharp print
+                // with the box in its light (mean residual 19 against the
+                // blurred print's 8.7; `cargo bench --bench track`). A
+                // fresh fit keeps its third pass: it starts from the second
+                // one's end, nearer the print than the first one's start,
+                // and with the choice instead `eval-scenes` lost a few
+                // hundredths of a pixel in every category (0.26 -> 0.29 px).
+                if tracking {
+                    let explained = pass.best.map_or(f64::INFINITY, |(cost, _)| cost);
+                    ran.push(RanPass {
+                        variant,
+                        h,
+                        light,
+                        explained: if explained.is_nan() { f64::INFINITY } else { explained },
+                    });
+                    let cycles = pass_index + 1 == MAX_LEVEL_PASSES || ran.iter().any(|r| r.variant == next);
+                    let best = ran.iter().min_by(|a, b| a.explained.total_cmp(&b.explained));
+                    if let Some(kept) = best.filter(|_| cycles) {
+                        (variant, h, light) = (kept.variant, kept.h, kept.light);
+                        break;
+                    }
                 }
                 variant = next;
             }
@@ -3001,6 +3049,50 @@ mod tests {
             let e = max_error(&a.corners, &truth);
             assert!(e < 0.5, "t = {t}: {e:.2} px");
         }
+    }
+
+    /// A hover at the paper's goal with the occlusion world's box over
+    /// the print (`cargo bench --bench track`'s still view): at the end of
+    /// the sharp print's pass the blurred one correlates better, and at the
+    /// end of the blurred one's the sharp one (the box's sharp edge). A
+    /// third pass went back to the sharp print, whose light takes the box
+    /// in, 14-16 iterations every frame; now the pass that explains the
+    /// frame best is kept after two.
+    #[test]
+    fn a_tracked_print_whose_blur_cycles_keeps_the_pass_that_explains_the_frame() {
+        use crate::ibvs::camera::{CameraMount, PinholeCamera};
+        use crate::plant::world::{World, WorldKind};
+        use crate::plant::QuadState;
+        use nalgebra::{Isometry3, Translation3, Vector3};
+        let aligner = aligner();
+        let world = World::new(WorldKind::Occlusion);
+        let camera = PinholeCamera::paper();
+        let s = QuadState::hovering_at(Vector3::new(0.0, -0.8, 1.0), std::f64::consts::FRAC_PI_2);
+        let w_t_c = Isometry3::from_parts(Translation3::from(s.position), s.attitude)
+            * CameraMount::default().body_from_camera();
+        let mut img = RgbImage::new(1, 1);
+        crate::plant::render::render(&world, &camera, &w_t_c, 2.0, &mut img).unwrap();
+        let projected: Vec<_> = world
+            .target_corners_in_camera(&w_t_c)
+            .iter()
+            .map(|p| camera.project(p).unwrap())
+            .collect();
+        let truth = [projected[0], projected[1], projected[2], projected[3]];
+        let g = gray(&img);
+        let pyramid = pyramid_of(&g);
+        let mut last = aligner.align(&pyramid, &truth).unwrap();
+        let mut variants = Vec::new();
+        for frame in 0..4 {
+            let a = aligner.track(&pyramid, &last).unwrap();
+            assert!(max_error(&a.corners, &truth) < 0.3, "frame {frame}: {a:?}");
+            // Two levels of one pass and two passes at the finest: at most
+            // 12 (three passes at the finest were 14-16).
+            assert!(a.iterations <= 12, "frame {frame}: {} iterations", a.iterations);
+            variants.push(a.blur_variant);
+            last = a;
+        }
+        // The same print kept every frame, not the two in turn.
+        assert!(variants.windows(2).all(|w| w[0] == w[1]), "{variants:?}");
     }
 
     #[test]
