@@ -224,7 +224,7 @@ fn main() {
             );
         }
     }
-    println!("a still view (a hover: the same frame tracked again and again), median of {runs} frames, ms; iterations a frame:");
+    println!("a still view (a hover: the same frame tracked again and again), median (best) of {runs} frames, ms; iterations a frame:");
     for kind in [WorldKind::Ideal, WorldKind::Occlusion] {
         let world = World::new(kind);
         for (name, at) in [
@@ -259,9 +259,10 @@ fn main() {
             times.sort_by(f64::total_cmp);
             iterations.sort_unstable();
             println!(
-                "{:<16} {:>6.3}  {} iterations (median; {}-{})",
+                "{:<16} {:>6.3} ({:.3})  {} iterations (median; {}-{})",
                 format!("{kind}_{name}"),
                 times[times.len() / 2],
+                times[0],
                 iterations.get(iterations.len() / 2).copied().unwrap_or(0),
                 iterations.first().copied().unwrap_or(0),
                 iterations.last().copied().unwrap_or(0)

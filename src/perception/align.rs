@@ -783,6 +783,11 @@ const COARSE_MIN_WIDTH: f64 = 40.0;
 /// `align_from`): the print then sits where the blur can be judged.
 const PAUSE_TOLERANCE_PX: f64 = 0.1;
 
+/// From a pass's fourth iteration on, residuals whose mean absolute value
+/// comes out over this factor times the best so far end the pass at the
+/// best estimate (see [`LevelPass::best`]).
+const WORSE_STEP: f64 = 1.02;
+
 /// At most this many passes of one pyramid level, each with the variant of
 /// the print (its blur) that the last one's end asked for.
 const MAX_LEVEL_PASSES: usize = 3;
@@ -1707,11 +1712,17 @@ impl PrintAligner {
             // weight at all.
             let robust = if k < 2 { Robust::Huber } else { Robust::Tukey };
             let hl = scale * *h;
+            // The cost over which this iteration's step would be undone
+            // and the pass ended: past it the step is not worth solving.
+            let worse_than = match *best {
+                Some((c, _)) if k >= 3 => c * WORSE_STEP,
+                _ => f64::INFINITY,
+            };
             let (dp, cost) = self.iteration(
-                frame, level, template, &hl, robust, sigma, light, similarity, tracking, around,
+                frame, level, template, &hl, robust, sigma, light, similarity, tracking, around, worse_than,
             )?;
             match *best {
-                Some((c, previous)) if k >= 3 && cost > c * 1.02 => {
+                Some((_, previous)) if cost > worse_than => {
                     *h = previous;
                     *ended = true;
                     break;
@@ -1743,7 +1754,10 @@ impl PrintAligner {
 
     /// One Gauss-Newton step: the frame sampled at the driving pixels, the
     /// gain and bias fitted, the robust weights, and the update. Returns
-    /// the update and the mean absolute residual before it.
+    /// the update and the mean absolute residual before it; when that is
+    /// over `worse_than` (the pass will undo the step and end), a zero
+    /// update without the weights and the normal equations, and without
+    /// the residuals' scale in `sigma` (an ended pass never reads it).
     // `k` indexes the template's parallel arrays and the sampled values.
     #[allow(clippy::needless_range_loop, clippy::too_many_arguments)]
     fn iteration(
@@ -1758,6 +1772,7 @@ impl PrintAligner {
         similarity: bool,
         tracking: bool,
         cache: &mut AroundCache,
+        worse_than: f64,
     ) -> Result<(SVector<f64, 8>, f64), AlignError> {
         let cfg = &self.config;
         let n = template.q.len();
@@ -1948,6 +1963,11 @@ impl PrintAligner {
                 .map(|k| residuals[k].abs().to_bits()),
         );
         let mean_abs = scratch.iter().map(|b| f64::from_bits(*b)).sum::<f64>() / scratch.len().max(1) as f64;
+        // The last iteration of a still tracked print's pass, every frame
+        // (`cargo bench --bench track`'s still view).
+        if mean_abs > worse_than {
+            return Ok((SVector::zeros(), mean_abs));
+        }
         *sigma = lower_scale(&mut scratch).max(2.0);
         let mut weights: Vec<f64> = (0..n).map(|k| weight_of_residual(k, residuals[k], *sigma)).collect();
         if !around.is_empty() {
