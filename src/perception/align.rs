@@ -794,8 +794,13 @@ const MAX_LEVEL_PASSES: usize = 3;
 
 /// A tracked pass of a level that asked for another variant of the print:
 /// where it ended, and the best mean absolute residual it saw (what
-/// [`LevelPass::best`] keeps), to choose between the variants when the
-/// blur cycles.
+/// [`LevelPass::best`] keeps, measured before a step, so at times some
+/// steps before where the pass ended), to choose
+/// between the variants when the blur cycles. A heuristic, not a like for
+/// like measure: each variant drives the fit with its own pixels, the flat
+/// test leaves out different ones, and the mean counts an occluder's
+/// pixels; it tells apart fits as different as the occlusion world's
+/// (residuals 8.7 and 19), not near ties.
 struct RanPass {
     variant: usize,
     h: Matrix3<f64>,
@@ -1425,8 +1430,8 @@ impl PrintAligner {
             // blurred print correlates better with a misplaced start than
             // the sharp one does): the first level starts sharp, a later
             // one from the estimate of the level before; after a pass, a
-            // print blurred differently that explains the frame better
-            // runs the level again, at most twice.
+            // print blurred differently that correlates better with the
+            // frame there runs the level again, at most twice.
             // A tracked print aligned on one level starts with the blur
             // its last frame ended with: it sits where the print already
             // is. (A coarse level's template is another, and its result
@@ -1439,8 +1444,8 @@ impl PrintAligner {
             };
             let pause_tolerance = PAUSE_TOLERANCE_PX.max(cfg.tolerance_px);
             let level_start = h;
-            // The tracked passes of this level that another variant
-            // followed.
+            // The tracked passes of this level whose end asked for
+            // another variant.
             let mut ran: Vec<RanPass> = Vec::with_capacity(MAX_LEVEL_PASSES);
             for pass_index in 0..MAX_LEVEL_PASSES {
                 let template = self.variant(k, variant);
@@ -1758,6 +1763,9 @@ impl PrintAligner {
     /// over `worse_than` (the pass will undo the step and end), a zero
     /// update without the weights and the normal equations, and without
     /// the residuals' scale in `sigma` (an ended pass never reads it).
+    /// Such a step's normal equations are then never solved: where they
+    /// were singular the pass ends at its best estimate instead of the
+    /// alignment failing with [`AlignError::Singular`].
     // `k` indexes the template's parallel arrays and the sampled values.
     #[allow(clippy::needless_range_loop, clippy::too_many_arguments)]
     fn iteration(
@@ -1963,8 +1971,8 @@ impl PrintAligner {
                 .map(|k| residuals[k].abs().to_bits()),
         );
         let mean_abs = scratch.iter().map(|b| f64::from_bits(*b)).sum::<f64>() / scratch.len().max(1) as f64;
-        // The last iteration of a still tracked print's pass, every frame
-        // (`cargo bench --bench track`'s still view).
+        // The pass undoes this step and ends: the rest would be thrown
+        // away (the last iteration of every still tracked frame).
         if mean_abs > worse_than {
             return Ok((SVector::zeros(), mean_abs));
         }
@@ -3076,8 +3084,9 @@ mod tests {
     /// the sharp print's pass the blurred one correlates better, and at the
     /// end of the blurred one's the sharp one (the box's sharp edge). A
     /// third pass went back to the sharp print, whose light takes the box
-    /// in, 14-16 iterations every frame; now the pass that explains the
-    /// frame best is kept after two.
+    /// in, 14-16 iterations every frame, and the blur kept alternated from
+    /// frame to frame (1, 0, 1, 0); now the pass that explains the frame
+    /// best (the blurred print) is kept after two.
     #[test]
     fn a_tracked_print_whose_blur_cycles_keeps_the_pass_that_explains_the_frame() {
         use crate::ibvs::camera::{CameraMount, PinholeCamera};
@@ -3105,14 +3114,13 @@ mod tests {
         for frame in 0..4 {
             let a = aligner.track(&pyramid, &last).unwrap();
             assert!(max_error(&a.corners, &truth) < 0.3, "frame {frame}: {a:?}");
-            // Two levels of one pass and two passes at the finest: at most
-            // 12 (three passes at the finest were 14-16).
+            // Measured 10-12 a frame (14-16 with the third pass).
             assert!(a.iterations <= 12, "frame {frame}: {} iterations", a.iterations);
             variants.push(a.blur_variant);
             last = a;
         }
-        // The same print kept every frame, not the two in turn.
-        assert!(variants.windows(2).all(|w| w[0] == w[1]), "{variants:?}");
+        // The blurred print kept, every frame.
+        assert!(variants.iter().all(|v| *v > 0), "{variants:?}");
     }
 
     #[test]
