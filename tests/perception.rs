@@ -529,6 +529,33 @@ fn an_alignment_the_search_found_frames_ago_is_measured_again_on_the_frame_it_an
     );
 }
 
+/// Held-out render `index` of `deep_ibvs dataset --seed SEED --worlds
+/// WORLD`, and what the servo's perception (no tracker) makes of it: the
+/// detection and its worst corner's distance from the truth, px.
+fn perceived_held_out(
+    world: WorldKind,
+    seed: u64,
+    index: u64,
+) -> Result<(deep_ibvs::perception::Detection, f64), deep_ibvs::perception::DetectError> {
+    use deep_ibvs::dataset::{generate_sample, DatasetConfig};
+    use deep_ibvs::servo::{ServoConfig, ServoCore};
+    let config = DatasetConfig {
+        worlds: vec![world],
+        ..DatasetConfig::default()
+    };
+    let sample = generate_sample(&config, seed, index).unwrap();
+    let mut servo = ServoCore::new(ServoConfig {
+        track: None,
+        ..ServoConfig::paper()
+    })
+    .unwrap();
+    let det = servo.perceive(&Frame::rgb(0.0, &sample.image))?;
+    let worst = (0..4)
+        .map(|i| (det.corners[i] - sample.corners[i]).norm())
+        .fold(0.0, f64::max);
+    Ok((det, worst))
+}
+
 /// Held-out renders (`deep_ibvs dataset --count 300 --seed S --worlds W`)
 /// whose print the occluded score passed aligned onto a neighbouring
 /// marker (markers, seed 913, frame 268: a corner 29 px off, 10 px on
@@ -538,27 +565,12 @@ fn an_alignment_the_search_found_frames_ago_is_measured_again_on_the_frame_it_an
 /// the markers frame's print is found by the search after the refusal.
 #[test]
 fn a_print_aligned_under_an_occluder_onto_a_neighbour_is_never_flown_on() {
-    use deep_ibvs::dataset::{generate_sample, DatasetConfig};
-    use deep_ibvs::servo::{ServoConfig, ServoCore};
     for (world, seed, index, found_again) in [
         (WorldKind::Markers, 913, 268, true),
         (WorldKind::Clutter, 914, 280, false),
     ] {
-        let config = DatasetConfig {
-            worlds: vec![world],
-            ..DatasetConfig::default()
-        };
-        let sample = generate_sample(&config, seed, index).unwrap();
-        let mut servo = ServoCore::new(ServoConfig {
-            track: None,
-            ..ServoConfig::paper()
-        })
-        .unwrap();
-        match servo.perceive(&Frame::rgb(0.0, &sample.image)) {
-            Ok(det) => {
-                let worst = (0..4)
-                    .map(|i| (det.corners[i] - sample.corners[i]).norm())
-                    .fold(0.0, f64::max);
+        match perceived_held_out(world, seed, index) {
+            Ok((det, worst)) => {
                 assert!(
                     worst < 2.0,
                     "{world} {index}: flown on with a corner {worst:.1} px off ({})",
@@ -567,5 +579,32 @@ fn a_print_aligned_under_an_occluder_onto_a_neighbour_is_never_flown_on() {
             }
             Err(e) => assert!(!found_again, "{world} {index}: {e}"),
         }
+    }
+}
+
+/// Held-out renders whose print sits under a box, its corners judged by
+/// the displacement test at two strictnesses. Clutter (seed 914, frame
+/// 254): a dark box with two shaded faces over the top-right corner of a
+/// 150 px print, aligned within 0.15 px of the truth; with cells a third
+/// seen, 4 of 21 read displaced (the box's rim in cells half under it)
+/// and the servo refused it; it judges cells at least half seen
+/// (`VerifyConfig::displacement_min_seen`). Occlusion (seed 911, frame
+/// 141): the aligner's own screening of a fresh fit keeps judging cells a
+/// third seen (`ALIGNER_DISPLACEMENT_MIN_SEEN`); at half, a fit with the
+/// hidden corner 11.6 px off passed it, the servo refused that fit and
+/// the search was over, where at a third the search went on and found the
+/// print within 3 px.
+#[test]
+fn a_box_over_a_corner_is_judged_on_cells_half_seen_and_screened_on_cells_a_third_seen() {
+    for (world, seed, index, within) in [
+        (WorldKind::Clutter, 914, 254, 1.0),
+        (WorldKind::Occlusion, 911, 141, 4.0),
+    ] {
+        let (det, worst) = perceived_held_out(world, seed, index).unwrap_or_else(|e| panic!("{world} {index}: {e}"));
+        assert!(
+            worst < within,
+            "{world} {index}: a corner {worst:.2} px off ({})",
+            det.source
+        );
     }
 }

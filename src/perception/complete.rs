@@ -516,7 +516,11 @@ mod tests {
         /// Every corner of any rectangle's image is among the solutions
         /// its three others give: close, strongly tilted views included
         /// (the held-out renders' 300 px prints were not, from fixed
-        /// starting depths alone).
+        /// starting depths alone). Within 0.01 px, the distance under which
+        /// two solutions count as one: near a frontal view two roots meet,
+        /// and there Newton's method converges only linearly (a view 2.9 m
+        /// off, tilted 0.04 rad, ended 0.0067 px from its corner; within
+        /// 1e-4 px, as first written, the test failed on it at random).
         #[test]
         fn every_view_of_a_rectangle_has_each_corner_among_the_solutions(
             distance in 0.35f64..3.0,
@@ -530,7 +534,7 @@ mod tests {
             for missing in 0..4 {
                 let solutions = rectangle_corners(&camera, &quad, missing, 1.5);
                 proptest::prop_assert!(
-                    solutions.iter().any(|p| (p - quad[missing]).norm() < 1e-4),
+                    solutions.iter().any(|p| (p - quad[missing]).norm() < 0.01),
                     "corner {}: {:?} vs {}", missing, solutions, quad[missing]
                 );
             }

@@ -53,17 +53,34 @@ pub struct VerifyConfig {
     pub cells: (usize, usize),
     /// The median ZNCC over the textured cells must reach this.
     pub min_score: f64,
+    /// The displacement test ([`PrintTemplate::displaced_cells`]) judges a
+    /// cell only when at least this share of its samples is seen (in the
+    /// image, not hidden by a plain occluder).
+    pub displacement_min_seen: f64,
 }
 
 impl Default for VerifyConfig {
     /// 32 samples across (coarse enough that corners 2-5 px off still line
     /// the print up), a 6 x 4 grid, median ZNCC >= 0.5 (measured: see the
-    /// README, *Safety*).
+    /// README, *Safety*), and cells judged for their displacement when at
+    /// least half seen. What is left of a cell half under an occluder is
+    /// mostly the occluder's rim and shading, whose edges match the print's
+    /// content some samples off: at a third seen, the true corners of 3 of
+    /// the held-out occlusion world's 265 full views and 1 of the clutter
+    /// world's 275 read misplaced (clutter 000254: a dark box with two
+    /// shaded faces over a corner, the aligned corners 0.15 px from the
+    /// truth), at half 1 and 0; of 1,687 quadrilaterals on the independent
+    /// scenes (seed 7000) with one or two corners moved 5-12 px that the
+    /// median checks pass, 45.8 % are told instead of 46.4 % (session 27,
+    /// a throwaway probe), and none of those scenes' true corners reads
+    /// misplaced at either. (The aligner screens its own fits at a third:
+    /// see `ALIGNER_DISPLACEMENT_MIN_SEEN`.)
     fn default() -> Self {
         Self {
             samples_across: 32,
             cells: (6, 4),
             min_score: 0.5,
+            displacement_min_seen: 0.5,
         }
     }
 }
@@ -796,9 +813,6 @@ const DISPLACEMENT_REACH: usize = 6;
 const DISPLACED_MIN_ZNCC: f64 = 0.7;
 /// ... and by this much better than where the corners put it.
 const DISPLACED_MIN_GAIN: f64 = 0.3;
-/// A cell with less than this share of its samples seen (in the image,
-/// not hidden by a plain occluder) is not judged.
-const DISPLACEMENT_MIN_SEEN: f64 = 0.35;
 /// Moves of less than this many samples are the alignment's own
 /// imprecision (and a blurred frame's), not a displacement.
 const DISPLACEMENT_MIN_SHIFT: isize = 2;
@@ -943,7 +957,7 @@ impl PrintTemplate {
             }
         }
         let size = (c.x1 - c.x0) * (c.y1 - c.y0);
-        if (seen.len() as f64) < DISPLACEMENT_MIN_SEEN * size as f64 || seen.len() < 8 {
+        if (seen.len() as f64) < self.config.displacement_min_seen * size as f64 || seen.len() < 8 {
             return false;
         }
         // The print's samples centred once: each move then costs one
