@@ -1459,8 +1459,8 @@ impl PrintAligner {
             let pause_tolerance = PAUSE_TOLERANCE_PX.max(cfg.tolerance_px);
             let level_start = h;
             // The tracked passes of this level whose end asked for
-            // another variant.
-            let mut ran: Vec<RanPass> = Vec::with_capacity(MAX_LEVEL_PASSES);
+            // another variant (empty, so never allocated, for a fresh fit).
+            let mut ran: Vec<RanPass> = Vec::new();
             for pass_index in 0..MAX_LEVEL_PASSES {
                 let template = self.variant(k, variant);
                 let mut pass = LevelPass {
@@ -1529,10 +1529,10 @@ impl PrintAligner {
                         light,
                         explained: if explained.is_nan() { f64::INFINITY } else { explained },
                     });
-                    let cycles = pass_index + 1 == MAX_LEVEL_PASSES || ran.iter().any(|r| r.variant == next);
-                    let best = ran.iter().min_by(|a, b| a.explained.total_cmp(&b.explained));
-                    if let Some(kept) = best.filter(|_| cycles) {
-                        (variant, h, light) = (kept.variant, kept.h, kept.light);
+                    if pass_index + 1 == MAX_LEVEL_PASSES || ran.iter().any(|r| r.variant == next) {
+                        if let Some(kept) = ran.iter().min_by(|a, b| a.explained.total_cmp(&b.explained)) {
+                            (variant, h, light) = (kept.variant, kept.h, kept.light);
+                        }
                         break;
                     }
                 }
@@ -3053,6 +3053,22 @@ mod tests {
         assert!(shares.windows(2).all(|w| w[0] < w[1]), "{shares:?}");
     }
 
+    /// The frame the plant renders from camera pose `w_t_c` at time `t`,
+    /// and the print's true corners in it.
+    fn rendered(
+        world: &crate::plant::world::World,
+        camera: &crate::ibvs::camera::PinholeCamera,
+        w_t_c: &nalgebra::Isometry3<f64>,
+        t: f64,
+    ) -> (RgbImage, Corners) {
+        let mut img = RgbImage::new(1, 1);
+        crate::plant::render::render(world, camera, w_t_c, t, &mut img).unwrap();
+        let truth = world
+            .target_corners_in_camera(w_t_c)
+            .map(|p| camera.project(&p).unwrap());
+        (img, truth)
+    }
+
     /// The occlusion world's box coming over the print's top-right corner
     /// (two frames of the closed loop near the goal, rendered as the sim
     /// renders them): the box's edge runs along the print's inner border,
@@ -3075,14 +3091,7 @@ mod tests {
                 UnitQuaternion::from_euler_angles(roll, pitch, yaw),
             );
             let w_t_c = w_t_b * CameraMount::default().body_from_camera();
-            let mut img = RgbImage::new(1, 1);
-            crate::plant::render::render(&world, &camera, &w_t_c, t, &mut img).unwrap();
-            let corners: Vec<_> = world
-                .target_corners_in_camera(&w_t_c)
-                .iter()
-                .map(|p| camera.project(p).unwrap())
-                .collect();
-            let truth = [corners[0], corners[1], corners[2], corners[3]];
+            let (img, truth) = rendered(&world, &camera, &w_t_c, t);
             let g = gray(&img);
             let pyramid = pyramid_of(&g);
             // Tracked from a print aligned on this frame from the truth.
@@ -3113,14 +3122,7 @@ mod tests {
         let s = QuadState::hovering_at(Vector3::new(0.0, -0.8, 1.0), std::f64::consts::FRAC_PI_2);
         let w_t_c = Isometry3::from_parts(Translation3::from(s.position), s.attitude)
             * CameraMount::default().body_from_camera();
-        let mut img = RgbImage::new(1, 1);
-        crate::plant::render::render(&world, &camera, &w_t_c, 2.0, &mut img).unwrap();
-        let projected: Vec<_> = world
-            .target_corners_in_camera(&w_t_c)
-            .iter()
-            .map(|p| camera.project(p).unwrap())
-            .collect();
-        let truth = [projected[0], projected[1], projected[2], projected[3]];
+        let (img, truth) = rendered(&world, &camera, &w_t_c, 2.0);
         let g = gray(&img);
         let pyramid = pyramid_of(&g);
         let mut last = aligner.align(&pyramid, &truth).unwrap();
