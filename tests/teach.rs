@@ -64,4 +64,5 @@ fn teach_writes_the_corners_of_the_shown_view_into_the_yaml() {
         .unwrap();
     assert!(!out.status.success());
     assert_eq!(std::fs::read_to_string(&yaml).unwrap(), text);
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -220,6 +220,15 @@ impl Drop for Master {
         }
         let _ = self.master.kill();
         let _ = self.master.wait();
+        // The home holds the nodes' logs, the bags and, for the launch
+        // test, a copy of the package (400 MB): kept only when the test
+        // failed, for its logs (every `make test` used to leave about
+        // 420 MB in the temporary directory).
+        if std::thread::panicking() {
+            eprintln!("ROS home kept for its logs: {}", self.home.display());
+        } else {
+            let _ = std::fs::remove_dir_all(&self.home);
+        }
     }
 }
 
