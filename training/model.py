@@ -37,23 +37,34 @@ def separable_bn(cin, cout, stride=1, dilation=1):
 
 
 class CornerNet(nn.Module):
-    def __init__(self, width=32, conf_head="local", separable="none"):
+    def __init__(self, width=32, conf_head="local", separable="none", upsample="bilinear"):
         super().__init__()
         self.conf_head = conf_head
+        # The top-down pathway's 2x upsampling: "nearest" (`--arch
+        # cornernet-deepsep`) is a copy where ONNX Runtime's bilinear
+        # Resize of the 64 channels to 40x30 took as long as a dense 3x3
+        # there; the fuse's 3x3s after it smooth the blocks out.
+        assert upsample in ("bilinear", "nearest")
+        self.upsample = upsample
         w = width
         # `separable`: which stride-1 3x3 convolutions are depthwise-
         # separable. "fuse" (`--arch cornernet-lean`): the two at 40x30
         # before the heatmaps, over half of the dense network's
-        # multiply-adds; "all" (`--arch cornernet-slim`): every one, the
-        # strided ones staying dense (they make the features).
-        assert separable in ("none", "fuse", "all")
+        # multiply-adds; "deep" (`--arch cornernet-deepsep`): those and the
+        # three at 1/8 and 1/16 (64 and 128 channels, where a depthwise
+        # block loses least; with the fuse they were half of the lean
+        # network's time in ONNX Runtime's profile); "all" (`--arch
+        # cornernet-slim`): every one, the strided ones staying dense
+        # (they make the features).
+        assert separable in ("none", "fuse", "deep", "all")
         block = separable_bn if separable == "all" else conv_bn
+        deep_block = separable_bn if separable in ("deep", "all") else conv_bn
         fuse_block = conv_bn if separable == "none" else separable_bn
         self.stem = nn.Sequential(conv_bn(3, w // 2, 2), block(w // 2, w // 2))  # /2
         self.s2 = nn.Sequential(conv_bn(w // 2, w, 2), block(w, w))  # /4
-        self.s3 = nn.Sequential(conv_bn(w, 2 * w, 2), block(2 * w, 2 * w))  # /8
+        self.s3 = nn.Sequential(conv_bn(w, 2 * w, 2), deep_block(2 * w, 2 * w))  # /8
         self.s4 = nn.Sequential(
-            conv_bn(2 * w, 4 * w, 2), block(4 * w, 4 * w, dilation=2), block(4 * w, 4 * w, dilation=4)
+            conv_bn(2 * w, 4 * w, 2), deep_block(4 * w, 4 * w, dilation=2), deep_block(4 * w, 4 * w, dilation=4)
         )  # /16, wide receptive field: the whole target and its context
         self.lat3 = nn.Conv2d(2 * w, 2 * w, 1)
         self.lat2 = nn.Conv2d(w, 2 * w, 1)
@@ -69,13 +80,18 @@ class CornerNet(nn.Module):
             # not from globally pooled features.
             self.vis = nn.Conv2d(2 * w, 4, 1)
 
+    def up(self, x, like):
+        if self.upsample == "nearest":
+            return F.interpolate(x, size=like.shape[-2:], mode="nearest")
+        return F.interpolate(x, size=like.shape[-2:], mode="bilinear", align_corners=False)
+
     def forward(self, x):
         x = self.stem(x)
         c2 = self.s2(x)
         c3 = self.s3(c2)
         c4 = self.s4(c3)
-        p3 = self.lat3(c3) + F.interpolate(self.top(c4), size=c3.shape[-2:], mode="bilinear", align_corners=False)
-        p2 = self.lat2(c2) + F.interpolate(p3, size=c2.shape[-2:], mode="bilinear", align_corners=False)
+        p3 = self.lat3(c3) + self.up(self.top(c4), c3)
+        p2 = self.lat2(c2) + self.up(p3, c2)
         fused = self.fuse(p2)
         logits = self.heat(fused)  # N x 4 x H/4 x W/4
         n, k, h, w = logits.shape

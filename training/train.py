@@ -163,8 +163,10 @@ def main():
     ap.add_argument("--data", required=True, nargs="+", help="one or more dataset folders")
     ap.add_argument("--val-data", help="held-out dataset (other seed) for the accuracy table")
     ap.add_argument("--out", required=True)
-    ap.add_argument("--arch", choices=["cornernet", "cornernet-lean", "cornernet-slim", "paper-vgg19"], default="cornernet",
+    ap.add_argument("--arch", choices=["cornernet", "cornernet-lean", "cornernet-deepsep", "cornernet-slim", "paper-vgg19"],
+                    default="cornernet",
                     help="cornernet-lean: the 40x30 fuse depthwise-separable (half the multiply-adds); "
+                    "cornernet-deepsep: the fuse and the stride-1 3x3s at 1/8 and 1/16, nearest upsampling; "
                     "cornernet-slim: every stride-1 3x3 depthwise-separable (a quarter)")
     ap.add_argument("--vgg-weights")
     ap.add_argument("--conf-weight", type=float, default=10.0, help="weight of the confidence loss")
@@ -191,11 +193,12 @@ def main():
     visible = np.concatenate([p[2] for p in parts])
     worlds = [w for p in parts for w in p[3]]
     arch_name = args.arch
-    separable = {"cornernet-lean": "fuse", "cornernet-slim": "all"}.get(args.arch, "none")
+    separable = {"cornernet-lean": "fuse", "cornernet-deepsep": "deep", "cornernet-slim": "all"}.get(args.arch, "none")
     if separable != "none":
         args.arch = "cornernet"  # the same heads, losses and export
     if args.arch == "cornernet":
-        model = CornerNet(conf_head=args.conf_head, separable=separable)
+        upsample = "nearest" if arch_name == "cornernet-deepsep" else "bilinear"
+        model = CornerNet(conf_head=args.conf_head, separable=separable, upsample=upsample)
         batch, lr = args.batch, args.lr
     else:
         model = PaperVgg19Avg((pp.INPUT_HEIGHT, pp.INPUT_WIDTH))
