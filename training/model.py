@@ -42,8 +42,8 @@ class CornerNet(nn.Module):
         self.conf_head = conf_head
         # The top-down pathway's 2x upsampling: "nearest" (`--arch
         # cornernet-deepsep`) is a copy where ONNX Runtime's bilinear
-        # Resize of the 64 channels to 40x30 took as long as a dense 3x3
-        # there; the fuse's 3x3s after it smooth the blocks out.
+        # Resize of the 64 channels to 40x30 took nearly as long as a dense
+        # 3x3 there; the fuse's 3x3s after it smooth the blocks out.
         assert upsample in ("bilinear", "nearest")
         self.upsample = upsample
         w = width
@@ -52,8 +52,8 @@ class CornerNet(nn.Module):
         # before the heatmaps, over half of the dense network's
         # multiply-adds; "deep" (`--arch cornernet-deepsep`): those and the
         # three at 1/8 and 1/16 (64 and 128 channels, where a depthwise
-        # block loses least; with the fuse they were half of the lean
-        # network's time in ONNX Runtime's profile); "all" (`--arch
+        # block loses least; over a quarter of the lean network's time in
+        # ONNX Runtime's profile); "all" (`--arch
         # cornernet-slim`): every one, the strided ones staying dense
         # (they make the features).
         assert separable in ("none", "fuse", "deep", "all")

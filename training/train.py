@@ -193,11 +193,17 @@ def main():
     visible = np.concatenate([p[2] for p in parts])
     worlds = [w for p in parts for w in p[3]]
     arch_name = args.arch
-    separable = {"cornernet-lean": "fuse", "cornernet-deepsep": "deep", "cornernet-slim": "all"}.get(args.arch, "none")
-    if separable != "none":
+    # CornerNet's variants: (separable, upsample) of model.CornerNet.
+    variants = {
+        "cornernet": ("none", "bilinear"),
+        "cornernet-lean": ("fuse", "bilinear"),
+        "cornernet-deepsep": ("deep", "nearest"),
+        "cornernet-slim": ("all", "bilinear"),
+    }
+    if args.arch in variants:
+        separable, upsample = variants[args.arch]
         args.arch = "cornernet"  # the same heads, losses and export
     if args.arch == "cornernet":
-        upsample = "nearest" if arch_name == "cornernet-deepsep" else "bilinear"
         model = CornerNet(conf_head=args.conf_head, separable=separable, upsample=upsample)
         batch, lr = args.batch, args.lr
     else:
